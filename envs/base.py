@@ -1,0 +1,97 @@
+"""Goal-environment conventions shared by every jaxher task.
+
+Every task is a :class:`brax.envs.base.Env` whose ``State.obs`` is the dict of
+gymnasium-robotics goal environments::
+
+    {"observation": (obs_dim,), "achieved_goal": (goal_dim,), "desired_goal": (goal_dim,)}
+
+and which adds the pure, vectorised goal functions that hindsight relabelling needs
+(:meth:`GoalEnv.compute_reward`, :meth:`GoalEnv.compute_success`). Episodes never
+terminate (``State.done`` stays 0, as in gymnasium-robotics where only the time limit
+ends an episode); the episode length is the static attribute ``episode_length`` and the
+caller (the learner's rollout, or the gymnasium adapter) enforces it.
+
+``State.info`` always holds ``"is_success"`` (float32, 1.0 when the achieved goal is within
+the success threshold after the step) and ``"steps"`` (int32, steps since reset).
+"""
+
+from __future__ import annotations
+
+import abc
+import dataclasses
+from typing import Any, ClassVar
+
+import jax
+from brax.envs.base import Env, State
+
+__all__ = ["GoalEnv", "State", "goal_obs"]
+
+
+def goal_obs(observation: jax.Array, achieved_goal: jax.Array, desired_goal: jax.Array) -> dict:
+    """Builds the goal-env observation dict, keys in gymnasium-robotics order."""
+    return {
+        "observation": observation,
+        "achieved_goal": achieved_goal,
+        "desired_goal": desired_goal,
+    }
+
+
+class GoalEnv(Env, abc.ABC):
+    """A goal-conditioned, never-terminating environment with pure goal functions.
+
+    Subclasses define a frozen dataclass ``Config`` (validated in ``__post_init__``) and
+    take an instance of it as the only constructor argument. :func:`envs.make` builds that
+    config from the registered defaults plus user overrides.
+    """
+
+    Config: ClassVar[type]
+
+    def __init__(self, config: Any):
+        if not dataclasses.is_dataclass(config):
+            raise TypeError(
+                f"{type(self).__name__} expects a {self.Config.__name__}, got {config!r}"
+            )
+        self.config = config
+
+    # --- static sizes -----------------------------------------------------------------
+    @property
+    @abc.abstractmethod
+    def observation_size(self) -> int:  # type: ignore[override]
+        """Size of ``obs["observation"]``."""
+
+    @property
+    @abc.abstractmethod
+    def goal_size(self) -> int:
+        """Size of ``obs["achieved_goal"]`` and ``obs["desired_goal"]``."""
+
+    @property
+    @abc.abstractmethod
+    def action_size(self) -> int:
+        """Size of the action; actions live in ``[-1, 1]``."""
+
+    @property
+    @abc.abstractmethod
+    def episode_length(self) -> int:
+        """Time limit T (gymnasium-robotics ``max_episode_steps``)."""
+
+    # --- goal functions (pure, broadcast over leading dimensions) -----------------------
+    @abc.abstractmethod
+    def compute_reward(self, achieved_goal: jax.Array, desired_goal: jax.Array) -> jax.Array:
+        """Reward for reaching ``achieved_goal`` when ``desired_goal`` was asked; float32."""
+
+    @abc.abstractmethod
+    def compute_success(self, achieved_goal: jax.Array, desired_goal: jax.Array) -> jax.Array:
+        """1.0 where the goal counts as reached, else 0.0; float32."""
+
+    # --- brax API -------------------------------------------------------------------------
+    @abc.abstractmethod
+    def reset(self, rng: jax.Array) -> State:
+        """Samples an initial state and a desired goal."""
+
+    @abc.abstractmethod
+    def step(self, state: State, action: jax.Array) -> State:
+        """Applies one control step (all physics substeps)."""
+
+    @property
+    def backend(self) -> str:
+        return "jax"

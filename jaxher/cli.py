@@ -1,0 +1,442 @@
+"""``jaxher`` command line: train, resume, evaluate, list.
+
+    jaxher train                                   # PointReach, CPU-sized defaults
+    jaxher train --env FetchPush --sampler her --seed 0 --epochs 50
+    jaxher train --set ddpg.lr_actor=3e-4 --set train.batch_size=1024
+    jaxher train --resume runs/FetchPush-her-s0     # continue where it stopped
+    jaxher eval runs/FetchPush-her-s0 --episodes 100
+    jaxher list
+
+Every option is validated before anything is compiled. Ctrl-C finishes the epoch in
+flight, saves a checkpoint and exits; a second Ctrl-C aborts at once (the last committed
+checkpoint stays intact). A non-finite loss stops the run without saving the bad state.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import signal
+import sys
+import time
+from collections.abc import Sequence
+from typing import Any
+
+__all__ = ["backend_defaults", "main"]
+
+EXIT_NONFINITE = 3
+EXIT_INTERRUPTED = 130
+
+
+def backend_defaults(backend: str, env_name: str) -> dict[str, Any]:
+    """Config overrides that size a run for the backend (printed by ``jaxher train``).
+
+    On a CPU the toy tasks get a few small parallel envs and a short schedule that learns in
+    a couple of minutes. On an accelerator the defaults reproduce one *reference* epoch of
+    the published runs (19 MPI workers: 38 episodes per cycle, 40 steps of batch 19 x 256;
+    see :mod:`jaxher.config`) with all 19 workers' buffers.
+    """
+    if backend == "cpu":
+        if env_name.startswith("Point"):
+            return {
+                "train.num_envs": 16,
+                "train.cycles_per_epoch": 10,
+                "train.grad_steps_per_cycle": 16,
+                "train.batch_size": 256,
+                "train.n_test_episodes": 100,
+                "train.epochs": 15,
+                "replay.capacity": 100_000,
+                "ddpg.hidden_sizes": (64, 64),
+            }
+        # MJX on a CPU costs milliseconds per physics step: keep it to a smoke-sized run.
+        return {
+            "train.num_envs": 2,
+            "train.cycles_per_epoch": 2,
+            "train.grad_steps_per_cycle": 4,
+            "train.n_test_episodes": 2,
+            "train.epochs": 1,
+            "replay.capacity": 10_000,
+        }
+    workers = 19
+    return {
+        "train.num_envs": 2 * workers,
+        "train.batch_size": 256 * workers,
+        "train.n_test_episodes": 10 * workers,
+        "train.cycles_per_epoch": 10 if env_name.startswith("FetchReach") else 50,
+        "replay.capacity": 1_000_000 * workers,
+    }
+
+
+def _parse_value(text: str) -> Any:
+    """JSON if it parses (numbers, booleans, lists), else the raw string."""
+    try:
+        return json.loads(text)
+    except json.JSONDecodeError:
+        return text
+
+
+def _parse_pairs(pairs: Sequence[str], flag: str) -> dict[str, Any]:
+    out = {}
+    for pair in pairs:
+        key, sep, value = pair.partition("=")
+        if not sep or not key:
+            raise SystemExit(f"jaxher: {flag} expects KEY=VALUE, got {pair!r}")
+        out[key.strip()] = _parse_value(value)
+    return out
+
+
+def _parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="jaxher", description=__doc__.split("\n\n")[0])
+    sub = p.add_subparsers(dest="command", required=True)
+
+    t = sub.add_parser("train", help="train (or resume) a run")
+    t.add_argument("--env", default=None, help="registered env name (default PointReach)")
+    t.add_argument(
+        "--env-option",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="env config override, e.g. dense=true (repeatable)",
+    )
+    t.add_argument("--sampler", default=None, help="replay sampler (default her)")
+    t.add_argument("--seed", type=int, default=None, help="PRNG seed (default 0)")
+    t.add_argument("--epochs", type=int, default=None)
+    t.add_argument("--num-envs", type=int, default=None)
+    t.add_argument("--batch-size", type=int, default=None)
+    t.add_argument("--grad-steps", type=int, default=None, help="gradient steps per cycle")
+    t.add_argument("--cycles", type=int, default=None, help="cycles per epoch")
+    t.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        dest="overrides",
+        help="config override with a dotted key, e.g. ddpg.lr_actor=3e-4",
+    )
+    t.add_argument("--run-dir", default=None, help="default runs/<env>-<sampler>-s<seed>")
+    t.add_argument(
+        "--resume",
+        default=None,
+        metavar="RUN_DIR",
+        help="continue the run in RUN_DIR (--epochs may extend it)",
+    )
+    t.add_argument(
+        "--checkpoint-every",
+        type=int,
+        default=5,
+        metavar="EPOCHS",
+        help="checkpoint period in epochs (the last epoch is always saved)",
+    )
+    t.add_argument("--no-progress", action="store_true", help="no progress bar")
+
+    e = sub.add_parser("eval", help="success rate of a run's latest checkpoint")
+    e.add_argument("run_dir")
+    e.add_argument("--episodes", type=int, default=100)
+    e.add_argument("--seed", type=int, default=12345)
+
+    sub.add_parser("list", help="registered envs and samplers")
+    return p
+
+
+# --- config resolution (no JAX tracing here) ---------------------------------------------
+
+
+def _resolve_new(args: argparse.Namespace, backend: str):
+    from jaxher.config import Config, with_overrides
+
+    env_name = args.env or "PointReach"
+    overrides: dict[str, Any] = {"train.env": env_name}
+    overrides.update(backend_defaults(backend, env_name))
+    flags = {
+        "train.sampler": args.sampler,
+        "train.epochs": args.epochs,
+        "train.num_envs": args.num_envs,
+        "train.batch_size": args.batch_size,
+        "train.grad_steps_per_cycle": args.grad_steps,
+        "train.cycles_per_epoch": args.cycles,
+    }
+    overrides.update({k: v for k, v in flags.items() if v is not None})
+    overrides.update(_parse_pairs(args.overrides, "--set"))
+    cfg = with_overrides(Config(), overrides)
+    seed = 0 if args.seed is None else args.seed
+    env_options = _parse_pairs(args.env_option, "--env-option")
+    return cfg, seed, env_options
+
+
+def _resolve_resume(args: argparse.Namespace):
+    from jaxher.config import with_overrides
+    from jaxher.rundir import RunDir
+
+    run = RunDir(args.resume)
+    cfg, seed, env_options, _ = run.read_config()
+    fixed = {
+        "--env": args.env,
+        "--sampler": args.sampler,
+        "--seed": args.seed,
+        "--num-envs": args.num_envs,
+        "--batch-size": args.batch_size,
+        "--grad-steps": args.grad_steps,
+        "--cycles": args.cycles,
+    }
+    given = [k for k, v in fixed.items() if v is not None]
+    if given or args.overrides or args.env_option:
+        raise SystemExit(
+            f"jaxher: --resume continues {run.path} with its own config; only --epochs may "
+            f"change, got {', '.join(given + ['--set'] * bool(args.overrides))}"
+        )
+    if args.epochs is not None:
+        cfg = with_overrides(cfg, {"train.epochs": args.epochs})
+    return run, cfg, seed, env_options
+
+
+def _summary(cfg, derived, env_options, backend: str, run_path: str) -> str:
+    t, r = cfg.train, cfg.replay
+    lines = [
+        f"jaxher train: env {t.env}{' ' + str(env_options) if env_options else ''}, "
+        f"sampler {t.sampler}, backend {backend}",
+        f"  {t.epochs} epochs x {t.cycles_per_epoch} cycles; per cycle {t.num_envs} episodes "
+        f"of {derived.episode_length} steps, {t.grad_steps_per_cycle} gradient steps of batch "
+        f"{t.batch_size} (replay ratio {derived.replay_ratio:.1f})",
+        f"  buffer {r.capacity} transitions ({derived.capacity_episodes} episodes, "
+        f"{r.replacement}), relabel {r.strategy} (k={r.replay_k}), "
+        f"networks {cfg.ddpg.hidden_sizes}, {t.n_test_episodes} test episodes per epoch",
+        f"  run directory {run_path}",
+    ]
+    if t.env.startswith("Point"):
+        lines.append("  (PointReach/PointPush are pure-JAX toy tasks: the CPU demo, not a robot)")
+    return "\n".join(lines)
+
+
+# --- training loop ---------------------------------------------------------------------------
+
+
+class _StopFlag:
+    """First SIGINT asks to stop after the epoch in flight; a second one aborts."""
+
+    def __init__(self):
+        self.requested = False
+        self._previous = None
+
+    def __enter__(self):
+        self._previous = signal.signal(signal.SIGINT, self._handle)
+        return self
+
+    def _handle(self, signum, frame):
+        if self.requested:
+            raise KeyboardInterrupt
+        self.requested = True
+        print(
+            "\njaxher: interrupt received; saving after this epoch (Ctrl-C again aborts)",
+            file=sys.stderr,
+            flush=True,
+        )
+
+    def __exit__(self, *exc):
+        signal.signal(signal.SIGINT, self._previous)
+        return False
+
+
+def _to_row(metrics: dict[str, Any]) -> dict[str, Any]:
+    row = {}
+    for k, v in metrics.items():
+        v = v.item() if hasattr(v, "item") else v
+        row[k] = int(v) if isinstance(v, bool) else v
+    return row
+
+
+def _train(args: argparse.Namespace) -> int:
+    import jax
+
+    import envs
+    from jaxher.checkpoint import CheckpointStore
+    from jaxher.rundir import RunDir
+    from jaxher.train import make_train
+
+    if args.checkpoint_every < 1:
+        raise SystemExit(f"jaxher: --checkpoint-every must be >= 1, got {args.checkpoint_every}")
+    backend = jax.default_backend()
+    try:
+        if args.resume:
+            run, cfg, seed, env_options = _resolve_resume(args)
+        else:
+            cfg, seed, env_options = _resolve_new(args, backend)
+            default = f"runs/{cfg.train.env}-{cfg.train.sampler}-s{seed}"
+            run = RunDir(args.run_dir or default)
+            if run.exists():
+                raise SystemExit(
+                    f"jaxher: {run.path} already holds a run; pass --resume {run.path} to "
+                    "continue it or --run-dir to start another"
+                )
+        env = envs.make(cfg.train.env, **env_options)
+        trainer = make_train(cfg, env)
+    except ValueError as err:  # config / env / sampler validation, before any tracing
+        raise SystemExit(f"jaxher: {err}") from None
+
+    print(_summary(cfg, trainer.derived, env_options, backend, run.path), flush=True)
+    k_init, k_run = jax.random.split(jax.random.key(seed))
+    store = CheckpointStore(run.checkpoint_dir)
+    if args.resume:
+        template = jax.eval_shape(trainer.init, k_init)
+        state = store.restore(template)
+        start = int(state.epoch)
+        run.truncate_metrics(start)
+        print(f"  resumed at epoch {start} from {store.directory}", flush=True)
+    else:
+        run.write_config(cfg, seed=seed, env_options=env_options, backend=backend)
+        state = jax.jit(trainer.init)(k_init)
+        start = 0
+    last_saved = start
+    if start >= cfg.train.epochs:
+        print(f"  nothing to do: {start} of {cfg.train.epochs} epochs done")
+        return 0
+
+    t0 = time.perf_counter()
+    run_epoch = (
+        jax.jit(trainer.run_epoch, donate_argnums=0)
+        .lower(state, jax.random.fold_in(k_run, start))
+        .compile()
+    )
+    compile_s = time.perf_counter() - t0
+    print(f"  compiled one epoch in {compile_s:.1f} s", flush=True)
+
+    from tensorboardX import SummaryWriter
+    from tqdm import tqdm
+
+    writer = SummaryWriter(os.path.join(run.path, "tb"))
+    bar = tqdm(
+        total=cfg.train.epochs,
+        initial=start,
+        unit="epoch",
+        disable=args.no_progress,
+        dynamic_ncols=True,
+    )
+    prior = run.read_metrics()
+    wall = float(prior[-1]["wall_s"]) if prior else 0.0
+    status = 0
+    with _StopFlag() as stop:
+        for epoch in range(start, cfg.train.epochs):
+            t_epoch = time.perf_counter()
+            new_state, metrics = run_epoch(state, jax.random.fold_in(k_run, epoch))
+            metrics = jax.device_get(metrics)
+            epoch_s = time.perf_counter() - t_epoch
+            if bool(metrics["nonfinite_loss"]) or not math.isfinite(float(metrics["critic_loss"])):
+                bar.close()
+                print(
+                    f"jaxher: non-finite loss in epoch {epoch + 1}; stopping. The state of that "
+                    f"epoch was not saved; the last good checkpoint is epoch {last_saved} in "
+                    f"{store.directory}",
+                    file=sys.stderr,
+                )
+                status = EXIT_NONFINITE
+                break
+            state = new_state
+            wall += epoch_s
+            row = {
+                **_to_row(metrics),
+                "epoch_s": round(epoch_s, 4),
+                "wall_s": round(wall, 4),
+                "compile_s": round(compile_s, 2),
+            }
+            run.append_metrics(row)
+            for k, v in row.items():
+                writer.add_scalar(k, v, int(row["env_steps"]))
+            writer.flush()
+            done = epoch + 1
+            bar.update(1)
+            bar.set_postfix(
+                test=f"{row['test_success_rate']:.2f}", train=f"{row['train_success_rate']:.2f}"
+            )
+            tqdm.write(
+                f"epoch {done:4d}/{cfg.train.epochs}  test success {row['test_success_rate']:.3f}"
+                f"  train success {row['train_success_rate']:.3f}  critic {row['critic_loss']:.4f}"
+                f"  env steps {int(row['env_steps'])}  {epoch_s:.2f} s",
+                file=sys.stdout,
+            )
+            if done % args.checkpoint_every == 0 or done == cfg.train.epochs or stop.requested:
+                store.save(done, state)
+                last_saved = done
+            if stop.requested:
+                print(
+                    f"jaxher: stopped after epoch {done}; resume with "
+                    f"`jaxher train --resume {run.path}`",
+                    file=sys.stderr,
+                )
+                status = EXIT_INTERRUPTED
+                break
+    bar.close()
+    writer.close()
+    store.close()
+    if status == 0:
+        print(
+            f"done: test success {row['test_success_rate']:.3f} after {done} epochs; "
+            f"metrics in {run.metrics_path}"
+        )
+    return status
+
+
+def _eval(args: argparse.Namespace) -> int:
+    import jax
+
+    import envs
+    from jaxher.checkpoint import CheckpointStore
+    from jaxher.config import with_overrides
+    from jaxher.rundir import RunDir
+    from jaxher.train import make_train
+
+    if args.episodes < 1:
+        raise SystemExit(f"jaxher: --episodes must be >= 1, got {args.episodes}")
+    run = RunDir(args.run_dir)
+    try:
+        cfg, seed, env_options, _ = run.read_config()
+    except FileNotFoundError as err:
+        raise SystemExit(f"jaxher: {err}") from None
+    cfg = with_overrides(cfg, {"train.n_test_episodes": args.episodes})
+    trainer = make_train(cfg, envs.make(cfg.train.env, **env_options))
+    k_init, _ = jax.random.split(jax.random.key(seed))
+    store = CheckpointStore(run.checkpoint_dir)
+    try:
+        state = store.restore(jax.eval_shape(trainer.init, k_init))
+    except FileNotFoundError as err:
+        raise SystemExit(f"jaxher: {err}") from None
+    metrics = jax.device_get(jax.jit(trainer.evaluate)(state, jax.random.key(args.seed)))
+    result = {
+        "epoch": int(state.epoch),
+        "episodes": args.episodes,
+        "success_rate": float(metrics["test_success_rate"]),
+        "nonfinite_resets": int(metrics["test_nonfinite_resets"]),
+        "seed": args.seed,
+    }
+    with open(os.path.join(run.path, "eval.json"), "w") as f:
+        json.dump(result, f, indent=2)
+    print(
+        f"{cfg.train.env}: success rate {result['success_rate']:.3f} over {args.episodes} "
+        f"episodes (checkpoint of epoch {result['epoch']})"
+    )
+    store.close()
+    return 0
+
+
+def _list(_: argparse.Namespace) -> int:
+    import envs
+    from jaxher import samplers
+
+    print("envs:")
+    for name in envs.registered():
+        print(f"  {name:28s} {envs.spec(name).description}")
+    print("samplers:")
+    for name in samplers.registered():
+        print(f"  {name}")
+    return 0
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point of the ``jaxher`` console script."""
+    args = _parser().parse_args(argv)
+    command = {"train": _train, "eval": _eval, "list": _list}[args.command]
+    return command(args)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

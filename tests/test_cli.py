@@ -1,0 +1,171 @@
+"""The ``jaxher`` command line: run directories, resume, eval, interrupts, bad input."""
+
+from __future__ import annotations
+
+import csv
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import pytest
+
+from jaxher import cli
+
+# A run small enough to compile and train in seconds on a CPU.
+TINY = [
+    "--env",
+    "PointReach",
+    "--num-envs",
+    "4",
+    "--cycles",
+    "2",
+    "--grad-steps",
+    "2",
+    "--batch-size",
+    "32",
+    "--set",
+    "ddpg.hidden_sizes=[16,16]",
+    "--set",
+    "train.n_test_episodes=4",
+    "--set",
+    "replay.capacity=2000",
+    "--no-progress",
+]
+TIMING = {"epoch_s", "wall_s", "compile_s"}
+
+
+def _rows(run_dir):
+    with open(os.path.join(run_dir, "metrics.csv"), newline="") as f:
+        return list(csv.DictReader(f))
+
+
+def _untimed(rows):
+    return [{k: v for k, v in r.items() if k not in TIMING} for r in rows]
+
+
+def test_train_writes_run_directory_and_resume_matches_uninterrupted(tmp_path):
+    straight = tmp_path / "straight"
+    assert cli.main(["train", *TINY, "--epochs", "3", "--run-dir", str(straight)]) == 0
+    record = json.loads((straight / "config.json").read_text())
+    assert record["config"]["train"]["env"] == "PointReach"
+    assert record["seed"] == 0 and record["backend"] == "cpu"
+    assert "jax" in record["versions"]
+    assert len(_rows(straight)) == 3
+    assert os.listdir(straight / "tb"), "no TensorBoard events written"
+    assert "3" in os.listdir(straight / "checkpoints")
+
+    split = tmp_path / "split"
+    assert cli.main(["train", *TINY, "--epochs", "1", "--run-dir", str(split)]) == 0
+    assert cli.main(["train", "--resume", str(split), "--epochs", "3", "--no-progress"]) == 0
+    assert _untimed(_rows(split)) == _untimed(_rows(straight))
+
+    # eval reads the newest checkpoint and records the result.
+    assert cli.main(["eval", str(straight), "--episodes", "8"]) == 0
+    result = json.loads((straight / "eval.json").read_text())
+    assert result["epoch"] == 3 and result["episodes"] == 8
+    assert 0.0 <= result["success_rate"] <= 1.0
+
+
+def test_same_seed_same_metrics(tmp_path):
+    a, b = tmp_path / "a", tmp_path / "b"
+    for d in (a, b):
+        assert cli.main(["train", *TINY, "--epochs", "2", "--seed", "7", "--run-dir", str(d)]) == 0
+    assert _untimed(_rows(a)) == _untimed(_rows(b))
+
+
+@pytest.mark.parametrize(
+    ("argv", "needle"),
+    [
+        (["train", "--env", "NoSuchEnv"], "NoSuchEnv"),
+        (["train", "--sampler", "nope"], "nope"),
+        (["train", "--set", "ddpg.no_such_key=1"], "ddpg.no_such_key"),
+        (["train", "--set", "train.batch_size=-3"], "-3"),
+        (["train", "--env-option", "bogus=1"], "bogus"),
+        (["train", "--set", "oops"], "KEY=VALUE"),
+        (["train", "--checkpoint-every", "0"], "--checkpoint-every"),
+        (["eval", "/no/such/run"], "not a jaxher run directory"),
+    ],
+)
+def test_bad_input_is_rejected_with_a_clear_message(tmp_path, argv, needle):
+    with pytest.raises(SystemExit) as err:
+        cli.main([*argv, *(["--run-dir", str(tmp_path / "r")] if argv[0] == "train" else [])])
+    assert needle in str(err.value)
+    assert not (tmp_path / "r").exists(), "nothing may be written for a rejected command"
+
+
+def test_resume_refuses_config_changes_and_existing_run_dir_is_kept(tmp_path):
+    run = tmp_path / "run"
+    assert cli.main(["train", *TINY, "--epochs", "1", "--run-dir", str(run)]) == 0
+    before = (run / "config.json").read_text()
+    with pytest.raises(SystemExit, match="--seed"):
+        cli.main(["train", "--resume", str(run), "--seed", "3"])
+    with pytest.raises(SystemExit, match="already holds a run"):
+        cli.main(["train", *TINY, "--run-dir", str(run)])
+    assert (run / "config.json").read_text() == before
+
+
+def test_nonfinite_loss_stops_without_saving_the_bad_state(tmp_path, monkeypatch):
+    """The loss turns NaN in epoch 3: exit code 3, checkpoints of epochs <= 2 only."""
+    import jax.numpy as jnp
+
+    import jaxher.train as train_mod
+
+    real = train_mod.make_train
+
+    def poisoned(cfg, env=None):
+        trainer = real(cfg, env)
+
+        def run_epoch(state, key):
+            state, metrics = trainer.run_epoch(state, key)
+            bad = state.epoch >= 3
+            metrics = {
+                **metrics,
+                "nonfinite_loss": metrics["nonfinite_loss"] | bad,
+                "critic_loss": jnp.where(bad, jnp.nan, metrics["critic_loss"]),
+            }
+            return state, metrics
+
+        return trainer._replace(run_epoch=run_epoch)
+
+    monkeypatch.setattr(train_mod, "make_train", poisoned)
+    run = tmp_path / "run"
+    argv = ["train", *TINY, "--epochs", "5", "--checkpoint-every", "1", "--run-dir", str(run)]
+    assert cli.main(argv) == cli.EXIT_NONFINITE
+    assert sorted(os.listdir(run / "checkpoints")) == ["1", "2"]
+    assert len(_rows(run)) == 2
+
+
+def test_ctrl_c_saves_a_checkpoint_and_the_run_resumes(tmp_path):
+    run = tmp_path / "run"
+    argv = [
+        sys.executable,
+        "-m",
+        "jaxher.cli",
+        "train",
+        *TINY,
+        "--epochs",
+        "400",
+        "--checkpoint-every",
+        "1000",
+        "--run-dir",
+        str(run),
+    ]
+    proc = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    deadline = time.time() + 240
+    for line in proc.stdout:  # wait until training epochs are running
+        if line.startswith("epoch") or time.time() > deadline:
+            break
+    proc.send_signal(signal.SIGINT)
+    out, _ = proc.communicate(timeout=120)
+    assert proc.returncode == cli.EXIT_INTERRUPTED, out
+    saved = [int(s) for s in os.listdir(run / "checkpoints") if s.isdigit()]
+    assert len(saved) == 1 and 1 <= saved[0] < 400
+    assert len(_rows(run)) == saved[0]
+    assert (
+        cli.main(["train", "--resume", str(run), "--epochs", str(saved[0] + 1), "--no-progress"])
+        == 0
+    )
+    assert len(_rows(run)) == saved[0] + 1
