@@ -1,0 +1,125 @@
+"""Exploration and episode rollouts of ``N`` vectorised goal envs with ``lax.scan``.
+
+Exploration is the reference's (baselines ``her/ddpg.py``, ``get_actions``): Gaussian noise
+``N(0, (noise_eps max_u) ** 2)`` added to the deterministic action and clipped to
+``[-max_u, max_u]``, then, with probability ``random_eps``, the whole action replaced by a
+uniform random one. Test episodes use the deterministic action.
+
+Non-finite states. A step whose observation (any of observation / achieved_goal /
+desired_goal) is NaN or inf marks the env's episode as invalid; from then on the env is
+held at its last finite state for the rest of the episode, so that no NaN reaches the
+policy, the normaliser or the buffer's neighbours. Every episode starts from a fresh
+``env.reset``, so the env is reset at the start of the next episode like all the others.
+The rollout reports ``valid = False`` for such episodes; the learner keeps them out of the
+replay buffer and the normaliser and counts them (``nonfinite_resets``).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import Any, NamedTuple
+
+import jax
+import jax.numpy as jnp
+
+from jaxher.types import Episode
+
+__all__ = ["RolloutInfo", "exploration_action", "is_finite_obs", "rollout"]
+
+ActFn = Callable[[jax.Array, jax.Array, jax.Array], jax.Array]  # (key, obs, goal) -> (N, a)
+
+
+class RolloutInfo(NamedTuple):
+    """Per-episode outcome of a rollout."""
+
+    valid: jax.Array  # (N,) bool, every state of the episode was finite
+    success: jax.Array  # (N,) float32, info["is_success"] after the last step (0 if invalid)
+
+
+def exploration_action(
+    key: jax.Array,
+    action: jax.Array,
+    *,
+    noise_eps: float,
+    random_eps: float,
+    max_u: float,
+) -> jax.Array:
+    """Noisy, occasionally random version of a batch of deterministic actions.
+
+    ``u = clip(pi + noise_eps max_u N(0, I), -max_u, max_u)``; each row is replaced by a
+    uniform random action in ``[-max_u, max_u]`` with probability ``random_eps``
+    (baselines ``ddpg.py`` ``get_actions`` and ``_random_action``).
+
+    Args:
+      key: PRNG key.
+      action: (N, action_size) deterministic actions.
+      noise_eps, random_eps, max_u: see :class:`jaxher.config.DDPGConfig`.
+    """
+    if action.ndim != 2:
+        raise ValueError(f"action has shape {action.shape}, expected (N, action_size)")
+    k_noise, k_coin, k_rand = jax.random.split(key, 3)
+    noisy = action + noise_eps * max_u * jax.random.normal(k_noise, action.shape)
+    noisy = jnp.clip(noisy, -max_u, max_u)
+    random = jax.random.uniform(k_rand, action.shape, minval=-max_u, maxval=max_u)
+    coin = jax.random.bernoulli(k_coin, random_eps, action.shape[:1])
+    return jnp.where(coin[:, None], random, noisy)
+
+
+def is_finite_obs(obs: dict) -> jax.Array:
+    """(N,) True where every entry of every array of the goal-obs dict is finite."""
+    return jnp.stack(
+        [jnp.isfinite(x).reshape(x.shape[0], -1).all(axis=1) for x in jax.tree.leaves(obs)]
+    ).all(axis=0)
+
+
+def _select(keep_new: jax.Array, new: Any, old: Any) -> Any:
+    def pick(n, o):
+        return jnp.where(keep_new.reshape(keep_new.shape + (1,) * (n.ndim - 1)), n, o)
+
+    return jax.tree.map(pick, new, old)
+
+
+def rollout(
+    env: Any, act: ActFn, key: jax.Array, num_envs: int, episode_length: int
+) -> tuple[Episode, RolloutInfo]:
+    """Runs ``num_envs`` envs for one episode of ``episode_length`` steps from a reset.
+
+    Args:
+      env: a :class:`envs.base.GoalEnv` (its ``reset``/``step`` are vmapped here).
+      act: ``act(key, observation, desired_goal) -> actions (num_envs, action_size)``, the
+        (exploration or deterministic) policy.
+      key: PRNG key.
+      num_envs: N, static.
+      episode_length: T, static.
+
+    Returns:
+      The :class:`jaxher.types.Episode` batch (leading axis N) and :class:`RolloutInfo`.
+      Rows of invalid episodes hold whatever the frozen env produced and must be ignored.
+    """
+    k_reset, k_act = jax.random.split(key)
+    state = jax.vmap(env.reset)(jax.random.split(k_reset, num_envs))
+    valid = is_finite_obs(state.obs)
+    goal = state.obs["desired_goal"]
+
+    def step(carry, k):
+        state, valid = carry
+        action = act(k, state.obs["observation"], state.obs["desired_goal"])
+        new = jax.vmap(env.step)(state, action)
+        finite = is_finite_obs(new.obs)
+        state = _select(finite, new, state)
+        out = (state.obs["observation"], state.obs["achieved_goal"], action)
+        return (state, valid & finite), out
+
+    (last, valid), (obs, ag, action) = jax.lax.scan(
+        step, (state, valid), jax.random.split(k_act, episode_length)
+    )
+    swap = lambda first, xs: jnp.concatenate([first[None], xs]).swapaxes(0, 1)
+    success = jnp.where(valid, last.info["is_success"].astype(jnp.float32), 0.0)
+    episodes = Episode(
+        obs=swap(state.obs["observation"], obs),
+        achieved_goal=swap(state.obs["achieved_goal"], ag),
+        desired_goal=goal,
+        action=action.swapaxes(0, 1),
+        success=success,
+    )
+    return episodes, RolloutInfo(valid=valid, success=success)

@@ -1,0 +1,346 @@
+"""Configuration of a DDPG + HER run: frozen dataclasses, overrides and derived values.
+
+The defaults are the reference's (baselines ``her/experiment/config.py`` at b71152e) for
+*one* MPI worker. How the published runs map onto ``TrainConfig``:
+
+The reference runs ``W`` MPI workers (19 for HER, 16 for DTGSH). Per cycle each worker
+collects 2 episodes, then takes 40 gradient steps, each on its own batch of 256 with the
+gradients *summed* across workers (``MpiAdam(scale_grad_by_procs=False)``); 50 cycles make
+an epoch. Adam is invariant to a constant gradient scale (up to its ``eps``), so a summed
+step over ``W`` batches of 256 equals a mean step over one batch of ``W * 256``. One
+reference epoch with ``W = 19`` is therefore::
+
+    num_envs = 2 * 19 = 38               # episodes collected per cycle
+    batch_size = 256 * 19 = 4864         # transitions per gradient step
+    grad_steps_per_cycle = 40
+    cycles_per_epoch = 50                # 10 for FetchReach
+    n_test_episodes = 10 * 19 = 190
+
+Each worker also has its own buffer of 1e6 transitions, i.e. ``capacity = W * 1e6`` here.
+The replay ratio (transitions sampled per transition collected) is the same for any
+``W``: ``grad_steps_per_cycle * batch_size / (num_envs * T) = 40 * 256 / (2 * 50) = 102.4``
+for Fetch. Scaling ``num_envs`` up on an accelerator while keeping this ratio means scaling
+``batch_size`` (or ``grad_steps_per_cycle``) by the same factor. The defaults below are
+``W = 1``.
+
+Overrides use dotted keys, ``with_overrides(cfg, {"ddpg.lr_actor": 3e-4})``; derived values
+(gamma, the return clip, buffer capacity in episodes) come from :func:`derive`, never stored.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import typing
+from collections.abc import Mapping
+from typing import Any, NamedTuple
+
+from jaxher import her
+from jaxher.replay import REPLACEMENTS
+
+__all__ = [
+    "Config",
+    "DDPGConfig",
+    "Derived",
+    "ReplayConfig",
+    "TrainConfig",
+    "derive",
+    "with_overrides",
+]
+
+
+def _is_int(value: Any) -> bool:
+    return isinstance(value, int) and not isinstance(value, bool)
+
+
+def _is_number(value: Any) -> bool:
+    return isinstance(value, int | float) and not isinstance(value, bool) and math.isfinite(value)
+
+
+def _check_positive_int(owner: str, name: str, value: Any) -> None:
+    if not _is_int(value) or value < 1:
+        raise ValueError(f"{owner}.{name} must be a positive int, got {value!r}")
+
+
+def _check_number(owner: str, name: str, value: Any, low: float, high: float, *, open_low=False):
+    if not _is_number(value):
+        raise ValueError(f"{owner}.{name} must be a finite number, got {value!r}")
+    if value < low or value > high or (open_low and value == low):
+        bracket = "(" if open_low else "["
+        raise ValueError(f"{owner}.{name} must be in {bracket}{low}, {high}], got {value!r}")
+
+
+def _check_choice(owner: str, name: str, value: Any, allowed: tuple[str, ...]) -> None:
+    if value not in allowed:
+        raise ValueError(f"{owner}.{name} is {value!r}; allowed: {', '.join(allowed)}")
+
+
+@dataclasses.dataclass(frozen=True)
+class DDPGConfig:
+    """Actor-critic, optimiser, exploration and normaliser settings (reference defaults).
+
+    Attributes:
+      hidden_sizes: hidden ReLU layer widths of actor and critic (3 x 256).
+      lr_actor, lr_critic: Adam learning rates (1e-3).
+      adam_b1, adam_b2, adam_eps: Adam moments (0.9, 0.999, 1e-8).
+      polyak: target network averaging, ``target <- polyak target + (1 - polyak) online``.
+      action_l2: weight of ``mean((pi / max_u) ** 2)`` in the actor loss.
+      max_u: action bound; envs take actions in ``[-1, 1]``.
+      noise_eps: std of the Gaussian exploration noise, as a fraction of ``max_u``.
+      random_eps: probability of a uniformly random exploration action.
+      norm_eps: floor of the normaliser's standard deviation.
+      norm_clip: bound of normalised inputs.
+      clip_obs: bound of raw observations and goals.
+    """
+
+    hidden_sizes: tuple[int, ...] = (256, 256, 256)
+    lr_actor: float = 1e-3
+    lr_critic: float = 1e-3
+    adam_b1: float = 0.9
+    adam_b2: float = 0.999
+    adam_eps: float = 1e-8
+    polyak: float = 0.95
+    action_l2: float = 1.0
+    max_u: float = 1.0
+    noise_eps: float = 0.2
+    random_eps: float = 0.3
+    norm_eps: float = 0.01
+    norm_clip: float = 5.0
+    clip_obs: float = 200.0
+
+    def __post_init__(self):
+        o = "ddpg"
+        if (
+            not isinstance(self.hidden_sizes, tuple)
+            or not self.hidden_sizes
+            or not all(_is_int(n) and n > 0 for n in self.hidden_sizes)
+        ):
+            raise ValueError(
+                f"{o}.hidden_sizes must be a non-empty tuple of positive ints, "
+                f"got {self.hidden_sizes!r}"
+            )
+        inf = math.inf
+        _check_number(o, "lr_actor", self.lr_actor, 0, inf, open_low=True)
+        _check_number(o, "lr_critic", self.lr_critic, 0, inf, open_low=True)
+        _check_number(o, "adam_b1", self.adam_b1, 0, 1)
+        _check_number(o, "adam_b2", self.adam_b2, 0, 1)
+        _check_number(o, "adam_eps", self.adam_eps, 0, inf, open_low=True)
+        _check_number(o, "polyak", self.polyak, 0, 1)
+        _check_number(o, "action_l2", self.action_l2, 0, inf)
+        _check_number(o, "max_u", self.max_u, 0, inf, open_low=True)
+        _check_number(o, "noise_eps", self.noise_eps, 0, inf)
+        _check_number(o, "random_eps", self.random_eps, 0, 1)
+        _check_number(o, "norm_eps", self.norm_eps, 0, inf, open_low=True)
+        _check_number(o, "norm_clip", self.norm_clip, 0, inf, open_low=True)
+        _check_number(o, "clip_obs", self.clip_obs, 0, inf, open_low=True)
+
+
+@dataclasses.dataclass(frozen=True)
+class ReplayConfig:
+    """Replay buffer and hindsight relabelling.
+
+    Attributes:
+      capacity: buffer size in transitions (1e6 per reference worker); the buffer holds
+        ``capacity // T`` whole episodes.
+      replacement: ``"fifo"`` (default) or ``"random"`` (the reference: uniformly random
+        stored episodes are overwritten once the buffer is full).
+      strategy: relabelling strategy, one of :data:`jaxher.her.STRATEGIES` (``"none"``:
+        DDPG without HER).
+      replay_k: hindsight-to-original goal ratio; relabel probability ``1 - 1/(1 + k)``.
+    """
+
+    capacity: int = 1_000_000
+    replacement: str = "fifo"
+    strategy: str = "future"
+    replay_k: float = 4.0
+
+    def __post_init__(self):
+        _check_positive_int("replay", "capacity", self.capacity)
+        _check_choice("replay", "replacement", self.replacement, REPLACEMENTS)
+        _check_choice("replay", "strategy", self.strategy, her.STRATEGIES)
+        _check_number("replay", "replay_k", self.replay_k, 0, math.inf)
+
+
+@dataclasses.dataclass(frozen=True)
+class TrainConfig:
+    """Schedule of a run (one reference worker by default; see the module docstring).
+
+    Attributes:
+      env: registered env name (:func:`envs.make`).
+      sampler: registered sampler name (:func:`jaxher.samplers.make`).
+      sampler_options: extra keyword options of the sampler, as ``(name, value)`` pairs.
+      num_envs: parallel envs; each cycle collects one episode per env.
+      cycles_per_epoch: cycles of (collect, store, normaliser update, gradient steps,
+        target update) per epoch.
+      grad_steps_per_cycle: gradient steps per cycle.
+      batch_size: transitions per gradient step.
+      n_test_episodes: deterministic evaluation episodes at the end of each epoch.
+      epochs: epochs of :func:`jaxher.train.Trainer.train`.
+    """
+
+    env: str = "PointReach"
+    sampler: str = "her"
+    sampler_options: tuple[tuple[str, Any], ...] = ()
+    num_envs: int = 2
+    cycles_per_epoch: int = 50
+    grad_steps_per_cycle: int = 40
+    batch_size: int = 256
+    n_test_episodes: int = 10
+    epochs: int = 50
+
+    def __post_init__(self):
+        from jaxher import samplers  # deferred: samplers import nothing from config
+
+        if not isinstance(self.env, str) or not self.env:
+            raise ValueError(f"train.env must be a non-empty env name, got {self.env!r}")
+        _check_choice("train", "sampler", self.sampler, samplers.registered())
+        if not isinstance(self.sampler_options, tuple) or not all(
+            isinstance(p, tuple) and len(p) == 2 and isinstance(p[0], str)
+            for p in self.sampler_options
+        ):
+            raise ValueError(
+                "train.sampler_options must be a tuple of (name, value) pairs, "
+                f"got {self.sampler_options!r}"
+            )
+        for name in (
+            "num_envs",
+            "cycles_per_epoch",
+            "grad_steps_per_cycle",
+            "batch_size",
+            "n_test_episodes",
+            "epochs",
+        ):
+            _check_positive_int("train", name, getattr(self, name))
+
+
+@dataclasses.dataclass(frozen=True)
+class Config:
+    """A whole run: ``ddpg``, ``replay`` and ``train`` sections."""
+
+    ddpg: DDPGConfig = dataclasses.field(default_factory=DDPGConfig)
+    replay: ReplayConfig = dataclasses.field(default_factory=ReplayConfig)
+    train: TrainConfig = dataclasses.field(default_factory=TrainConfig)
+
+    def __post_init__(self):
+        for name, cls in (("ddpg", DDPGConfig), ("replay", ReplayConfig), ("train", TrainConfig)):
+            if not isinstance(getattr(self, name), cls):
+                raise ValueError(
+                    f"Config.{name} must be a {cls.__name__}, got {getattr(self, name)!r}"
+                )
+
+
+class Derived(NamedTuple):
+    """Values derived from a config and an env (Python scalars, static under jit)."""
+
+    episode_length: int  # T
+    gamma: float  # 1 - 1 / T
+    clip_return: float  # 1 / (1 - gamma): Q targets are clipped to [-clip_return, 0]
+    capacity_episodes: int  # capacity // T
+    relabel_p: float  # 1 - 1 / (1 + replay_k), 0 for strategy "none"
+    obs_size: int
+    goal_size: int
+    action_size: int
+    transitions_per_cycle: int  # num_envs * T
+    replay_ratio: float  # grad_steps_per_cycle * batch_size / transitions_per_cycle
+
+
+def derive(cfg: Config, env: Any) -> Derived:
+    """Derived values of ``cfg`` for ``env`` (a :class:`envs.base.GoalEnv`).
+
+    gamma = 1 - 1/T and the return clip 1/(1 - gamma) = T follow the reference
+    (``configure_ddpg``: ``gamma = 1 - 1/T``, ``clip_return = 1/(1 - gamma)``).
+
+    Raises:
+      ValueError: if the env's sizes are not positive ints or the buffer cannot hold one
+        cycle of episodes.
+    """
+    sizes = {}
+    for name in ("episode_length", "observation_size", "goal_size", "action_size"):
+        value = getattr(env, name)
+        if not _is_int(value) or value < 1:
+            raise ValueError(f"env.{name} must be a positive int, got {value!r}")
+        sizes[name] = value
+    T = sizes["episode_length"]
+    gamma = 1.0 - 1.0 / T
+    capacity_episodes = cfg.replay.capacity // T
+    if capacity_episodes < cfg.train.num_envs:
+        raise ValueError(
+            f"replay.capacity {cfg.replay.capacity} holds {capacity_episodes} episodes of "
+            f"{T} steps, fewer than one cycle (train.num_envs = {cfg.train.num_envs}); "
+            f"need replay.capacity >= {cfg.train.num_envs * T}"
+        )
+    transitions = cfg.train.num_envs * T
+    return Derived(
+        episode_length=T,
+        gamma=gamma,
+        clip_return=1.0 / (1.0 - gamma),
+        capacity_episodes=capacity_episodes,
+        relabel_p=her.relabel_probability(cfg.replay.strategy, cfg.replay.replay_k),
+        obs_size=sizes["observation_size"],
+        goal_size=sizes["goal_size"],
+        action_size=sizes["action_size"],
+        transitions_per_cycle=transitions,
+        replay_ratio=cfg.train.grad_steps_per_cycle * cfg.train.batch_size / transitions,
+    )
+
+
+def _allowed_keys(cfg: Config) -> list[str]:
+    return [
+        f"{section.name}.{f.name}"
+        for section in dataclasses.fields(cfg)
+        for f in dataclasses.fields(getattr(cfg, section.name))
+    ]
+
+
+def _coerce(key: str, value: Any, hint: Any) -> Any:
+    """Checks ``value`` against the field type ``hint``; returns it in canonical form."""
+    origin = typing.get_origin(hint)
+    if hint is int:
+        if _is_int(value):
+            return value
+    elif hint is float:
+        if isinstance(value, int | float) and not isinstance(value, bool):
+            return float(value)
+    elif hint is str:
+        if isinstance(value, str):
+            return value
+    elif hint is bool:
+        if isinstance(value, bool):
+            return value
+    elif origin is tuple:
+        if isinstance(value, Mapping):  # sampler options may be given as a dict
+            value = tuple(sorted(value.items()))
+        if isinstance(value, list | tuple):
+            args = typing.get_args(hint)
+            if args[:1] == (int,) and not all(_is_int(v) for v in value):
+                raise ValueError(f"{key} must be a tuple of ints, got {value!r}")
+            return tuple(tuple(v) if isinstance(v, list) else v for v in value)
+    else:  # pragma: no cover - every field has one of the types above
+        return value
+    raise ValueError(
+        f"{key} must be of type {getattr(hint, '__name__', hint)}, "
+        f"got {value!r} ({type(value).__name__})"
+    )
+
+
+def with_overrides(cfg: Config, overrides: Mapping[str, Any]) -> Config:
+    """Returns a copy of ``cfg`` with dotted-key overrides, validated.
+
+        with_overrides(Config(), {"ddpg.lr_actor": 3e-4, "train.num_envs": 8})
+
+    Raises:
+      ValueError: for an unknown key (listing the allowed ones), a value of the wrong type
+        or a value the section's validation rejects.
+    """
+    allowed = _allowed_keys(cfg)
+    changes: dict[str, dict[str, Any]] = {}
+    for key, value in overrides.items():
+        if key not in allowed:
+            raise ValueError(f"unknown config key {key!r}; allowed: {', '.join(allowed)}")
+        section, name = key.split(".")
+        hint = typing.get_type_hints(type(getattr(cfg, section)))[name]
+        changes.setdefault(section, {})[name] = _coerce(key, value, hint)
+    return dataclasses.replace(
+        cfg,
+        **{s: dataclasses.replace(getattr(cfg, s), **kw) for s, kw in changes.items()},
+    )

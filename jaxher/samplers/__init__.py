@@ -1,0 +1,49 @@
+"""Replay samplers: ``make(name, **options) -> Sampler``.
+
+    >>> from jaxher import samplers
+    >>> sampler = samplers.make("her", compute_reward=env.compute_reward)  # doctest: +SKIP
+
+Every sampler takes the keyword options ``compute_reward`` (the env's), ``strategy`` and
+``replay_k`` (hindsight relabelling, :mod:`jaxher.her`) plus its own.
+"""
+
+from __future__ import annotations
+
+import inspect
+from collections.abc import Callable
+from typing import Any
+
+from jaxher.samplers.base import Sampler, SamplerState
+from jaxher.samplers.her import make_her_sampler
+
+__all__ = ["SAMPLERS", "Sampler", "SamplerState", "make", "registered"]
+
+SAMPLERS: dict[str, Callable[..., Sampler]] = {"her": make_her_sampler}
+
+
+def registered() -> tuple[str, ...]:
+    """Names accepted by :func:`make`, sorted."""
+    return tuple(sorted(SAMPLERS))
+
+
+def make(name: str, **options: Any) -> Sampler:
+    """Builds the sampler registered as ``name`` with keyword ``options``.
+
+    Raises:
+      ValueError: for an unknown name or option (naming the allowed ones) or a bad value.
+    """
+    if name not in SAMPLERS:
+        raise ValueError(f"unknown sampler {name!r}; allowed: {', '.join(registered())}")
+    factory = SAMPLERS[name]
+    allowed = [
+        p.name
+        for p in inspect.signature(factory).parameters.values()
+        if p.kind is inspect.Parameter.KEYWORD_ONLY
+    ]
+    unknown = sorted(set(options) - set(allowed))
+    if unknown:
+        raise ValueError(
+            f"unknown option(s) {', '.join(map(repr, unknown))} for sampler {name!r}; "
+            f"allowed: {', '.join(allowed)}"
+        )
+    return factory(**options)

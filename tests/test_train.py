@@ -1,0 +1,320 @@
+"""Tests of acting, configuration and the training loop (jaxher.acting, .config, .train)."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from scipy import stats
+
+import envs
+from envs.point import PointReach
+from jaxher import acting
+from jaxher.config import (
+    Config,
+    DDPGConfig,
+    ReplayConfig,
+    TrainConfig,
+    derive,
+    with_overrides,
+)
+from jaxher.testing import TraceCounter
+from jaxher.train import METRICS, make_train
+
+ALPHA = 0.001  # significance level of the statistical tests
+
+# a tiny run: compiles in seconds, exercises every stage of a cycle
+TINY = {
+    "ddpg.hidden_sizes": (16, 16),
+    "replay.capacity": 200,
+    "train.num_envs": 4,
+    "train.cycles_per_epoch": 2,
+    "train.grad_steps_per_cycle": 3,
+    "train.batch_size": 32,
+    "train.n_test_episodes": 4,
+    "train.epochs": 2,
+}
+TINY_ENV = PointReach(PointReach.Config(episode_length=5))
+
+
+class NaNPointReach(PointReach):
+    """PointReach whose observation turns NaN at step 3 when the goal's x is positive."""
+
+    def step(self, state, action):
+        new = super().step(state, action)
+        bad = (new.info["steps"] == 3) & (new.obs["desired_goal"][0] > 0)
+        obs = dict(new.obs, observation=jnp.where(bad, jnp.nan, new.obs["observation"]))
+        return new.replace(obs=obs)
+
+
+# --- acting -------------------------------------------------------------------------------
+def test_exploration_noise_has_std_noise_eps_times_max_u():
+    n, noise_eps, max_u = 20_000, 0.1, 2.0
+    u = acting.exploration_action(
+        jax.random.key(0), jnp.zeros((n, 2)), noise_eps=noise_eps, random_eps=0.0, max_u=max_u
+    )
+    x = np.asarray(u).ravel()
+
+    def pvalue(sigma):  # sum(x^2) / sigma^2 ~ chi2(dof) for zero-mean normal x
+        stat = np.sum(x**2) / sigma**2
+        cdf = stats.chi2.cdf(stat, x.size)
+        return 2 * min(cdf, 1 - cdf)
+
+    assert pvalue(noise_eps * max_u) > ALPHA
+    assert pvalue(noise_eps) < ALPHA  # power check: forgetting the max_u scale is rejected
+
+
+def test_random_eps_replaces_whole_actions_by_uniform_ones():
+    n = 20_000
+    u = acting.exploration_action(
+        jax.random.key(1), jnp.full((n, 2), 0.5), noise_eps=0.0, random_eps=0.3, max_u=1.0
+    )
+    u = np.asarray(u)
+    replaced = (u != 0.5).any(axis=1)
+    assert (u[replaced] != 0.5).all(), "a random action replaces the whole row"
+    assert stats.binomtest(int(replaced.sum()), n, 0.3).pvalue > ALPHA
+    assert stats.binomtest(int(replaced.sum()), n, 0.25).pvalue < ALPHA  # power check
+    values = u[replaced].ravel()
+    assert stats.kstest(values, stats.uniform(-1, 2).cdf).pvalue > ALPHA
+    assert stats.kstest(values, stats.uniform(0, 1).cdf).pvalue < ALPHA  # power check
+
+
+def test_exploration_actions_are_clipped():
+    u = acting.exploration_action(
+        jax.random.key(2), jnp.zeros((1000, 3)), noise_eps=10.0, random_eps=0.5, max_u=0.5
+    )
+    assert float(jnp.abs(u).max()) <= 0.5
+
+
+def test_rollout_drops_and_freezes_nonfinite_envs():
+    env = NaNPointReach(PointReach.Config(episode_length=6))
+    act = lambda k, o, g: jnp.clip(g - o, -1, 1)
+    episodes, info = jax.jit(acting.rollout, static_argnums=(0, 1, 3, 4))(
+        env, act, jax.random.key(0), 16, 6
+    )
+    goal_x = np.asarray(episodes.desired_goal[:, 0])
+    np.testing.assert_array_equal(info.valid, goal_x <= 0)
+    assert 0 < (goal_x > 0).sum() < 16
+    assert np.isfinite(np.asarray(episodes.obs)).all(), "NaN never leaves the env"
+    bad = ~np.asarray(info.valid)
+    obs = np.asarray(episodes.obs)
+    # frozen at the last finite state (after step 2) for the rest of the episode
+    np.testing.assert_array_equal(obs[bad, 3:], np.broadcast_to(obs[bad, 2:3], obs[bad, 3:].shape))
+    np.testing.assert_array_equal(np.asarray(info.success)[bad], 0.0)
+    assert episodes.obs.shape == (16, 7, 2) and episodes.action.shape == (16, 6, 2)
+
+
+# --- configuration ------------------------------------------------------------------------
+def test_defaults_are_the_reference_per_worker():
+    d, r, t = DDPGConfig(), ReplayConfig(), TrainConfig()
+    assert d.hidden_sizes == (256, 256, 256)
+    assert (d.lr_actor, d.lr_critic, d.adam_b1, d.adam_b2, d.adam_eps) == (
+        1e-3,
+        1e-3,
+        0.9,
+        0.999,
+        1e-8,
+    )
+    assert (d.polyak, d.action_l2, d.noise_eps, d.random_eps) == (0.95, 1.0, 0.2, 0.3)
+    assert (d.norm_eps, d.norm_clip, d.clip_obs, d.max_u) == (0.01, 5.0, 200.0, 1.0)
+    assert (r.capacity, r.strategy, r.replay_k) == (1_000_000, "future", 4.0)
+    assert (t.num_envs, t.cycles_per_epoch, t.grad_steps_per_cycle) == (2, 50, 40)
+    assert (t.batch_size, t.n_test_episodes, t.sampler) == (256, 10, "her")
+
+
+def test_derive_gamma_clip_capacity_and_replay_ratio():
+    env = envs.make("PointReach", episode_length=50)
+    d = derive(Config(), env)
+    assert d.gamma == pytest.approx(0.98) and d.clip_return == pytest.approx(50.0)
+    assert d.capacity_episodes == 20_000 and d.relabel_p == pytest.approx(0.8)
+    assert d.replay_ratio == pytest.approx(40 * 256 / (2 * 50))  # 102.4, as the reference
+    assert derive(with_overrides(Config(), {"replay.strategy": "none"}), env).relabel_p == 0.0
+
+
+def test_with_overrides_returns_a_validated_copy():
+    cfg = Config()
+    new = with_overrides(
+        cfg,
+        {
+            "ddpg.lr_actor": 3e-4,
+            "train.num_envs": 8,
+            "ddpg.hidden_sizes": [64, 64],
+            "ddpg.polyak": 1,
+        },
+    )
+    assert cfg.ddpg.lr_actor == 1e-3 and cfg.train.num_envs == 2
+    assert new.ddpg.lr_actor == 3e-4 and new.train.num_envs == 8
+    assert new.ddpg.hidden_sizes == (64, 64) and new.ddpg.polyak == 1.0
+    assert dataclasses.replace(new) == new
+
+
+@pytest.mark.parametrize(
+    "overrides, message",
+    [
+        (
+            {"ddpg.lr": 1e-3},
+            r"unknown config key 'ddpg.lr'; allowed: ddpg.hidden_sizes, .*train.epochs",
+        ),
+        ({"train.num_envs": 2.5}, r"train.num_envs must be of type int, got 2.5"),
+        ({"train.num_envs": True}, r"train.num_envs must be of type int"),
+        ({"train.batch_size": 0}, r"train.batch_size must be a positive int, got 0"),
+        ({"ddpg.random_eps": 1.5}, r"ddpg.random_eps must be in \[0, 1\], got 1.5"),
+        ({"ddpg.lr_critic": 0.0}, r"ddpg.lr_critic must be in \(0, inf\]"),
+        ({"ddpg.hidden_sizes": (64, 0)}, r"ddpg.hidden_sizes must be a non-empty tuple"),
+        (
+            {"replay.strategy": "futur"},
+            r"replay.strategy is 'futur'; allowed: future, final, "
+            r"episode, random, none",
+        ),
+        ({"replay.replacement": "lifo"}, r"allowed: fifo, random"),
+        ({"train.sampler": "dtgsh"}, r"train.sampler is 'dtgsh'; allowed: her"),
+        ({"replay.replay_k": -1}, r"replay.replay_k must be in \[0, inf\]"),
+    ],
+)
+def test_invalid_overrides_are_rejected(overrides, message):
+    with pytest.raises(ValueError, match=message):
+        with_overrides(Config(), overrides)
+
+
+def test_make_train_rejects_what_does_not_fit_before_tracing():
+    with pytest.raises(
+        ValueError, match=r"unknown env 'PointReech'; registered envs: .*PointReach"
+    ):
+        make_train(with_overrides(Config(), {"train.env": "PointReech"}))
+    small = with_overrides(Config(), {"replay.capacity": 40, "train.num_envs": 4})
+    with pytest.raises(ValueError, match=r"holds 1 episodes of 25 steps, fewer than one cycle"):
+        make_train(small)
+    odd = with_overrides(Config(), {"train.sampler_options": {"m": 100}})
+    with pytest.raises(ValueError, match=r"unknown option.*'m' for sampler 'her'"):
+        make_train(odd)
+    with pytest.raises(ValueError, match=r"cfg must be a jaxher.config.Config"):
+        make_train(TrainConfig())
+
+
+# --- the training loop ---------------------------------------------------------------------
+@pytest.fixture(scope="module")
+def tiny():
+    trainer = make_train(with_overrides(Config(), TINY), TINY_ENV)
+    counter = TraceCounter(trainer.run_epoch)
+    return trainer, counter, jax.jit(counter), jax.jit(trainer.init)
+
+
+def _epochs(init, run_epoch, key, n):
+    k_init, k_run = jax.random.split(key)
+    state = init(k_init)
+    out = []
+    for e in range(n):
+        state, m = run_epoch(state, jax.random.fold_in(k_run, e))
+        out.append(jax.device_get(m))
+    return state, out
+
+
+def test_run_epoch_traced_once_with_consistent_counters(tiny):
+    _, counter, run_epoch, init = tiny
+    state, metrics = _epochs(init, run_epoch, jax.random.key(0), 3)
+    assert counter.count == 1
+    assert set(metrics[0]) == set(METRICS)
+    for e, m in enumerate(metrics, start=1):
+        assert int(m["epoch"]) == e
+        assert int(m["episodes"]) == e * 2 * 4
+        assert float(m["env_steps"]) == e * 2 * 4 * 5
+        assert int(m["grad_steps"]) == e * 2 * 3
+        assert int(m["buffer_size"]) == min(e * 8, 40)
+        assert int(m["nonfinite_resets"]) == 0 and not bool(m["nonfinite_loss"])
+        assert np.isfinite(float(m["critic_loss"]))
+    assert int(state.buffer.size) == 24
+    leaves = jax.tree.leaves(state)
+    assert all(isinstance(x, jax.Array) for x in leaves), "TrainState holds arrays only"
+    assert not any(jnp.issubdtype(x.dtype, jax.dtypes.prng_key) for x in leaves)
+
+
+def test_same_key_same_metrics_other_key_other_metrics(tiny):
+    _, _, run_epoch, init = tiny
+    _, a = _epochs(init, run_epoch, jax.random.key(7), 2)
+    _, b = _epochs(init, run_epoch, jax.random.key(7), 2)
+    _, c = _epochs(init, run_epoch, jax.random.key(8), 2)
+    for ma, mb in zip(a, b, strict=True):
+        for k in METRICS:
+            np.testing.assert_array_equal(ma[k], mb[k])
+    assert any(
+        float(ma["critic_loss"]) != float(mc["critic_loss"]) for ma, mc in zip(a, c, strict=True)
+    )
+
+
+def test_train_is_the_epoch_loop_and_vmaps_over_seeds(tiny):
+    trainer, _, run_epoch, init = tiny
+    keys = jax.random.split(jax.random.key(3), 2)
+    state, metrics = jax.jit(jax.vmap(trainer.train))(keys)
+    assert metrics["test_success_rate"].shape == (2, 2)
+    assert state.buffer.episodes.obs.shape[0] == 2
+    _, loop = _epochs(init, run_epoch, keys[1], 2)
+    for e in range(2):
+        for k in ("epoch", "episodes", "grad_steps", "buffer_size"):
+            assert int(metrics[k][1, e]) == int(loop[e][k])
+        np.testing.assert_allclose(metrics["critic_loss"][1, e], loop[e]["critic_loss"], rtol=1e-3)
+    assert float(metrics["critic_loss"][0, 1]) != float(metrics["critic_loss"][1, 1])
+
+
+def test_evaluate_is_deterministic_given_the_key(tiny):
+    trainer, _, _, init = tiny
+    state = init(jax.random.key(0))
+    evaluate = jax.jit(trainer.evaluate)
+    a, b = evaluate(state, jax.random.key(1)), evaluate(state, jax.random.key(1))
+    assert set(a) == {"test_success_rate", "test_nonfinite_resets"}
+    np.testing.assert_array_equal(a["test_success_rate"], b["test_success_rate"])
+
+
+def test_nonfinite_episodes_are_counted_and_kept_out_of_replay():
+    env = NaNPointReach(PointReach.Config(episode_length=5))
+    trainer = make_train(with_overrides(Config(), TINY), env)
+    state, m = jax.jit(trainer.run_epoch)(trainer.init(jax.random.key(0)), jax.random.key(1))
+    dropped = int(m["nonfinite_resets"])
+    assert 0 < dropped < 8
+    assert int(m["buffer_size"]) + dropped == 8
+    stored = np.asarray(state.buffer.episodes.desired_goal[: int(state.buffer.size)])
+    assert (stored[:, 0] <= 0).all(), "only the episodes that stayed finite were stored"
+    for x in jax.tree.leaves((state.stats, state.learner, state.buffer)):
+        assert np.isfinite(np.asarray(x)).all()
+    assert not bool(m["nonfinite_loss"])
+
+
+class NaNRewardPointReach(PointReach):
+    """PointReach whose reward function returns NaN: the losses become NaN."""
+
+    def compute_reward(self, achieved_goal, desired_goal):
+        return super().compute_reward(achieved_goal, desired_goal) * jnp.nan
+
+
+def test_nonfinite_loss_is_flagged():
+    env = NaNRewardPointReach(PointReach.Config(episode_length=5))
+    trainer = make_train(with_overrides(Config(), TINY), env)
+    _, m = jax.jit(trainer.run_epoch)(trainer.init(jax.random.key(0)), jax.random.key(1))
+    assert bool(m["nonfinite_loss"]) and not np.isfinite(float(m["critic_loss"]))
+
+
+# --- learning ------------------------------------------------------------------------------
+def test_her_learns_point_reach_and_plain_ddpg_does_not():
+    """DDPG + HER solves PointReach in 3 reference epochs; without HER it barely starts.
+
+    Reference schedule (2 envs, 50 cycles of 40 steps of 256) and hyperparameters, with
+    64-unit networks to keep the test fast; two seeds in one vmapped program.
+    """
+    keys = jax.random.split(jax.random.key(0), 2)
+    final = {}
+    for strategy in ("future", "none"):
+        cfg = with_overrides(
+            Config(),
+            {
+                "ddpg.hidden_sizes": (64, 64, 64),
+                "replay.strategy": strategy,
+                "train.n_test_episodes": 100,
+                "train.epochs": 3,
+            },
+        )
+        _, metrics = jax.jit(jax.vmap(make_train(cfg).train))(keys)
+        final[strategy] = np.asarray(metrics["test_success_rate"][:, -1])
+    assert final["future"].min() >= 0.9, final
+    assert final["none"].max() <= final["future"].min() - 0.5, final
