@@ -1,0 +1,163 @@
+"""Shared benchmark helpers: device / version metadata, timing, JSON + Markdown output.
+
+Benchmarks run from a checkout (``python benchmarks/<name>.py`` or
+``PYTHONPATH=. python benchmarks/<name>.py``); each script puts the checkout root on
+``sys.path`` before importing ``benchmarks._common`` and ``jaxher``, so neither needs to be
+pip-installed (e.g. in the GPU image).
+"""
+
+from __future__ import annotations
+
+import datetime
+import importlib.metadata
+import json
+import os
+import pathlib
+import platform
+import re
+import shlex
+import statistics
+import sys
+import time
+from collections.abc import Callable, Sequence
+from typing import Any
+
+REPO_ROOT = pathlib.Path(__file__).resolve().parents[1]
+
+
+def slugify(name: str) -> str:
+    """'NVIDIA H100 80GB HBM3' -> 'nvidia-h100-80gb-hbm3'; lowercase, non-alnum -> '-'."""
+    return re.sub(r"[^a-z0-9]+", "-", name.lower()).strip("-")
+
+
+def device_info() -> dict[str, Any]:
+    """The default JAX device: platform, kind (e.g. 'cpu', 'NVIDIA H100 80GB HBM3'), slug."""
+    import jax
+
+    device = jax.devices()[0]
+    kind = "cpu" if device.platform == "cpu" else device.device_kind
+    affinity = sorted(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else None
+    return {
+        "platform": device.platform,
+        "device_kind": device.device_kind,
+        "slug": slugify(kind),
+        "num_devices": jax.device_count(),
+        "host_cpu": platform.processor() or platform.machine(),
+        "host_cpu_count": os.cpu_count(),
+        "cpu_affinity": affinity,  # e.g. pinned with taskset on a shared machine
+    }
+
+
+def _version(package: str) -> str | None:
+    try:
+        return importlib.metadata.version(package)
+    except importlib.metadata.PackageNotFoundError:
+        return None
+
+
+def versions(packages: Sequence[str] = ("jax", "jaxlib", "numpy", "flax", "optax", "mujoco")):
+    """Installed versions (None where absent) plus the Python version."""
+    out: dict[str, str | None] = {"python": platform.python_version()}
+    out.update({p: _version(p) for p in packages})
+    return out
+
+
+def command_line() -> str:
+    """The exact command that started this process, shell-quoted."""
+    return shlex.join(getattr(sys, "orig_argv", [sys.executable, *sys.argv]))
+
+
+_ENV_VARS = ("XLA_FLAGS", "JAX_PLATFORMS", "CUDA_VISIBLE_DEVICES", "PYTHONPATH")
+
+
+def metadata(**extra: Any) -> dict[str, Any]:
+    """Device, versions, command, relevant environment variables and UTC date."""
+    return {
+        "device": device_info(),
+        "versions": versions(),
+        "command": command_line(),
+        "env": {v: os.environ[v] for v in _ENV_VARS if v in os.environ},
+        "date": datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds"),
+        **extra,
+    }
+
+
+def time_call(
+    fn: Callable[..., Any],
+    args_list: Sequence[tuple],
+    *,
+    warmup: int = 3,
+    min_repeats: int = 5,
+    max_repeats: int = 200,
+    budget_s: float = 1.0,
+) -> dict[str, float]:
+    """Wall time of ``fn(*args)`` per call, blocking on the result.
+
+    Cycles through ``args_list`` (fresh inputs per call, so nothing is cached), after
+    ``warmup`` untimed calls (compilation included there). Repeats until ``budget_s`` is
+    spent, within [min_repeats, max_repeats]. Returns median / p10 / p90 seconds.
+    """
+    import jax
+
+    for i in range(warmup):
+        jax.block_until_ready(fn(*args_list[i % len(args_list)]))
+    times: list[float] = []
+    start = time.perf_counter()
+    while len(times) < max_repeats and (
+        len(times) < min_repeats or time.perf_counter() - start < budget_s
+    ):
+        args = args_list[len(times) % len(args_list)]
+        t0 = time.perf_counter()
+        jax.block_until_ready(fn(*args))
+        times.append(time.perf_counter() - t0)
+    times.sort()
+    return {
+        "median_s": statistics.median(times),
+        "p10_s": times[int(0.1 * (len(times) - 1))],
+        "p90_s": times[int(0.9 * (len(times) - 1))],
+        "repeats": len(times),
+    }
+
+
+def time_python(fn: Callable[[], Any], repeats: int) -> dict[str, float]:
+    """Median / p10 / p90 seconds of a plain Python (NumPy) call."""
+    times = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        fn()
+        times.append(time.perf_counter() - t0)
+    times.sort()
+    return {
+        "median_s": statistics.median(times),
+        "p10_s": times[int(0.1 * (len(times) - 1))],
+        "p90_s": times[int(0.9 * (len(times) - 1))],
+        "repeats": repeats,
+    }
+
+
+def markdown_table(header: Sequence[str], rows: Sequence[Sequence[Any]]) -> str:
+    lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+    lines += ["| " + " | ".join(str(c) for c in row) + " |" for row in rows]
+    return "\n".join(lines)
+
+
+def write_results(
+    out_dir: str | pathlib.Path, name: str, payload: dict[str, Any], markdown: str
+) -> tuple[pathlib.Path, pathlib.Path]:
+    """Writes ``<out_dir>/<name>-<device slug>.json`` and ``.md``; returns both paths."""
+    out_dir = pathlib.Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    stem = f"{name}-{payload['device']['slug']}"
+    json_path, md_path = out_dir / f"{stem}.json", out_dir / f"{stem}.md"
+    json_path.write_text(json.dumps(payload, indent=2, sort_keys=False) + "\n")
+    md_path.write_text(markdown.rstrip() + "\n")
+    return json_path, md_path
+
+
+def fmt_time(seconds: float) -> str:
+    """Human-readable seconds: '123 us', '4.56 ms', '1.23 s'."""
+    if seconds < 1e-3:
+        return f"{seconds * 1e6:.0f} us"
+    if seconds < 1.0:
+        return f"{seconds * 1e3:.3g} ms"
+    return f"{seconds:.3g} s"

@@ -1,0 +1,610 @@
+"""Benchmark of jaxher.dpp on the default JAX device, against a NumPy port of the reference.
+
+    python benchmarks/dpp.py [--out benchmarks/results] [--quick]
+    PYTHONPATH=. python benchmarks/dpp.py          # from a checkout without pip install
+
+Measures, in one run on ``jax.devices()[0]``:
+  (a) exact k-DPP(64 of 100) samples/s on RBF kernels of realistic goals (Fetch-like: 3-d
+      object positions in a 0.3 m box, sigma 0.5; Hand-like: 4-d unit quaternions,
+      sigma 0.1), kernel construction included, vmapped over batches of candidate sets;
+  (b) one DTGSH minibatch's goal selection (4 independent k-DPP(64 of 100), kernel
+      construction included) as a ratio to one DDPG gradient step of batch 256 (actor and
+      critic 3 x 256 ReLU MLPs, obs 25 + goal 3 -> action 4, Adam; built inline below), both
+      per jitted call and amortised inside one jitted lax.scan;
+  (c) trajectory_diversity of 20,000 episodes x 51 goals x 3 dims;
+  (d) the same with a NumPy port of the reference algorithm (Kulesza & Taskar Alg. 8 with
+      linear-space ESPs and per-step orthonormalisation, one Python loop per sample;
+      trajectory diversity with np.linalg.det per window), and the speed-ups;
+  (e) the dual sampler on random Fourier features (``sample_kdpp_dual`` of
+      ``rbf_random_features``) next to the exact one, and its total-variation distance to
+      the exact RBF k-DPP on ground sets small enough to enumerate.
+Writes ``<out>/dpp-<device>.json`` (raw numbers and metadata) and ``<out>/dpp-<device>.md``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import itertools
+import pathlib
+import sys
+import time
+
+sys.path.insert(0, str(pathlib.Path(__file__).resolve().parents[1]))  # checkout root
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import scipy.linalg
+from scipy.spatial.distance import pdist, squareform
+
+from benchmarks import _common
+from jaxher import dpp
+
+NUM_CANDIDATES = 100  # m: candidate transitions per DTGSH draw
+NUM_SELECTED = 64  # k: goals kept per draw
+DRAWS_PER_MINIBATCH = 4  # batch 256 = 4 independent k-DPP(64 of 100)
+GOALS = {  # name: (goal_dim, sigma)
+    "fetch": (3, 0.5),
+    "hand": (4, 0.1),
+}
+
+
+def make_goals(rng: np.random.Generator, kind: str, shape: tuple[int, ...]) -> np.ndarray:
+    """Fetch-like object positions in a 0.3 m box, or Hand-like random unit quaternions."""
+    if kind == "fetch":
+        return rng.uniform(0.0, 0.3, (*shape, 3)).astype(np.float32) + np.float32([1.15, 0.6, 0.42])
+    q = rng.normal(size=(*shape, 4))
+    return (q / np.linalg.norm(q, axis=-1, keepdims=True)).astype(np.float32)
+
+
+def make_trajectories(rng: np.random.Generator, episodes: int, length: int) -> np.ndarray:
+    """Fetch-like achieved-goal trajectories: the object rests 70% of the steps, else moves
+    by N(0, (1 cm)^2) per axis, from a start in the 0.3 m box (raw world coordinates)."""
+    start = make_goals(rng, "fetch", (episodes, 1))
+    steps = rng.normal(0.0, 0.01, (episodes, length - 1, 3)) * (
+        rng.random((episodes, length - 1, 1)) < 0.3
+    )
+    path = np.concatenate([np.zeros((episodes, 1, 3)), np.cumsum(steps, axis=1)], axis=1)
+    return (start + path).astype(np.float32)
+
+
+# --------------------------------------------------------------------------------------
+# NumPy port of the reference algorithm (for the speed-up; not used by the library).
+# --------------------------------------------------------------------------------------
+
+
+def np_rbf(x: np.ndarray, sigma: float) -> np.ndarray:
+    return np.exp(-(squareform(pdist(x, "euclidean")) ** 2) / (2.0 * sigma**2))
+
+
+def np_esp_linear(lam: np.ndarray, k: int) -> np.ndarray:
+    """e_l over prefixes in linear space with Python loops, as the reference computes them."""
+    n = len(lam)
+    table = np.zeros((k + 1, n + 1))
+    table[0, :] = 1.0
+    for order in range(1, k + 1):
+        for j in range(1, n + 1):
+            table[order, j] = table[order, j - 1] + lam[j - 1] * table[order - 1, j - 1]
+    return table
+
+
+def np_sample_kdpp(L: np.ndarray, k: int, rng: np.random.Generator):
+    """Kulesza & Taskar Alg. 8 as in the reference: general eig, linear-space ESPs, then
+    Alg. 1's loop (draw by squared row norms, eliminate one column, re-orthonormalise).
+
+    Returns the sorted items and whether the ESP table underflowed (e_k(lambda) == 0, which
+    makes the eigenvector selection deterministic)."""
+    lam, vecs = np.linalg.eig(L)
+    lam, vecs = lam.real, vecs.real
+    table = np_esp_linear(lam, k)
+    underflow = bool(table[k, -1] == 0.0)
+    chosen, remaining = [], k
+    for n in range(len(lam), 0, -1):
+        if remaining == 0:
+            break
+        if n == remaining:
+            p = 1.0
+        else:  # the reference's guard against 0 / 0 once the table has underflowed
+            p = lam[n - 1] * table[remaining - 1, n - 1] / (table[remaining, n] + 1e-100)
+        if rng.random() < p:
+            chosen.append(n - 1)
+            remaining -= 1
+    v = vecs[:, chosen]
+    items = []
+    while v.shape[1] > 0:
+        weights = np.sum(v**2, axis=1)
+        i = int(np.searchsorted(np.cumsum(weights / weights.sum()), rng.random()))
+        i = min(i, len(weights) - 1)
+        items.append(i)
+        j = int(np.argmax(np.abs(v[i])))
+        v = v - np.outer(v[:, j], v[i] / v[i, j])
+        v = np.delete(v, j, axis=1)
+        if v.shape[1]:
+            v = scipy.linalg.orth(v)  # drops numerically null directions (ends early)
+    return np.array(sorted(items)), underflow
+
+
+def np_trajectory_diversity(ag: np.ndarray, clip: float) -> np.ndarray:
+    """The reference's diversity: normalise, 2x2 Gram determinant per window, clamp, sum."""
+    traj = ag / np.linalg.norm(ag, axis=2, keepdims=True)
+    dets = []
+    for i in range(traj.shape[1] - 1):
+        window = traj[:, i : i + 2, :]
+        dets.append(np.linalg.det(np.einsum("ijk,ilk->ijl", window, window)))
+    dets = np.array(dets)
+    dets[dets < 0] = 0
+    return np.clip(dets.sum(0), 0, clip)
+
+
+# --------------------------------------------------------------------------------------
+# An inline DDPG step (the reference's networks and losses), the unit of comparison.
+# --------------------------------------------------------------------------------------
+
+
+def make_ddpg_step(batch_size: int = 256, obs_dim: int = 25, goal_dim: int = 3, act_dim: int = 4):
+    import flax.linen as nn
+    import optax
+
+    gamma, max_u, action_l2 = 1.0 - 1.0 / 50, 1.0, 1.0
+    clip_return = 1.0 / (1.0 - gamma)
+
+    class MLP(nn.Module):
+        out: int
+
+        @nn.compact
+        def __call__(self, x):
+            for _ in range(3):
+                x = nn.relu(nn.Dense(256)(x))
+            return nn.Dense(self.out)(x)
+
+    actor_net, critic_net = MLP(act_dim), MLP(1)
+    obs_mean, obs_std = jnp.zeros(obs_dim + goal_dim), jnp.ones(obs_dim + goal_dim)
+
+    def norm(o, g):
+        return jnp.clip((jnp.concatenate([o, g], -1) - obs_mean) / obs_std, -5.0, 5.0)
+
+    def actor(p, o, g):
+        return max_u * jnp.tanh(actor_net.apply(p, norm(o, g)))
+
+    def critic(p, o, g, u):
+        return critic_net.apply(p, jnp.concatenate([norm(o, g), u / max_u], -1))[..., 0]
+
+    opt = optax.adam(1e-3)
+
+    def init(key):
+        ka, kc = jax.random.split(key)
+        actor_p = actor_net.init(ka, jnp.zeros((1, obs_dim + goal_dim)))
+        critic_p = critic_net.init(kc, jnp.zeros((1, obs_dim + goal_dim + act_dim)))
+        return (actor_p, critic_p, actor_p, critic_p, opt.init(actor_p), opt.init(critic_p))
+
+    def step(state, batch):
+        actor_p, critic_p, actor_t, critic_t, actor_o, critic_o = state
+        o, g, u, r, o2 = batch
+        target = r + gamma * critic(critic_t, o2, g, actor(actor_t, o2, g))
+        target = jax.lax.stop_gradient(jnp.clip(target, -clip_return, 0.0))
+
+        def critic_loss(p):
+            return jnp.mean((critic(p, o, g, u) - target) ** 2)
+
+        def actor_loss(p):
+            pi = actor(p, o, g)
+            return -jnp.mean(critic(critic_p, o, g, pi)) + action_l2 * jnp.mean((pi / max_u) ** 2)
+
+        critic_updates, critic_o = opt.update(jax.grad(critic_loss)(critic_p), critic_o)
+        actor_updates, actor_o = opt.update(jax.grad(actor_loss)(actor_p), actor_o)
+        return (
+            optax.apply_updates(actor_p, actor_updates),
+            optax.apply_updates(critic_p, critic_updates),
+            actor_t,
+            critic_t,
+            actor_o,
+            critic_o,
+        )
+
+    def make_batch(key):
+        ks = jax.random.split(key, 5)
+        return (
+            jax.random.normal(ks[0], (batch_size, obs_dim)),
+            jax.random.normal(ks[1], (batch_size, goal_dim)),
+            jax.random.uniform(ks[2], (batch_size, act_dim), minval=-1.0, maxval=1.0),
+            -jnp.round(jax.random.uniform(ks[3], (batch_size,))),
+            jax.random.normal(ks[4], (batch_size, obs_dim)),
+        )
+
+    return init, step, make_batch
+
+
+# --------------------------------------------------------------------------------------
+# Measurements.
+# --------------------------------------------------------------------------------------
+
+
+def kdpp_fn(sigma: float):
+    def one(key, goals):
+        return dpp.sample_kdpp(key, dpp.rbf_kernel(goals, sigma), NUM_SELECTED)
+
+    return jax.jit(jax.vmap(one))
+
+
+def dual_fn(sigma: float, num_features: int):
+    def one(key, goals):
+        key_features, key_sample = jax.random.split(key)
+        features = dpp.rbf_random_features(key_features, goals, sigma, num_features)
+        return dpp.sample_kdpp_dual(key_sample, features, NUM_SELECTED)
+
+    return jax.jit(jax.vmap(one))
+
+
+def scanned(fn):
+    """fn(key, goals) under one jitted lax.scan over stacked inputs: amortised device cost."""
+
+    def run(keys, goals):
+        return jax.lax.scan(lambda c, xs: (c, fn(*xs)), 0, (keys, goals))[1]
+
+    return jax.jit(run)
+
+
+def candidate_inputs(rng, kind, batch, count):
+    """``count`` distinct (keys, goals) argument tuples for a batch of candidate sets."""
+    out = []
+    for i in range(count):
+        keys = jax.random.split(jax.random.key(1000 + i), batch)
+        goals = jnp.asarray(make_goals(rng, kind, (batch, NUM_CANDIDATES)))
+        out.append((keys, goals))
+    return out
+
+
+def numerical_rank(goals: np.ndarray, sigma: float) -> list[int]:
+    """Eigenvalues above the samplers' default floor, per candidate set (float32 eigh)."""
+    lam = np.asarray(jnp.linalg.eigvalsh(dpp.rbf_kernel(jnp.asarray(goals), sigma)))
+    rtol = dpp.DEFAULT_RTOL_EPS * float(np.finfo(np.float32).eps)
+    return [int(np.sum(row > rtol * row[-1])) for row in lam]
+
+
+def kdpp_probs_np(L: np.ndarray, k: int, rtol: float) -> np.ndarray:
+    """Exact k-DPP probabilities of every k-subset (lexicographic) under the floored L."""
+    lam, vecs = np.linalg.eigh(0.5 * (L + L.T))
+    floor = rtol * (lam[-1] if lam[-1] > 0 else 1.0)
+    lf = (vecs * np.maximum(lam, floor)) @ vecs.T
+    subsets = np.array(list(itertools.combinations(range(L.shape[0]), k)))
+    dets = np.linalg.det(lf[subsets[:, :, None], subsets[:, None, :]])
+    dets = np.maximum(dets, 0.0)
+    return dets / dets.sum()
+
+
+def rff_tv(kind: str, m: int, k: int, features: list[int], draws: int, seed: int = 0):
+    """TV distance between the exact RBF k-DPP and the random-features one, enumerated."""
+    sigma = GOALS[kind][1]
+    rng = np.random.default_rng(seed)
+    goals = make_goals(rng, kind, (m,)).astype(np.float64)
+    d2 = np.sum((goals[:, None] - goals[None]) ** 2, axis=-1)
+    rtol = dpp.DEFAULT_RTOL_EPS * float(np.finfo(np.float32).eps)
+    exact = kdpp_probs_np(np.exp(-d2 / (2 * sigma**2)), k, rtol)
+    features_fn = jax.jit(
+        jax.vmap(lambda key, x, d: dpp.rbf_random_features(key, x, sigma, d), (0, None, None)),
+        static_argnums=2,
+    )
+    rows = []
+    for d in features:
+        b = np.asarray(
+            features_fn(jax.random.split(jax.random.key(seed), draws), jnp.asarray(goals), d),
+            np.float64,
+        )
+        probs = np.stack([kdpp_probs_np(bi @ bi.T, k, rtol) for bi in b])
+        tv_each = 0.5 * np.abs(probs - exact).sum(axis=1)
+        rows.append(
+            {
+                "num_features": d,
+                "tv_fixed_features_mean": float(tv_each.mean()),
+                "tv_fixed_features_p90": float(np.quantile(tv_each, 0.9)),
+                "tv_fresh_features": float(0.5 * np.abs(probs.mean(0) - exact).sum()),
+            }
+        )
+    return {"kind": kind, "m": m, "k": k, "sigma": sigma, "draws": draws, "rows": rows}
+
+
+def main(argv=None) -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--out", default=str(_common.REPO_ROOT / "benchmarks" / "results"))
+    parser.add_argument("--quick", action="store_true", help="few sizes and repeats (smoke run)")
+    args = parser.parse_args(argv)
+    quick = args.quick
+    t_start = time.perf_counter()
+    rng = np.random.default_rng(0)
+    budget = 0.3 if quick else 1.0
+    batch_sizes = (1, 4) if quick else (1, 4, 64, 256)
+    feature_counts = (16, 64) if quick else (16, 32, 64, 128)
+    inner = 5 if quick else 20  # iterations inside one jitted scan
+    info = _common.device_info()
+    print(f"device: {info['device_kind']} ({info['platform']}); quick={quick}", flush=True)
+    results: dict = {"m": NUM_CANDIDATES, "k": NUM_SELECTED}
+
+    # (a) exact k-DPP throughput, and the numerical rank that explains its behaviour.
+    results["exact_kdpp"] = []
+    for kind, (_, sigma) in GOALS.items():
+        fn = kdpp_fn(sigma)
+        for batch in batch_sizes:
+            timing = _common.time_call(
+                fn, candidate_inputs(rng, kind, batch, 3), budget_s=budget, min_repeats=3
+            )
+            row = {"goals": kind, "sigma": sigma, "batch": batch, **timing}
+            row["samples_per_s"] = batch / timing["median_s"]
+            results["exact_kdpp"].append(row)
+            print(
+                f"  exact k-DPP {kind:5s} batch {batch:4d}: {_common.fmt_time(timing['median_s'])}"
+            )
+    results["numerical_rank"] = {
+        kind: numerical_rank(make_goals(rng, kind, (8, NUM_CANDIDATES)), sigma)
+        for kind, (_, sigma) in GOALS.items()
+    }
+
+    # (b) one DTGSH minibatch (4 x k-DPP) vs one DDPG step, per call and amortised in a scan.
+    init, step, make_batch = make_ddpg_step()
+    state = init(jax.random.key(0))
+    step_jit = jax.jit(step)
+    batches = [make_batch(jax.random.key(i)) for i in range(3)]
+    ddpg_call = _common.time_call(lambda b: step_jit(state, b), [(b,) for b in batches])
+    stacked = jax.vmap(make_batch)(jax.random.split(jax.random.key(7), inner))
+    ddpg_scan_fn = jax.jit(lambda s, bs: jax.lax.scan(lambda c, b: (step(c, b), None), s, bs)[0])
+    ddpg_scan = _common.time_call(lambda bs: ddpg_scan_fn(state, bs), [(stacked,)])
+    minibatch = {
+        "ddpg_step_call": ddpg_call,
+        "ddpg_step_amortised_s": ddpg_scan["median_s"] / inner,
+    }
+    for kind, (_, sigma) in GOALS.items():
+        select_call = _common.time_call(
+            kdpp_fn(sigma), candidate_inputs(rng, kind, DRAWS_PER_MINIBATCH, 3), budget_s=budget
+        )
+        one = jax.vmap(lambda key, g, s=sigma: dpp.sample_kdpp(key, dpp.rbf_kernel(g, s), 64))
+        scan_inputs = [
+            (
+                jax.random.split(jax.random.key(5), (inner, DRAWS_PER_MINIBATCH)),
+                jnp.asarray(make_goals(rng, kind, (inner, DRAWS_PER_MINIBATCH, NUM_CANDIDATES))),
+            )
+        ]
+        select_scan = _common.time_call(scanned(one), scan_inputs, budget_s=budget, min_repeats=3)
+        minibatch[kind] = {
+            "selection_call": select_call,
+            "selection_amortised_s": select_scan["median_s"] / inner,
+            "ratio_call": select_call["median_s"] / ddpg_call["median_s"],
+            "ratio_amortised": (select_scan["median_s"] / inner)
+            / minibatch["ddpg_step_amortised_s"],
+        }
+        print(
+            f"  DTGSH selection {kind}: {minibatch[kind]['ratio_call']:.2f}x a DDPG step per call,"
+            f" {minibatch[kind]['ratio_amortised']:.2f}x amortised"
+        )
+    results["minibatch"] = minibatch
+
+    # (c) + (d) trajectory diversity, JAX vs the NumPy reference.
+    num_episodes = 2_000 if quick else 20_000
+    ag = make_trajectories(rng, num_episodes, 51)
+    ag_list = [(jnp.asarray(ag + np.float32(0.01 * i)),) for i in range(3)]
+    div_fn = jax.jit(lambda x: dpp.trajectory_diversity(x, 2, 0.001))
+    div_jax = _common.time_call(div_fn, ag_list, budget_s=budget)
+    div_np = _common.time_python(lambda: np_trajectory_diversity(ag, 0.001), 3 if quick else 5)
+    # Same values as the reference formula evaluated in float64 (the reference's float32
+    # 2 x 2 determinants lose most digits of these ~1e-5 window values).
+    np.testing.assert_allclose(
+        np.asarray(div_fn(jnp.asarray(ag))),
+        np_trajectory_diversity(ag.astype(np.float64), 0.001),
+        rtol=1e-3,
+        atol=1e-9,
+    )
+    results["trajectory_diversity"] = {
+        "episodes": num_episodes,
+        "goals_per_episode": 51,
+        "goal_dim": 3,
+        "jax": div_jax,
+        "numpy_reference": div_np,
+        "speedup": div_np["median_s"] / div_jax["median_s"],
+    }
+    print(f"  trajectory diversity: {results['trajectory_diversity']['speedup']:.1f}x NumPy")
+
+    # (d) NumPy reference k-DPP: one Python loop per sample, kernel construction included.
+    reference = {}
+    for kind, (_, sigma) in GOALS.items():
+        count = 2 if quick else 12
+        goal_sets = make_goals(rng, kind, (count, NUM_CANDIDATES)).astype(np.float64)
+        np_rng = np.random.default_rng(1)
+        sizes, underflows, times = [], [], []
+        for goals in goal_sets:
+            t0 = time.perf_counter()
+            items, underflow = np_sample_kdpp(np_rbf(goals, sigma), NUM_SELECTED, np_rng)
+            times.append(time.perf_counter() - t0)
+            sizes.append(len(items))
+            underflows.append(underflow)
+        per_sample = float(np.median(times))
+        jax_minibatch = minibatch[kind]["selection_call"]["median_s"]
+        reference[kind] = {
+            "per_sample_median_s": per_sample,
+            "samples": count,
+            "returned_sizes": sizes,  # < 64 where the reference's orth step ended early
+            "esp_underflow": underflows,  # e_64 == 0 in float64 linear space
+            "minibatch_s": DRAWS_PER_MINIBATCH * per_sample,
+            "speedup_minibatch": DRAWS_PER_MINIBATCH * per_sample / jax_minibatch,
+        }
+        print(f"  NumPy reference k-DPP {kind}: {_common.fmt_time(per_sample)} per sample")
+    results["numpy_reference_kdpp"] = reference
+
+    # (e) dual sampler on random Fourier features, next to the exact sampler.
+    results["dual_rff"] = []
+    for kind, (_, sigma) in GOALS.items():
+        for batch in (DRAWS_PER_MINIBATCH,) if quick else (DRAWS_PER_MINIBATCH, 256):
+            exact_s = next(
+                r["median_s"]
+                for r in results["exact_kdpp"]
+                if r["goals"] == kind and r["batch"] == batch
+            )
+            for d in feature_counts:
+                timing = _common.time_call(
+                    dual_fn(sigma, d), candidate_inputs(rng, kind, batch, 3), budget_s=budget
+                )
+                results["dual_rff"].append(
+                    {
+                        "goals": kind,
+                        "batch": batch,
+                        "num_features": d,
+                        **timing,
+                        "speedup_vs_exact": exact_s / timing["median_s"],
+                    }
+                )
+                print(
+                    f"  dual RFF {kind} batch {batch} D={d}: {_common.fmt_time(timing['median_s'])}"
+                )
+    draws = 20 if quick else 200
+    tv_features = [16, 64] if quick else [16, 64, 256, 1024]
+    results["rff_tv"] = [
+        rff_tv(kind, m, k, tv_features, draws)
+        for kind in GOALS
+        for m, k in ((8, 3),) + (() if quick else ((10, 5),))
+    ]
+    results["total_runtime_s"] = time.perf_counter() - t_start
+    payload = _common.metadata(benchmark="dpp", quick=quick, results=results)
+    json_path, md_path = _common.write_results(args.out, "dpp", payload, to_markdown(payload))
+    print(f"wrote {json_path} and {md_path} in {results['total_runtime_s']:.0f} s")
+
+
+def to_markdown(payload: dict) -> str:
+    res, dev, ver = payload["results"], payload["device"], payload["versions"]
+    ft = _common.fmt_time
+    lines = [
+        f"# jaxher.dpp benchmark on {dev['device_kind']} ({dev['platform']})",
+        "",
+        f"`{payload['command']}` on {payload['date']}"
+        + (" (**--quick**: smoke-run sizes)" if payload["quick"] else ""),
+        "",
+        "Versions: " + ", ".join(f"{k} {v}" for k, v in ver.items() if v) + ".",
+        f"m = {res['m']} candidates, k = {res['k']} selected; times are medians of"
+        " block_until_ready'd jitted calls (fresh inputs per call, compile excluded).",
+        "",
+        "## (a) Exact k-DPP(64 of 100), RBF kernel construction included",
+        "",
+        _common.markdown_table(
+            ["goals", "sigma", "batch", "time / call", "samples / s"],
+            [
+                [r["goals"], r["sigma"], r["batch"], ft(r["median_s"]), f"{r['samples_per_s']:.1f}"]
+                for r in res["exact_kdpp"]
+            ],
+        ),
+        "",
+        "Eigenvalues above the default floor (1.19e-5 lambda_max) for 8 candidate sets: "
+        + "; ".join(f"{k}: {v}" for k, v in res["numerical_rank"].items())
+        + ". Where this is below k = 64, the floor decides the rest of the draw (see"
+        " jaxher/dpp.py).",
+        "",
+        "## (b) One DTGSH minibatch (4 x k-DPP(64 of 100)) vs one DDPG step (batch 256)",
+        "",
+    ]
+    mb = res["minibatch"]
+    rows = [
+        [
+            "DDPG step",
+            ft(mb["ddpg_step_call"]["median_s"]),
+            ft(mb["ddpg_step_amortised_s"]),
+            "1",
+            "1",
+        ]
+    ]
+    for kind in GOALS:
+        r = mb[kind]
+        rows.append(
+            [
+                f"4 x k-DPP, {kind}",
+                ft(r["selection_call"]["median_s"]),
+                ft(r["selection_amortised_s"]),
+                f"{r['ratio_call']:.2f}",
+                f"{r['ratio_amortised']:.2f}",
+            ]
+        )
+    lines += [
+        _common.markdown_table(
+            ["work", "per call", "amortised in a scan", "ratio (call)", "ratio (amortised)"], rows
+        ),
+        "",
+        "## (c, d) Trajectory diversity and the NumPy reference",
+        "",
+    ]
+    td = res["trajectory_diversity"]
+    rows = [
+        [
+            f"trajectory diversity, {td['episodes']} x {td['goals_per_episode']} x 3",
+            ft(td["jax"]["median_s"]),
+            ft(td["numpy_reference"]["median_s"]),
+            f"{td['speedup']:.1f}x",
+        ]
+    ]
+    for kind in GOALS:
+        r = res["numpy_reference_kdpp"][kind]
+        rows.append(
+            [
+                f"4 x k-DPP(64 of 100), {kind}",
+                ft(mb[kind]["selection_call"]["median_s"]),
+                ft(r["minibatch_s"]),
+                f"{r['speedup_minibatch']:.1f}x",
+            ]
+        )
+    lines += [
+        _common.markdown_table(["work", "jaxher (JAX)", "NumPy reference", "speed-up"], rows),
+        "",
+        "NumPy reference port, per goal type: sizes returned (k = 64 asked; the reference"
+        " code pads a short draw with uniform picks) and how many of its float64 linear-space"
+        " ESP tables underflowed to e_64 = 0 (which makes its eigenvector selection"
+        " deterministic): "
+        + "; ".join(
+            f"{k}: sizes {sorted(set(v['returned_sizes']))},"
+            f" {sum(v['esp_underflow'])} of {v['samples']} underflowed"
+            for k, v in res["numpy_reference_kdpp"].items()
+        )
+        + ".",
+        "",
+        "## (e) Dual sampler on random Fourier features",
+        "",
+        _common.markdown_table(
+            ["goals", "batch", "features D", "time / call", "speed-up vs exact"],
+            [
+                [
+                    r["goals"],
+                    r["batch"],
+                    r["num_features"],
+                    ft(r["median_s"]),
+                    f"{r['speedup_vs_exact']:.2f}x",
+                ]
+                for r in res["dual_rff"]
+            ],
+        ),
+        "",
+        "Total-variation distance between the exact RBF k-DPP and the random-features k-DPP,"
+        " by enumeration of all k-subsets (no sampling noise). 'fixed' = one feature draw"
+        " reused for every sample (mean and 90th percentile over draws); 'fresh' = new"
+        " features per sample (the mixture), estimated by averaging the"
+        f" {res['rff_tv'][0]['draws']} draws, so it includes their Monte Carlo error and"
+        " overstates the mixture's TV somewhat.",
+        "",
+    ]
+    rows = []
+    for block in res["rff_tv"]:
+        for r in block["rows"]:
+            rows.append(
+                [
+                    block["kind"],
+                    f"{block['k']} of {block['m']}",
+                    r["num_features"],
+                    f"{r['tv_fixed_features_mean']:.3f}",
+                    f"{r['tv_fixed_features_p90']:.3f}",
+                    f"{r['tv_fresh_features']:.3f}",
+                ]
+            )
+    lines += [
+        _common.markdown_table(
+            ["goals", "k of m", "features D", "TV fixed (mean)", "TV fixed (p90)", "TV fresh"],
+            rows,
+        ),
+        "",
+        f"Total benchmark runtime {res['total_runtime_s']:.0f} s.",
+    ]
+    return "\n".join(lines)
+
+
+if __name__ == "__main__":
+    main()
