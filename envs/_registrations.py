@@ -1,0 +1,36 @@
+"""Names of the built-in environments (strings only: nothing is imported or built here)."""
+
+from __future__ import annotations
+
+# Tasks add themselves here as their modules land, e.g.
+# register("FetchPush", "envs.fetch.push:FetchPush", description="...")
+from envs import register
+
+_FETCH = {
+    "FetchReach": "move the gripper to a goal position",
+    "FetchPush": "push a box to a goal on the table",
+    "FetchSlide": "slide a puck to a goal out of reach",
+    "FetchPickAndPlace": "grasp a box and move it to a goal on or above the table",
+}
+for _name, _what in _FETCH.items():
+    register(
+        _name,
+        f"envs.fetch.tasks:{_name}",
+        description=f"gymnasium-robotics {_name}-v4 on MJX: {_what} (sparse reward)",
+    )
+    register(
+        f"{_name}Dense",
+        f"envs.fetch.tasks:{_name}",
+        description=f"gymnasium-robotics {_name}Dense-v4 on MJX: {_what} (dense reward)",
+        dense=True,
+    )
+register(
+    "PointReach",
+    "envs.point:PointReach",
+    description="pure-JAX 2-D point reaching a goal (tests, CPU demo)",
+)
+register(
+    "PointPush",
+    "envs.point:PointPush",
+    description="pure-JAX 2-D point pushing a puck to a goal",
+)

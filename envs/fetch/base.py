@@ -1,0 +1,506 @@
+"""Shared logic of the Fetch tasks (gymnasium-robotics ``fetch_env.py``, v4) on MJX.
+
+The model is the gymnasium-robotics XML with the MjSpec edits of :func:`build_model`. The
+initial configuration is computed once, at construction, by running the reference's own
+setup (``_env_setup``) on the *unedited* model in C MuJoCo; the port then pins the joints
+it removes at that settled pose, so the port's reset state equals the reference's.
+
+Reference behaviour reproduced per step (``MujocoFetchEnv``): the action is clipped to
+``[-1, 1]``; the mocap is put at the ``robot0:gripper_link`` body pose (as currently stored
+in the data) plus ``0.05 * a[:3]``, with quaternion ``gripper xquat + (1, 0, 1, 0)`` (the
+reference adds the "rotation" action to the reset mocap quaternion; kinematics normalises
+it); with position actuators ``ctrl = finger qpos + a[3]``; ``n_substeps`` physics steps;
+with ``block_gripper`` the finger joints are set to 0 and the kinematics recomputed.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Any, ClassVar, NamedTuple
+
+import jax
+import jax.numpy as jnp
+import mujoco
+import numpy as np
+from mujoco import mjx
+
+from envs import assets, rotations
+from envs.base import GoalEnv, State, goal_obs
+
+__all__ = [
+    "FetchConfig",
+    "FetchEnv",
+    "FetchTask",
+    "Settled",
+    "build_model",
+    "count_contact_pairs",
+    "map_state",
+    "settle_reference",
+]
+
+# Joints the port removes (their bodies are pinned at the settled pose): the base slides
+# (damping 1e11, they never move), the torso lift (damping 1e7; it creeps ~6 mm per episode in
+# the reference, an artefact of its Euler integrator rather than a behaviour of the task) and
+# the head (a separate chain that neither touches nor observes anything).
+FIXED_JOINTS = (
+    "robot0:slide0",
+    "robot0:slide1",
+    "robot0:slide2",
+    "robot0:torso_lift_joint",
+    "robot0:head_pan_joint",
+    "robot0:head_tilt_joint",
+)
+# Robot meshes that can touch the table or the object, replaced by their bounding boxes.
+BOX_MESHES = (
+    "robot0:gripper_link",
+    "robot0:wrist_roll_link",
+    "robot0:wrist_flex_link",
+    "robot0:forearm_roll_link",
+)
+FINGER_GEOMS = ("robot0:r_gripper_finger_link", "robot0:l_gripper_finger_link")
+FINGER_JOINTS = ("robot0:r_gripper_finger_joint", "robot0:l_gripper_finger_joint")
+# Collision bits (contype, conaffinity): a pair collides iff ct1 & ca2 or ct2 & ca1. This
+# gives object-{table, floor, robot} and robot-table only: no robot-robot (the reference's
+# arm never self-collides in these tasks), no robot-floor (unreachable), no static pairs.
+_OBJECT_BITS = (1, 0)
+_TABLE_BITS = (0, 3)
+_FLOOR_BITS = (0, 1)
+_ROBOT_BITS = (2, 1)
+# Reference constants (fetch_env.py): mocap offset from the grip site at setup, the mocap
+# "rotation action", the action scale and the resampling radius of the object position.
+_SETUP_OFFSET = np.array([-0.498, 0.005, -0.431])
+_MOCAP_QUAT_DELTA = np.array([1.0, 0.0, 1.0, 0.0])
+_POS_SCALE = 0.05
+_MIN_OBJECT_OFFSET = 0.1
+_REFERENCE_SUBSTEPS = 20
+
+
+class FetchTask(NamedTuple):
+    """Constants of one gymnasium-robotics Fetch task (its ``__init__`` arguments)."""
+
+    xml: str  # relative to gymnasium_robotics/envs/assets
+    has_object: bool
+    block_gripper: bool
+    gripper_extra_height: float
+    target_in_the_air: bool
+    target_offset: tuple[float, float, float]
+    obj_range: float
+    target_range: float
+    initial_qpos: tuple[tuple[str, tuple[float, ...]], ...]
+
+
+@dataclasses.dataclass(frozen=True)
+class FetchConfig:
+    """Options of a Fetch env. Defaults reproduce gymnasium-robotics v4.
+
+    Attributes:
+      dense: dense reward ``-d`` instead of sparse ``-(d > threshold)``.
+      distance_threshold: success radius (m).
+      n_substeps: physics steps per env step (reference 20).
+      timestep: physics timestep (s) (reference 0.002). Changing ``n_substeps * timestep``
+        changes the control period and the velocity units of the observation.
+      iterations: constraint-solver iterations; ``None`` keeps the XML's (100).
+      ls_iterations: line-search iterations; ``None`` keeps the XML's (50).
+      jacobian: ``"auto"`` (MuJoCo's choice: dense below 60 dofs), ``"dense"`` or ``"sparse"``.
+      object_candidates: fixed trip count of the rejection sampler of the object position
+        (the reference loops until the offset norm is >= 0.1); see :meth:`FetchEnv.reset`.
+      puck_sides: sides of the prism that replaces Slide's cylinder puck.
+    """
+
+    dense: bool = False
+    distance_threshold: float = 0.05
+    n_substeps: int = 20
+    timestep: float = 0.002
+    iterations: int | None = None
+    ls_iterations: int | None = None
+    jacobian: str = "auto"
+    object_candidates: int = 128
+    puck_sides: int = 16
+
+    def __post_init__(self):
+        if not isinstance(self.dense, bool):
+            raise ValueError(f"dense must be a bool, got {self.dense!r}")
+        if not self.distance_threshold > 0:
+            raise ValueError(f"distance_threshold must be > 0, got {self.distance_threshold!r}")
+        if not (isinstance(self.n_substeps, int) and self.n_substeps >= 1):
+            raise ValueError(f"n_substeps must be an int >= 1, got {self.n_substeps!r}")
+        if not self.timestep > 0:
+            raise ValueError(f"timestep must be > 0, got {self.timestep!r}")
+        for name in ("iterations", "ls_iterations"):
+            value = getattr(self, name)
+            if value is not None and not (isinstance(value, int) and value >= 1):
+                raise ValueError(f"{name} must be None or an int >= 1, got {value!r}")
+        if self.jacobian not in assets.JACOBIANS:
+            raise ValueError(
+                f"jacobian must be one of {sorted(assets.JACOBIANS)}, got {self.jacobian!r}"
+            )
+        if not (isinstance(self.object_candidates, int) and self.object_candidates >= 1):
+            raise ValueError(
+                f"object_candidates must be an int >= 1, got {self.object_candidates!r}"
+            )
+        if not (isinstance(self.puck_sides, int) and self.puck_sides >= 6):
+            raise ValueError(f"puck_sides must be an int >= 6, got {self.puck_sides!r}")
+
+
+class Settled(NamedTuple):
+    """The reference's state after ``_env_setup`` (C MuJoCo, unedited model)."""
+
+    model: Any  # mujoco.MjModel, unedited, weld data reset as the reference does
+    data: Any  # mujoco.MjData after the 10 x 20 settle steps
+    initial_gripper_xpos: np.ndarray  # (3,) grip site
+    height_offset: float  # object site z (nan without object)
+
+
+def _set_joint_qpos(model: mujoco.MjModel, data: mujoco.MjData, name: str, value) -> None:
+    jid = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_JOINT, name)
+    if jid < 0:
+        raise ValueError(f"joint {name!r} not in the model")
+    adr = model.jnt_qposadr[jid]
+    value = np.atleast_1d(np.asarray(value, dtype=np.float64))
+    data.qpos[adr : adr + value.size] = value
+
+
+def settle_reference(task: FetchTask) -> Settled:
+    """Runs the reference ``_env_setup`` of ``task`` on the unedited XML in C MuJoCo.
+
+    Initial joint values; weld data reset (``reset_mocap_welds``); forward; mocap to the grip
+    site + ``(-0.498, 0.005, -0.431 + gripper_extra_height)`` with quaternion ``(1, 0, 1, 0)``;
+    10 x 20 physics steps. Deterministic, float64, ~10 ms.
+    """
+    model = assets.load_spec(task.xml).compile()
+    data = mujoco.MjData(model)
+    for name, value in task.initial_qpos:
+        _set_joint_qpos(model, data, name, value)
+    for i in range(model.neq):
+        if model.eq_type[i] == mujoco.mjtEq.mjEQ_WELD:
+            model.eq_data[i, :7] = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0)
+    mujoco.mj_forward(model, data)
+    grip = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_SITE, "robot0:grip")
+    target = _SETUP_OFFSET + np.array([0.0, 0.0, task.gripper_extra_height]) + data.site_xpos[grip]
+    data.mocap_pos[0] = target
+    data.mocap_quat[0] = _MOCAP_QUAT_DELTA
+    for _ in range(10):
+        mujoco.mj_step(model, data, nstep=_REFERENCE_SUBSTEPS)
+    # Read like the reference does, right after mj_step: these site positions are those of
+    # the last substep's start (the reference's initial_gripper_xpos and height_offset).
+    height = np.nan
+    if task.has_object:
+        obj = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_SITE, "object0")
+        height = float(data.site_xpos[obj, 2])
+    return Settled(model, data, data.site_xpos[grip].copy(), height)
+
+
+def build_model(task: FetchTask, config: FetchConfig, settled: Settled) -> mujoco.MjModel:
+    """The MJX-ready model of ``task``: the reference XML plus these MjSpec edits.
+
+    1. Delete :data:`FIXED_JOINTS` and pin their bodies at the settled pose (see there).
+    2. Weld data reset as ``reset_mocap_welds`` does, baked into the model.
+    3. Gripper, wrist and forearm meshes -> boxes (MJX mesh collisions are expensive).
+    4. Collision filter: only object, table, floor, fingers and those boxes collide, in the
+       pairs of ``_*_BITS``; every other robot geom and the mocap's geoms are visual only and
+       deleted (every robot body has an explicit ``<inertial>``, so masses are unchanged).
+    5. All margins 0 (MJX has no (plane, mesh) margin; fewer premature contacts).
+    6. Slide: the cylinder puck becomes a ``puck_sides``-gon prism mesh with the same mass
+       (MJX has no cylinder-box / cylinder-mesh collider).
+    7. Integrator implicitfast and the configured solver settings. The reference integrates
+       with Euler plus implicit joint damping ("eulerdamp"), which MJX lacks; MJX Euler
+       without it hit BADQACC at t = 0.004 s on this arm (ENVS.md). implicitfast also treats
+       the damping implicitly: in C on the ported model it tracks Euler+eulerdamp to 1e-9 m.
+    """
+    spec = assets.load_spec(task.xml)
+    compiled = spec.compile()  # unedited, for mesh bounding boxes and weld data
+    # After mj_step the data's poses are those at the start of the last substep; pin the
+    # bodies where the settled qpos puts them (what the reference's reset-time forward sees).
+    fresh = mujoco.MjData(settled.model)
+    fresh.qpos[:] = settled.data.qpos
+    mujoco.mj_kinematics(settled.model, fresh)
+    assets.delete_joints_fix_bodies(spec, FIXED_JOINTS, settled.model, fresh)
+    assets.reset_weld_data(spec, compiled)
+    for name in BOX_MESHES:
+        assets.box_from_mesh_geom(spec, compiled, name)
+    keep = {*BOX_MESHES, *FINGER_GEOMS}
+    for geom in list(spec.geoms):
+        name, body = geom.name, geom.parent.name
+        if name in keep:
+            geom.contype, geom.conaffinity = _ROBOT_BITS
+        elif name == "object0":
+            geom.contype, geom.conaffinity = _OBJECT_BITS
+        elif body == "table0":
+            geom.contype, geom.conaffinity = _TABLE_BITS
+        elif name == "floor0":
+            geom.contype, geom.conaffinity = _FLOOR_BITS
+        else:
+            spec.delete(geom)
+    assets.zero_margins(spec)
+    puck = spec.geom("object0")
+    if puck is not None and puck.type == mujoco.mjtGeom.mjGEOM_CYLINDER:
+        radius, half_height = float(puck.size[0]), float(puck.size[1])
+        verts = assets.prism_mesh_vertices(radius, half_height, config.puck_sides)
+        spec.add_mesh(name="object0_prism", uservert=verts.ravel())
+        puck.type = mujoco.mjtGeom.mjGEOM_MESH
+        puck.meshname = "object0_prism"
+    assets.set_physics(
+        spec,
+        timestep=config.timestep,
+        iterations=config.iterations,
+        ls_iterations=config.ls_iterations,
+        jacobian=config.jacobian,
+    )
+    return spec.compile()
+
+
+def _address(model: mujoco.MjModel, kind: str, name: str) -> int:
+    obj = {"body": mujoco.mjtObj.mjOBJ_BODY, "site": mujoco.mjtObj.mjOBJ_SITE}[kind]
+    idx = mujoco.mj_name2id(model, obj, name)
+    if idx < 0:
+        raise ValueError(f"{kind} {name!r} not in the model")
+    return idx
+
+
+def _joint(model: mujoco.MjModel, name: str) -> tuple[int, int]:
+    jid = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_JOINT, name)
+    if jid < 0:
+        raise ValueError(f"joint {name!r} not in the model")
+    return int(model.jnt_qposadr[jid]), int(model.jnt_dofadr[jid])
+
+
+def map_state(
+    src_model: mujoco.MjModel, qpos: np.ndarray, qvel: np.ndarray, dst_model: mujoco.MjModel
+) -> tuple[np.ndarray, np.ndarray]:
+    """Copies the joints of ``dst_model`` by name from a state of ``src_model``.
+
+    Used to start the port from a reference state: joints the port deleted are dropped.
+    """
+    dst_qpos = dst_model.qpos0.copy()
+    dst_qvel = np.zeros(dst_model.nv)
+    sizes = {0: (7, 6), 1: (4, 3), 2: (1, 1), 3: (1, 1)}  # free, ball, slide, hinge
+    for j in range(dst_model.njnt):
+        name = mujoco.mj_id2name(dst_model, mujoco.mjtObj.mjOBJ_JOINT, j)
+        nq, nv = sizes[int(dst_model.jnt_type[j])]
+        sq, sv = _joint(src_model, name)
+        dq, dv = int(dst_model.jnt_qposadr[j]), int(dst_model.jnt_dofadr[j])
+        dst_qpos[dq : dq + nq] = qpos[sq : sq + nq]
+        dst_qvel[dv : dv + nv] = qvel[sv : sv + nv]
+    return dst_qpos, dst_qvel
+
+
+class FetchEnv(GoalEnv):
+    """A gymnasium-robotics Fetch task on MJX (subclasses set :attr:`task`).
+
+    ``State.pipeline_state`` is the ``mjx.Data``; ``obs["desired_goal"]`` carries the goal.
+    """
+
+    Config: ClassVar[type] = FetchConfig
+    task: ClassVar[FetchTask]
+
+    def __init__(self, config: FetchConfig):
+        super().__init__(config)
+        task = self.task
+        self._settled = settle_reference(task)
+        self.mj_model = build_model(task, config, self._settled)
+        self.mjx_model = mjx.put_model(self.mj_model)
+        m = self.mj_model
+        self._dt = config.n_substeps * config.timestep
+        self._grip_site = _address(m, "site", "robot0:grip")
+        self._gripper_body = _address(m, "body", "robot0:gripper_link")
+        self._finger_qadr = np.array([_joint(m, n)[0] for n in FINGER_JOINTS])
+        self._finger_vadr = np.array([_joint(m, n)[1] for n in FINGER_JOINTS])
+        # Position actuators read qpos of their own joint (reference ctrl_set_action).
+        self._act_qadr = np.array(
+            [m.jnt_qposadr[m.actuator_trnid[i, 0]] for i in range(m.nu)], dtype=np.int32
+        )
+        if task.has_object:
+            self._object_site = _address(m, "site", "object0")
+            self._object_qadr = _joint(m, "object0:joint")[0]
+        qpos, qvel = map_state(
+            self._settled.model, self._settled.data.qpos, self._settled.data.qvel, m
+        )
+        self._init_qpos = qpos.astype(np.float32)
+        self._init_qvel = qvel.astype(np.float32)
+        self.initial_gripper_xpos = self._settled.initial_gripper_xpos.astype(np.float32)
+        self.height_offset = np.float32(self._settled.height_offset)
+
+    # --- static sizes -------------------------------------------------------------------
+    @property
+    def observation_size(self) -> int:
+        return 25 if self.task.has_object else 10
+
+    @property
+    def goal_size(self) -> int:
+        return 3
+
+    @property
+    def action_size(self) -> int:
+        return 4
+
+    @property
+    def episode_length(self) -> int:
+        return 50
+
+    @property
+    def dt(self) -> float:
+        return self._dt
+
+    # --- goal functions -------------------------------------------------------------------
+    def _distance(self, achieved_goal: jax.Array, desired_goal: jax.Array) -> jax.Array:
+        achieved_goal, desired_goal = jnp.asarray(achieved_goal), jnp.asarray(desired_goal)
+        if achieved_goal.shape[-1:] != (3,) or desired_goal.shape[-1:] != (3,):
+            raise ValueError(
+                f"goals must end with dimension 3, got {achieved_goal.shape} and "
+                f"{desired_goal.shape}"
+            )
+        return jnp.linalg.norm(achieved_goal - desired_goal, axis=-1)
+
+    def compute_reward(self, achieved_goal: jax.Array, desired_goal: jax.Array) -> jax.Array:
+        """Sparse ``-(d > threshold)`` or dense ``-d``, d the Euclidean goal distance.
+
+        Andrychowicz et al. (2017), Hindsight Experience Replay, Sec. 4.1 (the sparse reward
+        ``-[|g - s_obj| > eps]``); gymnasium-robotics ``compute_reward``.
+        """
+        d = self._distance(achieved_goal, desired_goal)
+        if self.config.dense:
+            return (-d).astype(jnp.float32)
+        return -(d > self.config.distance_threshold).astype(jnp.float32)
+
+    def compute_success(self, achieved_goal: jax.Array, desired_goal: jax.Array) -> jax.Array:
+        """``1.0`` where ``d < threshold`` (reference ``_is_success``), float32."""
+        d = self._distance(achieved_goal, desired_goal)
+        return (d < self.config.distance_threshold).astype(jnp.float32)
+
+    # --- observation --------------------------------------------------------------------------
+    def _site_vel(self, d: mjx.Data, site: int) -> tuple[jax.Array, jax.Array]:
+        # Reference get_site_xvelp / xvelr: site Jacobian times qvel, from whatever the data
+        # currently holds (after a physics step that is the start-of-substep kinematics).
+        body = int(self.mj_model.site_bodyid[site])
+        jacp, jacr = mjx.jac(self.mjx_model, d, d.site_xpos[site], body)
+        return d.qvel @ jacp, d.qvel @ jacr
+
+    def _obs(self, d: mjx.Data, goal: jax.Array) -> dict:
+        dt = self._dt
+        grip_pos = d.site_xpos[self._grip_site]
+        grip_velp = self._site_vel(d, self._grip_site)[0] * dt
+        gripper_state = d.qpos[self._finger_qadr]
+        gripper_vel = d.qvel[self._finger_vadr] * dt
+        if not self.task.has_object:
+            obs = jnp.concatenate([grip_pos, gripper_state, grip_velp, gripper_vel])
+            return goal_obs(obs, grip_pos, goal)
+        object_pos = d.site_xpos[self._object_site]
+        object_rot = rotations.mat2euler(d.site_xmat[self._object_site])
+        velp, velr = self._site_vel(d, self._object_site)
+        obs = jnp.concatenate(
+            [
+                grip_pos,
+                object_pos,
+                object_pos - grip_pos,
+                gripper_state,
+                object_rot,
+                velp * dt - grip_velp,
+                velr * dt,
+                grip_velp,
+                gripper_vel,
+            ]
+        )
+        return goal_obs(obs, object_pos, goal)
+
+    # --- sampling -------------------------------------------------------------------------
+    def sample_object_xy(self, key: jax.Array) -> jax.Array:
+        """Object xy: initial gripper xy + U(+-obj_range)^2, offset norm >= 0.1.
+
+        The reference resamples until the offset norm is >= 0.1. A while loop would make
+        batched resets wait for the slowest env, so this draws ``object_candidates`` offsets
+        and takes the first valid one: the first valid draw of an i.i.d. sequence has exactly
+        the rejection sampler's distribution. All candidates fail with probability
+        ``p ** object_candidates``, p the rejected fraction of the square (0.35 for Push and
+        PickAndPlace, 0.79 for Slide: 1e-13 with 128 candidates); the first candidate is then
+        used.
+        """
+        r = self.task.obj_range
+        offsets = jax.random.uniform(key, (self.config.object_candidates, 2), minval=-r, maxval=r)
+        valid = jnp.linalg.norm(offsets, axis=-1) >= _MIN_OBJECT_OFFSET
+        first = jnp.where(jnp.any(valid), jnp.argmax(valid), 0)
+        return jnp.asarray(self.initial_gripper_xpos[:2]) + offsets[first]
+
+    def sample_goal(self, key: jax.Array) -> jax.Array:
+        """Reference ``_sample_goal``: U(+-target_range)^3 around the initial gripper position.
+
+        Object tasks add ``target_offset``, put z at the object's resting height and, when
+        ``target_in_the_air``, lift it by U(0, 0.45) with probability 0.5.
+        """
+        task = self.task
+        k_xyz, k_air, k_h = jax.random.split(key, 3)
+        r = task.target_range
+        goal = jnp.asarray(self.initial_gripper_xpos) + jax.random.uniform(
+            k_xyz, (3,), minval=-r, maxval=r
+        )
+        if not task.has_object:
+            return goal
+        goal = goal + jnp.asarray(task.target_offset, jnp.float32)
+        z = jnp.asarray(self.height_offset)
+        if task.target_in_the_air:
+            lift = jax.random.uniform(k_h, (), minval=0.0, maxval=0.45)
+            z = z + jnp.where(jax.random.uniform(k_air, ()) < 0.5, lift, 0.0)
+        return goal.at[2].set(z)
+
+    # --- brax API -------------------------------------------------------------------------
+    def _kinematics(self, d: mjx.Data) -> mjx.Data:
+        # The positions and the Jacobian inputs the observation reads (mj_forward's part that
+        # the reference's obs depends on; dynamics are recomputed by the next mjx.step).
+        d = mjx.kinematics(self.mjx_model, d)
+        return mjx.com_pos(self.mjx_model, d)
+
+    def init_data(self, qpos: jax.Array, qvel: jax.Array) -> mjx.Data:
+        """MJX data at ``(qpos, qvel)`` with fresh kinematics (reference mj_resetData + forward)."""
+        d = mjx.make_data(self.mjx_model)
+        d = d.replace(qpos=jnp.asarray(qpos, jnp.float32), qvel=jnp.asarray(qvel, jnp.float32))
+        return self._kinematics(d)
+
+    def state_from_data(self, d: mjx.Data, goal: jax.Array) -> State:
+        """A fresh-episode State for data ``d`` (kinematics up to date) and ``goal``."""
+        obs = self._obs(d, goal)
+        success = self.compute_success(obs["achieved_goal"], goal)
+        info = {"is_success": success, "steps": jnp.zeros((), jnp.int32)}
+        zero = jnp.zeros((), jnp.float32)
+        return State(d, obs, zero, zero, {}, info)
+
+    def reset(self, rng: jax.Array) -> State:
+        """Settled state, object xy and goal sampled as the reference ``reset`` does."""
+        k_obj, k_goal = jax.random.split(rng)
+        qpos = jnp.asarray(self._init_qpos)
+        if self.task.has_object:
+            qpos = qpos.at[self._object_qadr : self._object_qadr + 2].set(
+                self.sample_object_xy(k_obj)
+            )
+        d = self.init_data(qpos, self._init_qvel)
+        return self.state_from_data(d, self.sample_goal(k_goal))
+
+    def step(self, state: State, action: jax.Array) -> State:
+        """One control step: mocap target, gripper command, ``n_substeps`` physics steps."""
+        action = jnp.asarray(action)
+        if action.shape != (4,):
+            raise ValueError(f"action must have shape (4,), got {action.shape}")
+        a = jnp.clip(action, -1.0, 1.0)
+        d = state.pipeline_state
+        pos = d.xpos[self._gripper_body] + a[:3] * _POS_SCALE
+        quat = d.xquat[self._gripper_body] + jnp.asarray(_MOCAP_QUAT_DELTA, jnp.float32)
+        d = d.replace(mocap_pos=pos[None], mocap_quat=quat[None])
+        if self.mj_model.nu:
+            gripper = jnp.zeros(()) if self.task.block_gripper else a[3]
+            d = d.replace(ctrl=d.qpos[self._act_qadr] + gripper)
+        d = jax.lax.fori_loop(
+            0, self.config.n_substeps, lambda _, x: mjx.step(self.mjx_model, x), d
+        )
+        if self.task.block_gripper:
+            d = self._kinematics(d.replace(qpos=d.qpos.at[self._finger_qadr].set(0.0)))
+        goal = state.obs["desired_goal"]
+        obs = self._obs(d, goal)
+        reward = self.compute_reward(obs["achieved_goal"], goal)
+        success = self.compute_success(obs["achieved_goal"], goal)
+        info = {**state.info, "is_success": success, "steps": state.info["steps"] + 1}
+        return state.replace(pipeline_state=d, obs=obs, reward=reward, info=info)
+
+
+def count_contact_pairs(model: mujoco.MjModel) -> int:
+    """Number of geom pairs MJX's collision stage checks every substep (static in the model)."""
+    from mujoco.mjx._src import collision_driver  # MJX's own pair filter, not public API
+
+    return sum(1 for _ in collision_driver.geom_pairs(model))

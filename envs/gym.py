@@ -1,0 +1,167 @@
+"""Gymnasium adapters for jaxher goal envs: a ``VectorEnv`` over N envs and a single ``Env``.
+
+Both expose the gymnasium-robotics goal-env interface: ``Dict`` observation spaces with keys
+``observation``, ``achieved_goal``, ``desired_goal``; ``compute_reward(achieved_goal,
+desired_goal, info)`` (NumPy in, NumPy out, vectorised); ``info["is_success"]``; episodes
+truncated after ``env.episode_length`` steps and never terminated.
+
+The vector adapter runs ``jit(vmap(reset))`` and ``jit(vmap(step))`` on the default device and
+autoresets in the same step (gymnasium's ``AutoresetMode.SAME_STEP``): a truncated env's
+returned observation is already the next episode's first one, and the last observation of the
+finished episode is in ``infos["final_obs"]`` (masked by ``infos["_final_obs"]``). Building
+either adapter compiles nothing; the first ``reset`` / ``step`` does.
+"""
+
+from __future__ import annotations
+
+from typing import Any, ClassVar
+
+import gymnasium
+import jax
+import jax.numpy as jnp
+import numpy as np
+from gymnasium.vector import AutoresetMode
+from gymnasium.vector.utils import batch_space
+
+from envs.base import GoalEnv
+
+__all__ = ["GymGoalEnv", "GymVectorGoalEnv", "goal_observation_space"]
+
+
+def goal_observation_space(env: GoalEnv) -> gymnasium.spaces.Dict:
+    """The single-env ``Dict`` observation space of ``env`` (float32, unbounded)."""
+
+    def box(n: int) -> gymnasium.spaces.Box:
+        return gymnasium.spaces.Box(-np.inf, np.inf, (n,), np.float32)
+
+    return gymnasium.spaces.Dict(
+        {
+            "observation": box(env.observation_size),
+            "achieved_goal": box(env.goal_size),
+            "desired_goal": box(env.goal_size),
+        }
+    )
+
+
+def _action_space(env: GoalEnv) -> gymnasium.spaces.Box:
+    return gymnasium.spaces.Box(-1.0, 1.0, (env.action_size,), np.float32)
+
+
+def _to_numpy(tree: Any) -> Any:
+    return jax.tree.map(np.asarray, tree)
+
+
+class GymVectorGoalEnv(gymnasium.vector.VectorEnv):
+    """``num_envs`` copies of a jaxher ``GoalEnv`` as one gymnasium ``VectorEnv``.
+
+    Args:
+      env: the goal env (e.g. ``envs.make("FetchPush")``).
+      num_envs: batch size N (>= 1).
+    """
+
+    metadata: ClassVar[dict] = {"autoreset_mode": AutoresetMode.SAME_STEP}
+
+    def __init__(self, env: GoalEnv, num_envs: int):
+        if not (isinstance(num_envs, int) and num_envs >= 1):
+            raise ValueError(f"num_envs must be an int >= 1, got {num_envs!r}")
+        self.env = env
+        self.num_envs = num_envs
+        self.single_observation_space = goal_observation_space(env)
+        self.single_action_space = _action_space(env)
+        self.observation_space = batch_space(self.single_observation_space, num_envs)
+        self.action_space = batch_space(self.single_action_space, num_envs)
+        self._reset = jax.jit(jax.vmap(env.reset))
+        self._step = jax.jit(self._step_and_autoreset)
+        self._state = None
+        self._key = jax.random.key(0)
+
+    def _step_and_autoreset(self, state, action, keys):
+        stepped = jax.vmap(self.env.step)(state, action)
+        truncated = stepped.info["steps"] >= self.env.episode_length
+        fresh = jax.vmap(self.env.reset)(keys)
+
+        def pick(new, old):
+            mask = truncated.reshape(truncated.shape + (1,) * (new.ndim - 1))
+            return jnp.where(mask, new, old)
+
+        next_state = jax.tree.map(pick, fresh, stepped)
+        return next_state, stepped, truncated
+
+    def reset(self, *, seed: int | None = None, options: dict | None = None):
+        """Resets every env; ``seed`` fixes the whole batch (same seed, same observations)."""
+        if seed is not None:
+            self._key = jax.random.key(seed)
+        self._key, sub = jax.random.split(self._key)
+        self._state = self._reset(jax.random.split(sub, self.num_envs))
+        info = {"is_success": np.asarray(self._state.info["is_success"])}
+        return _to_numpy(self._state.obs), info
+
+    def step(self, actions):
+        """Steps every env; truncated ones restart in the same call (SAME_STEP autoreset)."""
+        if self._state is None:
+            raise RuntimeError("call reset() before step()")
+        actions = np.asarray(actions, dtype=np.float32)
+        if actions.shape != self.action_space.shape:
+            raise ValueError(
+                f"actions must have shape {self.action_space.shape}, got {actions.shape}"
+            )
+        self._key, sub = jax.random.split(self._key)
+        keys = jax.random.split(sub, self.num_envs)
+        self._state, stepped, truncated = self._step(self._state, jnp.asarray(actions), keys)
+        truncated = np.asarray(truncated)
+        infos = {"is_success": np.asarray(stepped.info["is_success"])}
+        if truncated.any():
+            infos["final_obs"] = _to_numpy(stepped.obs)
+            infos["_final_obs"] = truncated
+        return (
+            _to_numpy(self._state.obs),
+            np.asarray(stepped.reward),
+            np.zeros(self.num_envs, dtype=bool),
+            truncated,
+            infos,
+        )
+
+    def compute_reward(self, achieved_goal, desired_goal, info=None) -> np.ndarray:
+        """gymnasium-robotics ``compute_reward`` (``info`` unused), broadcasting, NumPy."""
+        return np.asarray(self.env.compute_reward(achieved_goal, desired_goal))
+
+
+class GymGoalEnv(gymnasium.Env):
+    """One jaxher ``GoalEnv`` as a gymnasium ``Env`` (jitted reset / step, no vmap).
+
+    Truncates after ``env.episode_length`` steps (gymnasium's ``TimeLimit`` is not needed).
+    """
+
+    metadata: ClassVar[dict] = {"render_modes": []}
+
+    def __init__(self, env: GoalEnv):
+        self.env = env
+        self.observation_space = goal_observation_space(env)
+        self.action_space = _action_space(env)
+        self._reset = jax.jit(env.reset)
+        self._step = jax.jit(env.step)
+        self._state = None
+
+    def reset(self, *, seed: int | None = None, options: dict | None = None):
+        super().reset(seed=seed)
+        # Keys come from gymnasium's seeded generator, so reset(seed=s) is reproducible.
+        key = jax.random.key(int(self.np_random.integers(2**31)))
+        self._state = self._reset(key)
+        return _to_numpy(self._state.obs), {"is_success": float(self._state.info["is_success"])}
+
+    def step(self, action):
+        if self._state is None:
+            raise RuntimeError("call reset() before step()")
+        action = np.asarray(action, dtype=np.float32)
+        if action.shape != self.action_space.shape:
+            raise ValueError(
+                f"action must have shape {self.action_space.shape}, got {action.shape}"
+            )
+        self._state = self._step(self._state, jnp.asarray(action))
+        truncated = int(self._state.info["steps"]) >= self.env.episode_length
+        info = {"is_success": float(self._state.info["is_success"])}
+        return _to_numpy(self._state.obs), float(self._state.reward), False, truncated, info
+
+    def compute_reward(self, achieved_goal, desired_goal, info=None) -> np.ndarray:
+        """gymnasium-robotics ``compute_reward`` (``info`` unused), broadcasting, NumPy."""
+        return np.asarray(self.env.compute_reward(achieved_goal, desired_goal))

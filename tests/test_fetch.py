@@ -1,0 +1,385 @@
+"""The MJX Fetch ports against gymnasium-robotics 1.4.2 (C MuJoCo 3.11) on CPU.
+
+Compiles are the cost here (~10 s for reset, ~35 s for step per task on a 2-core CPU), so
+each task's env and jitted functions are built once per module (``_cached``).
+"""
+
+from __future__ import annotations
+
+import functools
+
+import gymnasium as gym
+import gymnasium_robotics
+import jax
+import jax.numpy as jnp
+import mujoco
+import numpy as np
+import pytest
+from scipy import stats
+
+import envs
+from envs.fetch import base as fetch_base
+from envs.fetch import scripted
+from jaxher.testing import TraceCounter
+
+gym.register_envs(gymnasium_robotics)
+
+TASKS = ("FetchReach", "FetchPush", "FetchSlide", "FetchPickAndPlace")
+NAMES = tuple(n for t in TASKS for n in (t, t + "Dense"))
+ALPHA = 1e-3  # significance level of every distribution test
+
+
+def test_every_fetch_name_is_registered():
+    assert set(NAMES) <= set(envs.registered())
+    for name in NAMES:
+        assert envs.make_config(name).dense == name.endswith("Dense")
+
+
+@pytest.mark.parametrize(
+    "name,overrides,match",
+    [
+        ("FetchPusher", {}, "unknown env 'FetchPusher'"),
+        ("FetchPush", {"reward_type": "dense"}, "unknown option"),
+        ("FetchPush", {"jacobian": "blocked"}, "jacobian must be one of"),
+        ("FetchPush", {"n_substeps": 0}, "n_substeps must be"),
+        ("FetchPush", {"dense": "yes"}, "dense must be a bool"),
+        ("FetchPush", {"iterations": 0}, "iterations must be"),
+        ("FetchSlide", {"object_candidates": 0}, "object_candidates must be"),
+    ],
+)
+def test_bad_names_and_options_raise(name, overrides, match):
+    with pytest.raises(ValueError, match=match):
+        envs.make(name, **overrides)
+
+
+@functools.cache
+def _ref(name: str):
+    return gym.make(name + "-v4").unwrapped
+
+
+@functools.cache
+def _cached(name: str):
+    """The env and its jitted entry points, each wrapped in a trace counter."""
+    env = envs.make(name)
+    counters = {
+        "reset": TraceCounter(env.reset),
+        "step": TraceCounter(env.step),
+        "from_state": TraceCounter(lambda q, v, g: env.state_from_data(env.init_data(q, v), g)),
+    }
+    return env, counters, {k: jax.jit(c) for k, c in counters.items()}
+
+
+def _state_from_reference(name, ref):
+    env, _, fns = _cached(name)
+    qpos, qvel = fetch_base.map_state(ref.model, ref.data.qpos, ref.data.qvel, env.mj_model)
+    return fns["from_state"](qpos, qvel, jnp.asarray(ref.goal, jnp.float32))
+
+
+# --- the model ------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize(
+    "name,nv,ngeom,pairs",
+    [
+        ("FetchReach", 9, 8, 6),
+        ("FetchPush", 15, 9, 14),
+        ("FetchSlide", 15, 9, 14),
+        ("FetchPickAndPlace", 15, 9, 14),
+    ],
+)
+def test_model_edits(name, nv, ngeom, pairs):
+    env, ref = envs.make(name), _ref(name)
+    m = env.mj_model
+    assert (m.nv, m.ngeom, fetch_base.count_contact_pairs(m)) == (nv, ngeom, pairs)
+    assert ref.model.nv == nv + 6  # base slides, torso and head joints removed
+    assert m.opt.integrator == mujoco.mjtIntegrator.mjINT_IMPLICITFAST
+    assert (m.opt.iterations, m.opt.ls_iterations) == (ref.model.opt.iterations, 50)
+    assert np.all(m.geom_margin == 0)
+    np.testing.assert_array_equal(m.eq_data[0, :7], [0, 0, 0, 0, 0, 0, 1])
+    assert m.nu == (2 if name == "FetchPickAndPlace" else 0)
+    if name == "FetchSlide":
+        obj = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, "object0")
+        assert m.geom_type[obj] == mujoco.mjtGeom.mjGEOM_MESH
+        assert m.body_mass[m.geom_bodyid[obj]] == pytest.approx(2.0)
+
+
+@pytest.mark.parametrize("name", TASKS)
+def test_settled_state_equals_reference(name):
+    """The construction-time settle reproduces the reference's _env_setup bit for bit."""
+    env, ref = envs.make(name), _ref(name)
+    settled = env._settled
+    np.testing.assert_array_equal(settled.data.qpos, ref.initial_qpos)
+    np.testing.assert_array_equal(settled.data.qvel, ref.initial_qvel)
+    np.testing.assert_array_equal(settled.initial_gripper_xpos, ref.initial_gripper_xpos)
+    if env.task.has_object:
+        assert settled.height_offset == ref.height_offset
+    # The pinned bodies leave the kinematics of the settled qpos unchanged (C, float64).
+    ref.reset(seed=0)
+    qpos, _ = fetch_base.map_state(ref.model, ref.data.qpos, ref.data.qvel, env.mj_model)
+    data = mujoco.MjData(env.mj_model)
+    data.qpos[:] = qpos
+    mujoco.mj_kinematics(env.mj_model, data)
+    ref_grip = mujoco.mj_name2id(ref.model, mujoco.mjtObj.mjOBJ_SITE, "robot0:grip")
+    np.testing.assert_allclose(
+        data.site_xpos[env._grip_site], ref.data.site_xpos[ref_grip], atol=1e-12
+    )
+
+
+# --- goal functions -------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("name", NAMES)
+def test_reward_and_success_match_reference(name):
+    env = envs.make(name)
+    ref = gym.make(name + "-v4").unwrapped
+    rng = np.random.default_rng(0)
+    centre = np.array([1.3, 0.75, 0.45])
+    achieved = centre + rng.normal(scale=0.02, size=(400, 3))
+    desired = centre + rng.normal(scale=0.02, size=(400, 3))
+    counter = TraceCounter(env.compute_reward)
+    jitted = jax.jit(counter)
+    reward = jitted(jnp.asarray(achieved, jnp.float32), jnp.asarray(desired, jnp.float32))
+    jitted(jnp.asarray(desired, jnp.float32), jnp.asarray(achieved, jnp.float32))
+    assert counter.count == 1
+    expected = ref.compute_reward(achieved, desired, {})
+    assert reward.dtype == jnp.float32 and reward.shape == (400,)
+    clear = np.abs(np.linalg.norm(achieved - desired, axis=-1) - 0.05) > 1e-5
+    if env.config.dense:
+        np.testing.assert_allclose(reward, expected, atol=1e-6)
+    else:
+        # float32 rounding may flip pairs within ~1e-7 of the threshold: compare the rest.
+        assert clear.mean() > 0.95
+        np.testing.assert_array_equal(np.asarray(reward)[clear], expected[clear])
+        assert 0.1 < np.mean(expected == 0) < 0.9  # both outcomes are exercised
+    success = env.compute_success(jnp.asarray(achieved), jnp.asarray(desired))
+    success_ref = ref._is_success(achieved, desired)
+    np.testing.assert_array_equal(np.asarray(success)[clear], success_ref[clear])
+    # Broadcasting over extra leading dims, per-example maths.
+    r2 = env.compute_reward(jnp.asarray(achieved).reshape(20, 20, 3), jnp.asarray(desired)[0])
+    assert r2.shape == (20, 20)
+    with pytest.raises(ValueError, match="dimension 3"):
+        env.compute_reward(jnp.zeros((5, 2)), jnp.zeros((5, 2)))
+
+
+# --- reset distributions ------------------------------------------------------------------
+
+
+def _reference_resets(name: str, n: int):
+    ref = _ref(name)
+    sid = mujoco.mj_name2id(ref.model, mujoco.mjtObj.mjOBJ_SITE, "object0")
+    objects, goals = [], []
+    for seed in range(n):
+        ref.reset(seed=seed)
+        goals.append(ref.goal.copy())
+        if sid >= 0:
+            objects.append(ref.data.site_xpos[sid, :2].copy())
+    return np.array(objects), np.array(goals)
+
+
+def _homogeneity_pvalue(a: np.ndarray, b: np.ndarray, edges: np.ndarray) -> float:
+    """Chi-square test that two samples share one distribution over the bins ``edges``."""
+    ca, _ = np.histogram(a, edges)
+    cb, _ = np.histogram(b, edges)
+    table = np.stack([ca, cb])
+    table = table[:, table.sum(0) > 0]
+    return stats.chi2_contingency(table)[1]
+
+
+def _sample_ours(env, n: int, seed: int = 0):
+    keys = jax.random.split(jax.random.key(seed), n)
+    goals = jax.jit(jax.vmap(env.sample_goal))(keys)
+    objects = None
+    if env.task.has_object:
+        objects = jax.jit(jax.vmap(env.sample_object_xy))(keys)
+    return (None if objects is None else np.asarray(objects)), np.asarray(goals)
+
+
+def _distribution_pvalues(env, ours_obj, ours_goal, ref_obj, ref_goal):
+    """p-values per statistic: each goal coordinate, and the object offset norm and angle."""
+    centre = np.asarray(env._settled.initial_gripper_xpos)
+    pvals = {}
+    for i, axis in enumerate("xyz"):
+        lo = min(ours_goal[:, i].min(), ref_goal[:, i].min())
+        hi = max(ours_goal[:, i].max(), ref_goal[:, i].max())
+        edges = np.linspace(lo - 1e-6, hi + 1e-6, 21)
+        if env.task.has_object and i == 2 and not env.task.target_in_the_air:
+            continue  # constant height_offset, compared exactly elsewhere
+        pvals[f"goal_{axis}"] = _homogeneity_pvalue(ours_goal[:, i], ref_goal[:, i], edges)
+    if ours_obj is not None:
+        off_ours, off_ref = ours_obj - centre[:2], ref_obj - centre[:2]
+        r = env.task.obj_range * np.sqrt(2)
+        edges = np.linspace(0.0, r, 21)
+        pvals["object_norm"] = _homogeneity_pvalue(
+            np.linalg.norm(off_ours, axis=-1), np.linalg.norm(off_ref, axis=-1), edges
+        )
+        ang = np.linspace(-np.pi, np.pi, 17)
+        pvals["object_angle"] = _homogeneity_pvalue(
+            np.arctan2(*off_ours.T[::-1]), np.arctan2(*off_ref.T[::-1]), ang
+        )
+    return pvals
+
+
+@pytest.mark.parametrize("name", TASKS)
+def test_reset_distributions_match_reference(name):
+    """Chi-square homogeneity tests (alpha 1e-3 each) of object and goal vs 2000 reference resets.
+
+    Also shows the test has power: a sampler without the object rejection step or with a
+    wrong target range is rejected.
+    """
+    env = envs.make(name)
+    ref_obj, ref_goal = _reference_resets(name, 2000)
+    ours_obj, ours_goal = _sample_ours(env, 4000)
+    pvals = _distribution_pvalues(env, ours_obj, ours_goal, ref_obj, ref_goal)
+    assert min(pvals.values()) > ALPHA, pvals
+    if env.task.has_object:
+        assert np.all(np.linalg.norm(ours_obj - env.initial_gripper_xpos[:2], axis=-1) >= 0.1)
+        if not env.task.target_in_the_air:
+            np.testing.assert_array_equal(ours_goal[:, 2], env.height_offset)
+        else:
+            on_table = np.mean(ours_goal[:, 2] == env.height_offset)
+            # Binomial test of p(on the table) = 0.5 (the reference's coin flip).
+            assert stats.binomtest(int(on_table * 4000), 4000, 0.5).pvalue > ALPHA
+    # Power: deliberately wrong samplers are rejected by the same statistics.
+    wrong = envs.make(name, object_candidates=1)  # no rejection of offsets < 0.1
+    w_obj, _ = _sample_ours(wrong, 4000)
+    wrong_goal = env.initial_gripper_xpos + 1.2 * (ours_goal - env.initial_gripper_xpos)
+    wrong_goal[:, 2] = ours_goal[:, 2]
+    bad = _distribution_pvalues(env, w_obj, wrong_goal, ref_obj, ref_goal)
+    assert bad["goal_x"] < ALPHA and bad["goal_y"] < ALPHA
+    if env.task.has_object:
+        assert bad["object_norm"] < ALPHA
+
+
+# --- reset and step under jit, parity of observations and trajectories ----------------------
+
+# Positions (m, rad) after a reset from the reference's state: float32 rounding only.
+POS_ATOL = 2e-5
+# Velocity terms (site velocity x 0.04 s): the port drops the torso-lift and head joints, whose
+# settled velocities (torso creep ~3 mm/s) add ~1.3e-4 to the reference's grip_velp.
+VEL_ATOL = 3e-4
+
+
+def _obs_slices(has_object: bool):
+    if has_object:
+        return {"positions": np.r_[0:14], "velocities": np.r_[14:25]}
+    return {"positions": np.r_[0:5], "velocities": np.r_[5:10]}
+
+
+# Slide's prism-mesh colliders make its compiles the slowest (~60 s for step): slow-marked.
+TASKS_FAST = tuple(
+    pytest.param(t, marks=pytest.mark.slow) if t == "FetchSlide" else t for t in TASKS
+)
+
+
+@pytest.mark.parametrize("name", TASKS_FAST)
+def test_reset_under_jit(name):
+    env, counters, fns = _cached(name)
+    s0 = fns["reset"](jax.random.key(0))
+    s1 = fns["reset"](jax.random.key(1))
+    again = fns["reset"](jax.random.key(0))
+    assert counters["reset"].count == 1
+    assert s0.obs["observation"].shape == (env.observation_size,)
+    assert s0.obs["observation"].dtype == jnp.float32
+    assert {k: v.shape for k, v in s0.obs.items()} == {
+        "observation": (env.observation_size,),
+        "achieved_goal": (3,),
+        "desired_goal": (3,),
+    }
+    np.testing.assert_array_equal(s0.obs["observation"], again.obs["observation"])
+    assert not np.array_equal(s0.obs["desired_goal"], s1.obs["desired_goal"])
+    assert int(s0.info["steps"]) == 0 and float(s0.done) == 0.0
+    grip = np.asarray(s0.obs["observation"][:3])
+    np.testing.assert_allclose(grip, env._settled.initial_gripper_xpos, atol=2e-3)
+
+
+@pytest.mark.parametrize("name", TASKS_FAST)
+def test_reset_observation_matches_reference(name):
+    env, _, _ = _cached(name)
+    ref = _ref(name)
+    for seed in (3, 4):
+        ref_obs, _ = ref.reset(seed=seed)
+        ours = _state_from_reference(name, ref)
+        for key in ("achieved_goal", "desired_goal"):
+            np.testing.assert_allclose(ours.obs[key], ref_obs[key], atol=POS_ATOL)
+        got, want = np.asarray(ours.obs["observation"]), ref_obs["observation"]
+        for part, idx in _obs_slices(env.task.has_object).items():
+            atol = POS_ATOL if part == "positions" else VEL_ATOL
+            np.testing.assert_allclose(got[idx], want[idx], atol=atol, err_msg=part)
+        assert float(ours.info["is_success"]) == float(
+            ref._is_success(ref_obs["achieved_goal"], ref.goal)
+        )
+
+
+# Closed-loop drift over TRAJ_STEPS random actions (MJX vs C on different edits of one XML):
+# the gripper drifts ~0.3 mm per step apart. Measured cause: on the same ported model MJX's
+# weld-row reference acceleration differs from C's once the arm moves (identical efc_pos, J
+# and D; aref differs by ~0.1%), a MJX-vs-C difference, not a port edit. C on the ported model
+# follows the reference within 0.15 mm (torso and head fixed, box gripper). Objects at rest
+# stay within float32 noise of the reference while untouched.
+TRAJ_STEPS = 6
+GRIP_ATOL = 3e-3
+OBJECT_ATOL = 1e-3
+
+
+@pytest.mark.parametrize("name", TASKS_FAST)
+def test_trajectory_matches_reference(name):
+    env, counters, fns = _cached(name)
+    ref = _ref(name)
+    ref_obs, _ = ref.reset(seed=7)
+    state = _state_from_reference(name, ref)
+    actions = np.random.default_rng(7).uniform(-1, 1, size=(TRAJ_STEPS, 4)).astype(np.float32)
+    for t, action in enumerate(actions):
+        ref_obs, *_ = ref.step(action)
+        state = fns["step"](state, jnp.asarray(action))
+        got, want = np.asarray(state.obs["observation"]), ref_obs["observation"]
+        np.testing.assert_allclose(got[:3], want[:3], atol=GRIP_ATOL, err_msg=f"grip t={t}")
+        if env.task.has_object:
+            np.testing.assert_allclose(got[3:6], want[3:6], atol=OBJECT_ATOL, err_msg=f"obj {t}")
+        assert np.all(np.isfinite(got))
+        assert int(state.info["steps"]) == t + 1
+    assert counters["step"].count == 1
+    np.testing.assert_allclose(state.obs["desired_goal"], ref.goal, atol=POS_ATOL)
+    if env.task.block_gripper:  # finger qpos pinned at 0 after every step (qvel is not)
+        gripper_state = slice(9, 11) if env.task.has_object else slice(3, 5)
+        np.testing.assert_array_equal(state.obs["observation"][gripper_state], 0)
+
+
+# --- scripted controller, closed loop ---------------------------------------------------------
+
+
+def _success_rate_reference(name: str, episodes: int) -> float:
+    ref = gym.make(name + "-v4").unwrapped
+    successes = 0
+    for seed in range(episodes):
+        obs, _ = ref.reset(seed=10_000 + seed)
+        info = {"is_success": 0.0}
+        for _ in range(50):
+            obs, _, _, _, info = ref.step(scripted.policy(name, obs))
+        successes += int(info["is_success"])
+    return successes / episodes
+
+
+def _success_rate_ours(name: str, episodes: int) -> float:
+    _, _, fns = _cached(name)
+    successes = 0
+    for seed in range(episodes):
+        state = fns["reset"](jax.random.key(10_000 + seed))
+        for _ in range(50):
+            obs = jax.tree.map(np.asarray, state.obs)
+            state = fns["step"](state, jnp.asarray(scripted.policy(name, obs), jnp.float32))
+        successes += int(state.info["is_success"])
+    return successes / episodes
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", ["FetchPush", "FetchPickAndPlace"])
+def test_scripted_success_matches_reference(name):
+    """Same closed-loop success rate (two-proportion test, alpha 1e-3) over 100 episodes each."""
+    episodes = 100
+    p_ref = _success_rate_reference(name, episodes)
+    p_ours = _success_rate_ours(name, episodes)
+    print(f"{name}: scripted success reference {p_ref:.2f}, port {p_ours:.2f} ({episodes} eps)")
+    assert p_ref > 0.5  # the controller solves the reference task
+    table = np.array([[p_ref, 1 - p_ref], [p_ours, 1 - p_ours]]) * episodes
+    if np.all(table.sum(0) > 0):
+        assert stats.chi2_contingency(table)[1] > ALPHA
