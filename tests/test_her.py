@@ -186,9 +186,11 @@ def test_her_sampler_is_traced_once_and_counts_updates():
 
 
 def test_sampler_registry_rejects_unknown_names_and_options():
-    assert samplers.registered() == ("her",)
-    with pytest.raises(ValueError, match=r"unknown sampler 'dtgsh'; allowed: her"):
-        samplers.make("dtgsh", compute_reward=ENV.compute_reward)
+    assert samplers.registered() == ("cher", "dtgsh", "hebp", "her", "hgr", "per")
+    with pytest.raises(
+        ValueError, match=r"unknown sampler 'ddpg'; allowed: cher, dtgsh, hebp, her, hgr, per"
+    ):
+        samplers.make("ddpg", compute_reward=ENV.compute_reward)
     with pytest.raises(ValueError, match=r"unknown option.*'k'.*allowed: compute_reward"):
         samplers.make("her", compute_reward=ENV.compute_reward, k=4)
     with pytest.raises(ValueError, match=r"unknown relabelling strategy"):

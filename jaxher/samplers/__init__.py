@@ -14,11 +14,23 @@ from collections.abc import Callable
 from typing import Any
 
 from jaxher.samplers.base import Sampler, SamplerState
+from jaxher.samplers.cher import make_cher_sampler
+from jaxher.samplers.dtgsh import make_dtgsh_sampler
+from jaxher.samplers.hebp import make_hebp_sampler
 from jaxher.samplers.her import make_her_sampler
+from jaxher.samplers.hgr import make_hgr_sampler
+from jaxher.samplers.per import make_per_sampler
 
 __all__ = ["SAMPLERS", "Sampler", "SamplerState", "make", "registered"]
 
-SAMPLERS: dict[str, Callable[..., Sampler]] = {"her": make_her_sampler}
+SAMPLERS: dict[str, Callable[..., Sampler]] = {
+    "her": make_her_sampler,
+    "dtgsh": make_dtgsh_sampler,
+    "hebp": make_hebp_sampler,
+    "per": make_per_sampler,
+    "hgr": make_hgr_sampler,
+    "cher": make_cher_sampler,
+}
 
 
 def registered() -> tuple[str, ...]:

@@ -1,0 +1,203 @@
+"""Cost of one minibatch of every registered replay sampler, on the default JAX device.
+
+    PYTHONPATH=. python benchmarks/samplers.py [--out benchmarks/results] [--quick]
+
+For each sampler of :func:`jaxher.samplers.registered` (default options, Fetch-like
+sizes: T = 50, obs 25, goal 3, action 4) on a full buffer of random-walk episodes, times
+one jitted ``sample`` call, and ``sample`` + ``update`` per step of a jitted ``lax.scan``
+of 10 steps carrying the sampler state (the per-gradient-step cost in the learner, where
+prioritised samplers write their TD errors back in place) at batch 256 and at a
+large batch (4864 = 19 x 256, the reference's 19 workers in one batch). Reports each as a
+ratio to the ``her`` sampler and to one DDPG gradient step (actor and critic 3 x 256
+ReLU, Adam; :mod:`jaxher.ddpg`) at the same batch size. The buffer holds 20,000 episodes
+(the reference's 1e6 transitions) or 2,000 with ``--quick``, which also uses a smaller
+timing budget.
+
+Writes ``<out>/samplers-<device>.json`` (raw numbers, metadata) and ``.md``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import pathlib
+import sys
+
+sys.path.insert(0, str(pathlib.Path(__file__).resolve().parents[1]))  # checkout root
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from benchmarks import _common
+from jaxher import samplers
+from jaxher.config import DDPGConfig
+from jaxher.ddpg import make_ddpg
+from jaxher.networks import make_networks
+from jaxher.normalizer import make_input_normalizer
+from jaxher.replay import make_episode_buffer
+from jaxher.types import Episode
+
+T, OBS, GOAL, ACT = 50, 25, 3, 4
+BATCHES = (256, 19 * 256)
+SCAN_STEPS = 10  # sample + update steps per timed call
+
+
+def compute_reward(achieved_goal, desired_goal):
+    d = jnp.linalg.norm(achieved_goal - desired_goal, axis=-1)
+    return -(d > 0.05).astype(jnp.float32)
+
+
+def random_episodes(rng: np.random.Generator, n: int) -> Episode:
+    """Fetch-like episodes: the object goal random-walks in a 0.3 m box, with rests."""
+    steps = rng.normal(0.0, 0.01, (n, T, GOAL)) * (rng.uniform(size=(n, T, 1)) < 0.5)
+    start = rng.uniform(0.0, 0.3, (n, 1, GOAL)) + np.array([1.15, 0.6, 0.42])
+    ag = np.concatenate([start, start + np.cumsum(steps, axis=1)], axis=1)
+    return Episode(
+        obs=jnp.asarray(rng.normal(size=(n, T + 1, OBS)), jnp.float32),
+        achieved_goal=jnp.asarray(ag, jnp.float32),
+        desired_goal=jnp.asarray(
+            rng.uniform(0, 0.3, (n, GOAL)) + np.array([1.15, 0.6, 0.42]), jnp.float32
+        ),
+        action=jnp.asarray(rng.uniform(-1, 1, (n, T, ACT)), jnp.float32),
+        success=jnp.zeros((n,), jnp.float32),
+    )
+
+
+def filled(sampler, capacity_episodes: int, rng: np.random.Generator, chunk: int = 500):
+    """A full buffer and the sampler state after inserting every episode."""
+    buf = make_episode_buffer(
+        capacity=capacity_episodes * T,
+        episode_length=T,
+        obs_size=OBS,
+        goal_size=GOAL,
+        action_size=ACT,
+    )
+
+    @jax.jit
+    def add(state, s_state, episodes, key):
+        state, slots = buf.add(state, episodes, key)
+        return state, sampler.on_add(s_state, state, slots, episodes)
+
+    state, s_state = buf.init(), sampler.init(buf.spec)
+    for i in range(0, capacity_episodes, chunk):  # capacity is a multiple of chunk
+        state, s_state = add(state, s_state, random_episodes(rng, chunk), jax.random.key(i))
+    return state, s_state
+
+
+def ddpg_step():
+    """One DDPG gradient step (reference networks and optimiser), jitted."""
+    cfg = DDPGConfig()
+    networks = make_networks(OBS, GOAL, ACT, hidden_sizes=cfg.hidden_sizes, max_u=cfg.max_u)
+    normalizer = make_input_normalizer(OBS, GOAL)
+    gamma = 1.0 - 1.0 / T
+    ddpg = make_ddpg(networks, normalizer, cfg, gamma=gamma, clip_return=1.0 / (1.0 - gamma))
+    learner = ddpg.init(jax.random.key(0))
+    stats = normalizer.init()
+    step = jax.jit(lambda lr, batch: ddpg.update(lr, stats, batch)[0])
+    return learner, step
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--out", default=str(_common.REPO_ROOT / "benchmarks" / "results"))
+    parser.add_argument("--quick", action="store_true", help="2,000-episode buffer, short budget")
+    args = parser.parse_args(argv)
+    capacity = 2_000 if args.quick else 20_000
+    budget = 0.5 if args.quick else 2.0
+    rng = np.random.default_rng(0)
+    names = samplers.registered()
+    learner, step = ddpg_step()
+    results: dict[str, dict] = {}
+    ddpg_times: dict[int, dict] = {}
+    keys = [jax.random.key(i) for i in range(8)]
+    for name in names:
+        sampler = samplers.make(name, compute_reward=compute_reward)
+        state, s_state = filled(sampler, capacity, rng)
+        results[name] = {}
+        for batch_size in BATCHES:
+            sample = jax.jit(lambda k, b, s, n=batch_size, smp=sampler: smp.sample(k, b, s, n))
+
+            def sample_update(k, b, s, n=batch_size, smp=sampler):
+                # SCAN_STEPS (sample, update) steps in one lax.scan carrying the sampler
+                # state, as the learner does (in-place updates, no per-call state copy);
+                # the reward sum keeps every batch alive, rewards stand in for TD errors.
+                def body(carry, kk):
+                    s, acc = carry
+                    batch = smp.sample(kk, b, s, n)
+                    return (smp.update(s, batch, batch.reward), acc + batch.reward.sum()), None
+
+                (s, acc), _ = jax.lax.scan(body, (s, 0.0), jax.random.split(k, SCAN_STEPS))
+                return s, acc
+
+            sample_update = jax.jit(sample_update)
+            args_list = [(k, state, s_state) for k in keys]
+            r_sample = _common.time_call(sample, args_list, budget_s=budget)
+            r_full = _common.time_call(sample_update, args_list, budget_s=budget)
+            r_full = {key: v / SCAN_STEPS if key.endswith("_s") else v for key, v in r_full.items()}
+            results[name][batch_size] = {"sample": r_sample, "sample_update": r_full}
+            if batch_size not in ddpg_times:
+                batches = [sample(k, state, s_state) for k in keys[:2]]
+                ddpg_times[batch_size] = _common.time_call(
+                    step, [(learner, b) for b in batches], budget_s=budget
+                )
+            print(
+                f"{name:6s} B={batch_size:5d} sample {_common.fmt_time(r_sample['median_s'])}"
+                f"  sample+update {_common.fmt_time(r_full['median_s'])}",
+                flush=True,
+            )
+        del state, s_state
+    rows = []
+    for name in names:
+        for batch_size in BATCHES:
+            t = results[name][batch_size]["sample_update"]["median_s"]
+            her_t = results["her"][batch_size]["sample_update"]["median_s"]
+            d = ddpg_times[batch_size]["median_s"]
+            rows.append(
+                [
+                    name,
+                    batch_size,
+                    _common.fmt_time(results[name][batch_size]["sample"]["median_s"]),
+                    _common.fmt_time(t),
+                    f"{t / her_t:.2f}",
+                    f"{t / d:.2f}",
+                ]
+            )
+    meta = _common.metadata(quick=args.quick, capacity_episodes=capacity, episode_length=T)
+    payload = {
+        **meta,
+        "sizes": {"obs": OBS, "goal": GOAL, "action": ACT, "T": T},
+        "ddpg_step": {str(b): v for b, v in ddpg_times.items()},
+        "samplers": {n: {str(b): v for b, v in r.items()} for n, r in results.items()},
+    }
+    dev = meta["device"]
+    md = "\n".join(
+        [
+            f"# Replay samplers: cost of one minibatch ({dev['device_kind']})",
+            "",
+            f"Command: `{meta['command']}`  ",
+            f"Date: {meta['date']}; jax {meta['versions']['jax']}; buffer {capacity} episodes of "
+            f"T = {T} (obs {OBS}, goal {GOAL}, action {ACT}); default sampler options.",
+            "",
+            "`sample`: median wall time of one jitted call. `sample + update`: per step of a",
+            f"jitted lax.scan of {SCAN_STEPS} steps carrying the sampler state (what the learner",
+            "pays per gradient step). Ratios use the latter; `x ddpg step` is relative to one",
+            "jitted DDPG gradient step (3 x 256 actor and critic, Adam) at the same batch",
+            "size: "
+            + ", ".join(
+                f"B = {b}: {_common.fmt_time(v['median_s'])}" for b, v in ddpg_times.items()
+            )
+            + ".",
+            "",
+            _common.markdown_table(
+                ["sampler", "batch", "sample", "sample + update", "x her", "x ddpg step"], rows
+            ),
+        ]
+    )
+    json_path, md_path = _common.write_results(args.out, "samplers", payload, md)
+    print(md)
+    print(f"wrote {json_path} and {md_path}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,131 @@
+"""Helpers shared by the prioritised samplers: validation, proportional draws, task tables.
+
+Proportional draws use the inverse CDF (``cumsum`` + ``searchsorted``) rather than a sum
+tree: it is exact up to float32 rounding of the running sum, costs O(N) parallel work plus
+O(B log N) for the search per batch, has no sequential tree walk (which under XLA would be
+``log N`` dependent gathers) and no tree to keep consistent under duplicate scatter
+updates. On an accelerator the O(N) scan over N = 1e6 priorities is a few microseconds.
+"""
+
+from __future__ import annotations
+
+import math
+import numbers
+from collections.abc import Mapping, Sequence
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+
+from jaxher.replay import BufferState
+
+__all__ = [
+    "check_choice",
+    "check_int",
+    "check_real",
+    "options_for",
+    "sample_proportional",
+    "stored_mask",
+]
+
+
+def check_real(
+    owner: str,
+    name: str,
+    value: Any,
+    *,
+    lo: float | None = None,
+    hi: float | None = None,
+    lo_open: bool = False,
+    hi_open: bool = False,
+    allow_none: bool = False,
+) -> None:
+    """Raises ValueError unless ``value`` is a finite real in the stated interval."""
+    if value is None and allow_none:
+        return
+    left = "(" if lo_open else "["
+    right = ")" if hi_open else "]"
+    allowed = (
+        f"a number in {left}{'-inf' if lo is None else lo}, {'inf' if hi is None else hi}{right}"
+    )
+    if allow_none:
+        allowed += " or None"
+    ok = (
+        isinstance(value, numbers.Real)
+        and not isinstance(value, bool)
+        and math.isfinite(value)
+        and (lo is None or (value > lo if lo_open else value >= lo))
+        and (hi is None or (value < hi if hi_open else value <= hi))
+    )
+    if not ok:
+        raise ValueError(f"{owner}.{name} must be {allowed}, got {value!r}")
+
+
+def check_int(owner: str, name: str, value: Any, *, lo: int, allow_none: bool = False) -> None:
+    """Raises ValueError unless ``value`` is a Python int >= ``lo`` (or None if allowed)."""
+    if value is None and allow_none:
+        return
+    if isinstance(value, bool) or not isinstance(value, int) or value < lo:
+        extra = " or None" if allow_none else ""
+        raise ValueError(f"{owner}.{name} must be an int >= {lo}{extra}, got {value!r}")
+
+
+def check_choice(owner: str, name: str, value: Any, allowed: Sequence[Any]) -> None:
+    """Raises ValueError unless ``value`` is one of ``allowed``."""
+    if value not in allowed:
+        raise ValueError(
+            f"{owner}.{name} must be one of {', '.join(map(repr, allowed))}, got {value!r}"
+        )
+
+
+def stored_mask(buffer: BufferState) -> jax.Array:
+    """(capacity_episodes,) bool, True for the stored rows ``[0, size)``."""
+    return jnp.arange(buffer.inserted.shape[0]) < buffer.size
+
+
+def sample_proportional(
+    key: jax.Array, weights: jax.Array, mask: jax.Array, shape: tuple[int, ...]
+) -> tuple[jax.Array, jax.Array]:
+    """Draws indices with probability ``weights[i] / sum(weights[mask])``, with replacement.
+
+    Entries outside ``mask`` are never drawn. When no masked entry has a positive, finite
+    weight (e.g. every stored trajectory has zero diversity, where the DTGSH reference
+    divides 0 by 0), the draw is uniform over ``mask`` instead. An empty mask gives index 0.
+
+    Args:
+      key: PRNG key.
+      weights: (N,) non-negative weights.
+      mask: (N,) bool, the drawable entries.
+      shape: static shape of the draw.
+
+    Returns:
+      ``(idx, prob)``: int32 indices of ``shape`` and their probabilities (float32), the
+      ones actually used (after the uniform fallback).
+    """
+    w = jnp.where(mask & jnp.isfinite(weights), jnp.maximum(weights, 0.0), 0.0)
+    w = w.astype(jnp.float32)
+    total = w.sum()
+    w = jnp.where(total > 0, w, mask.astype(jnp.float32))
+    cdf = jnp.cumsum(w)
+    total = cdf[-1]
+    u = jax.random.uniform(key, shape) * total
+    # side="right": u in [cdf[i-1], cdf[i]) -> i; zero-weight entries have empty intervals.
+    idx = jnp.searchsorted(cdf, u, side="right")
+    idx = jnp.minimum(idx, w.shape[0] - 1)
+    # float rounding can land on a trailing zero-weight entry: step back to the last
+    # positive one (its cdf equals the total).
+    last = jnp.argmax(cdf >= total)
+    idx = jnp.where(w[idx] > 0, idx, last).astype(jnp.int32)
+    prob = w[idx] / jnp.maximum(total, jnp.finfo(jnp.float32).tiny)
+    return idx, prob
+
+
+def options_for(table: Mapping[str, Mapping[str, Any]], env_name: str) -> dict[str, Any]:
+    """Sampler options of ``table`` for an env name (``"FetchPush-v1"`` -> ``"FetchPush"``).
+
+    The version suffix is ignored; unknown tasks get ``{}`` (the sampler's defaults).
+    """
+    if not isinstance(env_name, str):
+        raise ValueError(f"env_name must be a str, got {env_name!r}")
+    base = env_name.split("-v")[0] if "-v" in env_name else env_name
+    return dict(table.get(base, {}))
