@@ -15,8 +15,10 @@ One run on the default JAX device:
    evaluation episodes — so that ``epoch time / sum of the pieces`` shows the overhead of
    composing them inside one jitted epoch.
 
-Writes ``benchmarks/results/train-<env>-<sampler>-<device>.json`` / ``.md`` and a plot
-``.png`` (success vs env steps and vs seconds) when matplotlib is available.
+``--sampler her,dtgsh`` trains each sampler in turn in the same process, with the same
+seeds, and puts them side by side. Writes
+``benchmarks/results/train-<env>-<samplers>-<device>.json`` / ``.md`` and a plot ``.png``
+(success vs env steps and vs seconds) when matplotlib is available.
 """
 
 from __future__ import annotations
@@ -35,7 +37,11 @@ from benchmarks import _common
 def _args(argv=None):
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--env", default="PointReach")
-    p.add_argument("--sampler", default="her")
+    p.add_argument(
+        "--sampler",
+        default="her",
+        help="sampler name, or several comma-separated to compare them in one run",
+    )
     p.add_argument("--seeds", type=int, default=1, help="seeds vmapped in one program")
     p.add_argument("--epochs", type=int, default=None)
     p.add_argument("--target", type=float, default=0.9, help="median test success to time")
@@ -51,11 +57,11 @@ def _args(argv=None):
     return p.parse_args(argv)
 
 
-def _config(args, backend):
+def _config(args, backend, sampler):
     from jaxher.cli import _parse_pairs, backend_defaults
     from jaxher.config import Config, with_overrides
 
-    overrides = {"train.env": args.env, "train.sampler": args.sampler}
+    overrides = {"train.env": args.env, "train.sampler": sampler}
     overrides.update(backend_defaults(backend, args.env))
     if args.epochs is not None:
         overrides["train.epochs"] = args.epochs
@@ -73,7 +79,7 @@ def _pieces(parts, state, key, n_seeds):
 
     def roll(st, k):
         act = functools.partial(train._explore, parts, st)
-        return acting.rollout(parts.env, act, k, cfg.train.num_envs, d.episode_length)
+        return acting.rollout(parts.env, act, k, cfg.train.num_envs, d.episode_length, d.batching)
 
     def grads(st, k):
         return train._grad_steps(parts, st, k)
@@ -91,7 +97,10 @@ def _pieces(parts, state, key, n_seeds):
     return out
 
 
-def main(argv=None) -> int:
+def _run_one(args, backend, sampler):
+    """Trains one sampler (``--seeds`` vmapped) and times its pieces; returns a record."""
+    import dataclasses
+
     import jax
     import numpy as np
 
@@ -99,9 +108,7 @@ def main(argv=None) -> int:
     from jaxher import train
     from jaxher.train import make_train
 
-    args = _args(argv)
-    backend = jax.default_backend()
-    cfg, env_options = _config(args, backend)
+    cfg, env_options = _config(args, backend, sampler)
     env = envs.make(cfg.train.env, **env_options)
     trainer = make_train(cfg, env)
     parts = train._build(cfg, env)
@@ -110,18 +117,14 @@ def main(argv=None) -> int:
 
     seeds = jax.random.split(jax.random.key(0), n)
     k_init, k_run = jax.vmap(jax.random.split, out_axes=1)(seeds)
-    init = jax.jit(jax.vmap(trainer.init))
-    run_epoch = jax.vmap(trainer.run_epoch)
-    state = init(k_init)
+    state = jax.jit(jax.vmap(trainer.init))(k_init)
     epoch_keys = lambda e: jax.vmap(jax.random.fold_in, in_axes=(0, None))(k_run, e)
 
     t0 = time.perf_counter()
-    compiled = jax.jit(run_epoch, donate_argnums=0).lower(state, epoch_keys(0)).compile()
+    run_epoch = jax.jit(jax.vmap(trainer.run_epoch), donate_argnums=0)
+    compiled = run_epoch.lower(state, epoch_keys(0)).compile()
     compile_s = time.perf_counter() - t0
-    print(
-        f"{t_cfg.env}/{t_cfg.sampler} on {backend}: {n} seed(s), compile {compile_s:.1f} s",
-        flush=True,
-    )
+    print(f"{t_cfg.env}/{sampler} on {backend}: {n} seed(s), compile {compile_s:.1f} s", flush=True)
 
     curve, wall, reached = [], 0.0, None
     for e in range(t_cfg.epochs):
@@ -142,8 +145,8 @@ def main(argv=None) -> int:
         }
         curve.append(row)
         print(
-            f"epoch {e + 1:3d}  success median {row['test_success_median']:.3f} "
-            f"{[round(s, 2) for s in success.tolist()]}  {dt:.2f} s",
+            f"  epoch {e + 1:3d}  success median {row['test_success_median']:.3f} "
+            f"{[round(v, 2) for v in success.tolist()]}  {dt:.2f} s",
             flush=True,
         )
         if reached is None and row["test_success_median"] >= args.target:
@@ -155,134 +158,147 @@ def main(argv=None) -> int:
         if args.time_budget is not None and wall > args.time_budget:
             break
 
-    epoch_times = sorted(r["epoch_s"] for r in curve)
-    epoch_s = epoch_times[len(epoch_times) // 2]
-    env_steps_epoch = t_cfg.cycles_per_epoch * t_cfg.num_envs * d.episode_length * n
-    grad_steps_epoch = t_cfg.cycles_per_epoch * t_cfg.grad_steps_per_cycle * n
-    pieces = _pieces(
-        parts, jax.tree.map(lambda x: x[0], state) if n == 1 else state, jax.random.key(1), n
-    )
+    epoch_s = sorted(r["epoch_s"] for r in curve)[len(curve) // 2]
+    rollout_steps = t_cfg.num_envs * d.episode_length * n
+    one = jax.tree.map(lambda x: x[0], state) if n == 1 else state
+    pieces = _pieces(parts, one, jax.random.key(1), n)
     parts_s = (
         t_cfg.cycles_per_epoch * (pieces["rollout"]["median_s"] + pieces["grad_steps"]["median_s"])
         + pieces["evaluate"]["median_s"]
     )
     throughput = {
         "epoch_s_median": epoch_s,
-        "env_steps_per_s_in_training": env_steps_epoch / epoch_s,
-        "grad_steps_per_s_in_training": grad_steps_epoch / epoch_s,
-        "env_steps_per_s_rollout_alone": t_cfg.num_envs
-        * d.episode_length
+        "env_steps_per_s_in_training": t_cfg.cycles_per_epoch * rollout_steps / epoch_s,
+        "grad_steps_per_s_in_training": t_cfg.cycles_per_epoch
+        * t_cfg.grad_steps_per_cycle
         * n
-        / pieces["rollout"]["median_s"],
+        / epoch_s,
+        "env_steps_per_s_rollout_alone": rollout_steps / pieces["rollout"]["median_s"],
         "grad_steps_per_s_alone": t_cfg.grad_steps_per_cycle * n / pieces["grad_steps"]["median_s"],
         "sum_of_pieces_s": parts_s,
         "loop_overhead": epoch_s / parts_s - 1.0,
     }
-    payload = _common.metadata(
-        benchmark="train",
-        env=t_cfg.env,
-        env_options=env_options,
-        sampler=t_cfg.sampler,
-        seeds=n,
-        config=__import__("dataclasses").asdict(cfg),
-        compile_s=compile_s,
-        target=args.target,
-        reached_target=reached,
-        curve=curve,
-        pieces=pieces,
-        throughput=throughput,
-    )
-    payload["versions"].update(_common.versions(("mujoco-mjx", "brax")))
-    dev = payload["device"]["slug"]
-    fin = curve[-1]
-    md = [
-        f"# Training benchmark: {t_cfg.env} / {t_cfg.sampler} "
-        f"on {payload['device']['device_kind']}",
-        "",
-        f"Command: `{payload['command']}`  ",
-        f"Versions: {payload['versions']}  ",
-        f"Date: {payload['date']}",
-        "",
-        f"{n} seed(s) vmapped; per epoch {t_cfg.cycles_per_epoch} cycles x ({t_cfg.num_envs} "
-        f"episodes of {d.episode_length} steps, {t_cfg.grad_steps_per_cycle} gradient steps "
-        f"of batch {t_cfg.batch_size}); {t_cfg.n_test_episodes} test episodes.",
-        "",
-        _common.markdown_table(
-            ["quantity", "value"],
+    return {
+        "sampler": sampler,
+        "env_options": env_options,
+        "config": dataclasses.asdict(cfg),
+        "episode_length": d.episode_length,
+        "compile_s": compile_s,
+        "reached_target": reached,
+        "curve": curve,
+        "pieces": pieces,
+        "throughput": throughput,
+    }
+
+
+def _markdown(args, payload, runs):
+    t = runs[0]["config"]["train"]
+    rows = []
+    for r in runs:
+        fin, tp, hit = r["curve"][-1], r["throughput"], r["reached_target"]
+        rows.append(
             [
-                ["compile (one epoch)", f"{compile_s:.1f} s"],
+                r["sampler"],
+                f"{r['compile_s']:.1f} s",
+                f"{fin['test_success_median']:.3f} (epoch {fin['epoch']}, {fin['wall_s']:.1f} s)",
+                f"{hit['wall_s']:.1f} s / epoch {hit['epoch']} / {hit['env_steps_per_seed']:.0f}"
+                if hit
+                else "not reached",
+                _common.fmt_time(tp["epoch_s_median"]),
+                f"{tp['env_steps_per_s_in_training']:,.0f}",
+                f"{tp['env_steps_per_s_rollout_alone']:,.0f}",
+                f"{tp['grad_steps_per_s_in_training']:,.1f}",
+                f"{tp['grad_steps_per_s_alone']:,.1f}",
+                f"{100 * tp['loop_overhead']:.1f} %",
+            ]
+        )
+    return "\n".join(
+        [
+            f"# Training benchmark: {args.env} on {payload['device']['device_kind']}",
+            "",
+            f"Command: `{payload['command']}`  ",
+            f"Versions: {payload['versions']}  ",
+            f"Date: {payload['date']}",
+            "",
+            f"{args.seeds} seed(s) vmapped in one program per sampler; per epoch "
+            f"{t['cycles_per_epoch']} cycles x ({t['num_envs']} episodes of "
+            f"{runs[0]['episode_length']} steps, {t['grad_steps_per_cycle']} gradient steps of "
+            f"batch {t['batch_size']}); {t['n_test_episodes']} test episodes.",
+            "",
+            _common.markdown_table(
                 [
+                    "sampler",
+                    "compile",
                     "final median test success",
-                    f"{fin['test_success_median']:.3f} "
-                    f"(epoch {fin['epoch']}, {fin['wall_s']:.1f} s)",
+                    f"to median success >= {args.target} (wall / epoch / env steps per seed)",
+                    "epoch (median)",
+                    "env steps/s in training",
+                    "env steps/s rollout alone",
+                    "grad steps/s in training",
+                    "grad steps/s alone",
+                    "loop overhead",
                 ],
-                [
-                    f"time to median success >= {args.target}",
-                    f"{reached['wall_s']:.1f} s (epoch {reached['epoch']}, "
-                    f"{reached['env_steps_per_seed']:.0f} env steps per seed)"
-                    if reached
-                    else "not reached",
-                ],
-                ["epoch time (median)", _common.fmt_time(epoch_s)],
-                [
-                    "env steps/s in training (all seeds)",
-                    f"{throughput['env_steps_per_s_in_training']:,.0f}",
-                ],
-                [
-                    "env steps/s, rollout alone",
-                    f"{throughput['env_steps_per_s_rollout_alone']:,.0f}",
-                ],
-                [
-                    "grad steps/s in training (all seeds)",
-                    f"{throughput['grad_steps_per_s_in_training']:,.1f}",
-                ],
-                ["grad steps/s alone", f"{throughput['grad_steps_per_s_alone']:,.1f}"],
-                [
-                    "loop overhead (epoch / sum of pieces - 1)",
-                    f"{100 * throughput['loop_overhead']:.1f} %",
-                ],
-            ],
-        ),
-        "",
-        "Env steps/s in training counts every env step of the epoch over the whole epoch's "
-        "time (gradient steps and evaluation included); 'alone' times the piece by itself.",
-    ]
-    name = f"train-{t_cfg.env}-{t_cfg.sampler}".lower()
-    json_path, md_path = _common.write_results(args.out, name, payload, "\n".join(md))
+                rows,
+            ),
+            "",
+            "Throughputs count all seeds. 'In training' divides an epoch's env (or gradient) "
+            "steps by the whole epoch's time, the other work included; 'alone' times that piece "
+            "by itself on the final state. Loop overhead = epoch time / (cycles x (rollout + "
+            "gradient steps) + evaluation) - 1.",
+        ]
+    )
+
+
+def _plot(args, payload, runs, path):
     try:
         import matplotlib
-
-        matplotlib.use("Agg")
-        import matplotlib.pyplot as plt
-
-        fig, (a, b) = plt.subplots(1, 2, figsize=(10, 3.6))
-        per_seed = np.array([r["test_success_per_seed"] for r in curve])
-        steps = [r["env_steps_per_seed"] for r in curve]
-        secs = [r["wall_s"] for r in curve]
-        for ax, x, label in (
-            (a, steps, "env steps per seed"),
-            (b, secs, "training wall-clock (s)"),
-        ):
-            ax.plot(x, np.median(per_seed, axis=1), label="median")
-            if n > 1:
-                ax.fill_between(
-                    x,
-                    per_seed.min(axis=1),
-                    per_seed.max(axis=1),
-                    alpha=0.25,
-                    label="min-max over seeds",
-                )
-            ax.set_xlabel(label)
-            ax.set_ylabel("test success rate")
-            ax.set_ylim(-0.02, 1.02)
-            ax.grid(alpha=0.3)
-        a.legend(loc="lower right")
-        fig.suptitle(f"{t_cfg.env} / {t_cfg.sampler} on {payload['device']['device_kind']}")
-        fig.tight_layout()
-        fig.savefig(Path(args.out) / f"{name}-{dev}.png", dpi=110)
     except ImportError:
-        pass
-    print(md_path.read_text())
+        return
+    import numpy as np
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, 2, figsize=(10, 3.6))
+    for r in runs:
+        per_seed = np.array([c["test_success_per_seed"] for c in r["curve"]])
+        xs = ([c["env_steps_per_seed"] for c in r["curve"]], [c["wall_s"] for c in r["curve"]])
+        for ax, x in zip(axes, xs, strict=True):
+            (line,) = ax.plot(x, np.median(per_seed, axis=1), label=f"{r['sampler']} (median)")
+            if args.seeds > 1:
+                ax.fill_between(
+                    x, per_seed.min(axis=1), per_seed.max(axis=1), alpha=0.2, color=line.get_color()
+                )
+    for ax, label in zip(axes, ("env steps per seed", "training wall-clock (s)"), strict=True):
+        ax.set_xlabel(label)
+        ax.set_ylabel("test success rate")
+        ax.set_ylim(-0.02, 1.02)
+        ax.grid(alpha=0.3)
+    axes[0].legend(loc="lower right")
+    band = ", band = min-max over seeds" if args.seeds > 1 else ""
+    fig.suptitle(f"{args.env} on {payload['device']['device_kind']} ({args.seeds} seeds{band})")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+
+
+def main(argv=None) -> int:
+    import jax
+
+    args = _args(argv)
+    backend = jax.default_backend()
+    names = [s.strip() for s in args.sampler.split(",") if s.strip()]
+    if not names:
+        raise SystemExit(f"--sampler needs at least one name, got {args.sampler!r}")
+    runs = [_run_one(args, backend, name) for name in names]
+    payload = _common.metadata(
+        benchmark="train", env=args.env, seeds=args.seeds, target=args.target, runs=runs
+    )
+    payload["versions"].update(_common.versions(("mujoco-mjx", "brax")))
+    name = f"train-{args.env}-{'-'.join(names)}".lower()
+    md = _markdown(args, payload, runs)
+    json_path, _ = _common.write_results(args.out, name, payload, md)
+    _plot(args, payload, runs, Path(args.out) / f"{name}-{payload['device']['slug']}.png")
+    print(md)
     print(f"wrote {json_path}")
     return 0
 

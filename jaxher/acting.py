@@ -79,32 +79,56 @@ def _select(keep_new: jax.Array, new: Any, old: Any) -> Any:
     return jax.tree.map(pick, new, old)
 
 
+BATCHING = ("vmap", "map")
+"""How :func:`rollout` runs its envs: ``jax.vmap`` (one batched program, what an
+accelerator wants) or ``lax.map`` (one env after the other inside the program). MJX on a
+CPU needs ``map``: XLA's constant folding of a vmapped MJX step runs for many minutes
+(2 FetchReach envs did not compile in 7 min), and vmap with folding disabled runs seconds
+per step, while ``lax.map`` over 2 envs compiles in ~35 s and steps in ~22 ms per env."""
+
+
+def over_envs(fn: Callable[..., Any], batching: str) -> Callable[..., Any]:
+    """``fn`` mapped over the leading axis of all its arguments, by vmap or ``lax.map``."""
+    if batching == "vmap":
+        return jax.vmap(fn)
+    if batching == "map":
+        return lambda *xs: jax.lax.map(lambda x: fn(*x), xs)
+    raise ValueError(f"batching must be one of {', '.join(BATCHING)}, got {batching!r}")
+
+
 def rollout(
-    env: Any, act: ActFn, key: jax.Array, num_envs: int, episode_length: int
+    env: Any,
+    act: ActFn,
+    key: jax.Array,
+    num_envs: int,
+    episode_length: int,
+    batching: str = "vmap",
 ) -> tuple[Episode, RolloutInfo]:
     """Runs ``num_envs`` envs for one episode of ``episode_length`` steps from a reset.
 
     Args:
-      env: a :class:`envs.base.GoalEnv` (its ``reset``/``step`` are vmapped here).
+      env: a :class:`envs.base.GoalEnv` (its ``reset``/``step`` are batched here).
       act: ``act(key, observation, desired_goal) -> actions (num_envs, action_size)``, the
         (exploration or deterministic) policy.
       key: PRNG key.
       num_envs: N, static.
       episode_length: T, static.
+      batching: ``"vmap"`` or ``"map"`` (see :data:`BATCHING`).
 
     Returns:
       The :class:`jaxher.types.Episode` batch (leading axis N) and :class:`RolloutInfo`.
       Rows of invalid episodes hold whatever the frozen env produced and must be ignored.
     """
+    reset, env_step = over_envs(env.reset, batching), over_envs(env.step, batching)
     k_reset, k_act = jax.random.split(key)
-    state = jax.vmap(env.reset)(jax.random.split(k_reset, num_envs))
+    state = reset(jax.random.split(k_reset, num_envs))
     valid = is_finite_obs(state.obs)
     goal = state.obs["desired_goal"]
 
     def step(carry, k):
         state, valid = carry
         action = act(k, state.obs["observation"], state.obs["desired_goal"])
-        new = jax.vmap(env.step)(state, action)
+        new = env_step(state, action)
         finite = is_finite_obs(new.obs)
         state = _select(finite, new, state)
         out = (state.obs["observation"], state.obs["achieved_goal"], action)

@@ -201,7 +201,8 @@ def _summary(cfg, derived, env_options, backend: str, run_path: str) -> str:
         f"{t.batch_size} (replay ratio {derived.replay_ratio:.1f})",
         f"  buffer {r.capacity} transitions ({derived.capacity_episodes} episodes, "
         f"{r.replacement}), relabel {r.strategy} (k={r.replay_k}), "
-        f"networks {cfg.ddpg.hidden_sizes}, {t.n_test_episodes} test episodes per epoch",
+        f"networks {cfg.ddpg.hidden_sizes}, {t.n_test_episodes} test episodes per epoch, "
+        f"envs batched by {derived.batching}",
         f"  run directory {run_path}",
     ]
     if t.env.startswith("Point"):

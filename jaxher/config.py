@@ -176,6 +176,10 @@ class TrainConfig:
       batch_size: transitions per gradient step.
       n_test_episodes: deterministic evaluation episodes at the end of each epoch.
       epochs: epochs of :func:`jaxher.train.Trainer.train`.
+      env_batching: how rollouts run the parallel envs: ``"vmap"``, ``"map"`` (``lax.map``,
+        one env after the other) or ``"auto"``: ``"map"`` for MJX envs on a CPU backend
+        (vmapped MJX compiles for many minutes there), ``"vmap"`` otherwise. See
+        :data:`jaxher.acting.BATCHING`.
     """
 
     env: str = "PointReach"
@@ -187,6 +191,7 @@ class TrainConfig:
     batch_size: int = 256
     n_test_episodes: int = 10
     epochs: int = 50
+    env_batching: str = "auto"
 
     def __post_init__(self):
         from jaxher import samplers  # deferred: samplers import nothing from config
@@ -211,6 +216,7 @@ class TrainConfig:
             "epochs",
         ):
             _check_positive_int("train", name, getattr(self, name))
+        _check_choice("train", "env_batching", self.env_batching, ("auto", "vmap", "map"))
 
 
 @dataclasses.dataclass(frozen=True)
@@ -242,10 +248,14 @@ class Derived(NamedTuple):
     action_size: int
     transitions_per_cycle: int  # num_envs * T
     replay_ratio: float  # grad_steps_per_cycle * batch_size / transitions_per_cycle
+    batching: str  # "vmap" or "map": train.env_batching with "auto" resolved
 
 
 def derive(cfg: Config, env: Any) -> Derived:
     """Derived values of ``cfg`` for ``env`` (a :class:`envs.base.GoalEnv`).
+
+    ``batching`` resolves ``train.env_batching="auto"`` from the env's ``backend`` and
+    ``jax.default_backend()``.
 
     gamma = 1 - 1/T and the return clip 1/(1 - gamma) = T follow the reference
     (``configure_ddpg``: ``gamma = 1 - 1/T``, ``clip_return = 1/(1 - gamma)``).
@@ -270,6 +280,12 @@ def derive(cfg: Config, env: Any) -> Derived:
             f"need replay.capacity >= {cfg.train.num_envs * T}"
         )
     transitions = cfg.train.num_envs * T
+    batching = cfg.train.env_batching
+    if batching == "auto":
+        import jax  # deferred: the backend is only asked when a run is built
+
+        on_cpu = jax.default_backend() == "cpu"
+        batching = "map" if on_cpu and getattr(env, "backend", "jax") == "mjx" else "vmap"
     return Derived(
         episode_length=T,
         gamma=gamma,
@@ -281,6 +297,7 @@ def derive(cfg: Config, env: Any) -> Derived:
         action_size=sizes["action_size"],
         transitions_per_cycle=transitions,
         replay_ratio=cfg.train.grad_steps_per_cycle * cfg.train.batch_size / transitions,
+        batching=batching,
     )
 
 

@@ -217,7 +217,9 @@ def _cycle(p: _Parts, state: TrainState, key: jax.Array) -> tuple[TrainState, _C
     k_roll, k_add, k_norm, k_train = jax.random.split(key, 4)
     t = p.cfg.train
     act = functools.partial(_explore, p, state)
-    episodes, info = acting.rollout(p.env, act, k_roll, t.num_envs, p.derived.episode_length)
+    episodes, info = acting.rollout(
+        p.env, act, k_roll, t.num_envs, p.derived.episode_length, p.derived.batching
+    )
     buffer, slots = p.buffer.add(state.buffer, episodes, k_add, info.valid)
     state = state._replace(
         buffer=buffer,
@@ -246,7 +248,7 @@ def _evaluate(p: _Parts, state: TrainState, key: jax.Array) -> dict[str, jax.Arr
     """``n_test_episodes`` deterministic episodes, one per env, in parallel."""
     n = p.cfg.train.n_test_episodes
     act = lambda k, obs, goal: _policy(p, state, obs, goal)
-    _, info = acting.rollout(p.env, act, key, n, p.derived.episode_length)
+    _, info = acting.rollout(p.env, act, key, n, p.derived.episode_length, p.derived.batching)
     return {
         "test_success_rate": info.success.mean(),
         "test_nonfinite_resets": n - info.valid.sum(dtype=jnp.int32),

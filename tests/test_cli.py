@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import csv
 import json
+import math
 import os
 import signal
 import subprocess
@@ -169,3 +170,14 @@ def test_ctrl_c_saves_a_checkpoint_and_the_run_resumes(tmp_path):
         == 0
     )
     assert len(_rows(run)) == saved[0] + 1
+
+
+def test_train_runs_end_to_end_on_the_mjx_fetch_reach(tmp_path):
+    """The real MJX env through the CLI at its CPU smoke size (one compile, ~2 min on CI)."""
+    run = tmp_path / "fetch"
+    assert cli.main(["train", "--env", "FetchReach", "--no-progress", "--run-dir", str(run)]) == 0
+    (row,) = _rows(run)
+    assert int(row["episodes"]) == 4 and float(row["env_steps"]) == 200.0
+    assert int(row["grad_steps"]) == 8 and int(row["nonfinite_resets"]) == 0
+    assert math.isfinite(float(row["critic_loss"]))
+    assert "1" in os.listdir(run / "checkpoints")

@@ -107,6 +107,37 @@ def test_rollout_drops_and_freezes_nonfinite_envs():
     assert episodes.obs.shape == (16, 7, 2) and episodes.action.shape == (16, 6, 2)
 
 
+def test_rollout_by_lax_map_equals_vmap():
+    env = PointReach(PointReach.Config(episode_length=6))
+    act = lambda k, o, g: acting.exploration_action(
+        k, jnp.clip(g - o, -1, 1), noise_eps=0.2, random_eps=0.3, max_u=1.0
+    )
+    roll = jax.jit(acting.rollout, static_argnums=(0, 1, 3, 4, 5))
+    by_vmap = roll(env, act, jax.random.key(3), 8, 6, "vmap")
+    by_map = roll(env, act, jax.random.key(3), 8, 6, "map")
+    jax.tree.map(np.testing.assert_allclose, by_map, by_vmap)
+    with pytest.raises(ValueError, match="batching must be one of vmap, map, got 'pmap'"):
+        acting.rollout(env, act, jax.random.key(3), 8, 6, "pmap")
+
+
+class _MJXLike(PointReach):
+    """A toy env that says it is an MJX env (for the batching default)."""
+
+    @property
+    def backend(self) -> str:
+        return "mjx"
+
+
+def test_auto_batching_maps_mjx_envs_on_cpu_and_vmaps_the_rest():
+    cfg = Config()
+    toy = PointReach(PointReach.Config())
+    mjx_like = _MJXLike(PointReach.Config())
+    assert derive(cfg, toy).batching == "vmap"
+    assert derive(cfg, mjx_like).batching == ("map" if jax.default_backend() == "cpu" else "vmap")
+    forced = with_overrides(cfg, {"train.env_batching": "vmap"})
+    assert derive(forced, mjx_like).batching == "vmap"
+
+
 # --- configuration ------------------------------------------------------------------------
 def test_defaults_are_the_reference_per_worker():
     d, r, t = DDPGConfig(), ReplayConfig(), TrainConfig()
@@ -170,7 +201,11 @@ def test_with_overrides_returns_a_validated_copy():
             r"episode, random, none",
         ),
         ({"replay.replacement": "lifo"}, r"allowed: fifo, random"),
-        ({"train.sampler": "dtgsh"}, r"train.sampler is 'dtgsh'; allowed: her"),
+        (
+            {"train.sampler": "ddpg"},
+            r"train.sampler is 'ddpg'; allowed: cher, dtgsh, hebp, her, hgr, per",
+        ),
+        ({"train.env_batching": "pmap"}, r"train.env_batching is 'pmap'; allowed: auto, vmap, map"),
         ({"replay.replay_k": -1}, r"replay.replay_k must be in \[0, inf\]"),
     ],
 )

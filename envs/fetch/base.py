@@ -341,6 +341,10 @@ class FetchEnv(GoalEnv):
     def dt(self) -> float:
         return self._dt
 
+    @property
+    def backend(self) -> str:
+        return "mjx"
+
     # --- goal functions -------------------------------------------------------------------
     def _distance(self, achieved_goal: jax.Array, desired_goal: jax.Array) -> jax.Array:
         achieved_goal, desired_goal = jnp.asarray(achieved_goal), jnp.asarray(desired_goal)
