@@ -310,7 +310,7 @@ def _train(args: argparse.Namespace) -> int:
         total=cfg.train.epochs,
         initial=start,
         unit="epoch",
-        disable=args.no_progress,
+        disable=args.no_progress or not sys.stderr.isatty(),
         dynamic_ncols=True,
     )
     prior = run.read_metrics()

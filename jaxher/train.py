@@ -141,7 +141,11 @@ def _build(cfg: Config, env: Any) -> _Parts:
         compute_reward=env.compute_reward,
         strategy=cfg.replay.strategy,
         replay_k=cfg.replay.replay_k,
-        **dict(cfg.train.sampler_options),
+        # the reference's per-task settings (e.g. DTGSH's sigma), under the user's options
+        **{
+            **samplers.task_options(cfg.train.sampler, cfg.train.env),
+            **dict(cfg.train.sampler_options),
+        },
     )
     ddpg = make_ddpg(networks, normalizer, cfg.ddpg, gamma=d.gamma, clip_return=d.clip_return)
     return _Parts(cfg, d, env, normalizer, ddpg, buffer, sampler)

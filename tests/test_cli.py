@@ -181,3 +181,12 @@ def test_train_runs_end_to_end_on_the_mjx_fetch_reach(tmp_path):
     assert int(row["grad_steps"]) == 8 and int(row["nonfinite_resets"]) == 0
     assert math.isfinite(float(row["critic_loss"]))
     assert "1" in os.listdir(run / "checkpoints")
+
+
+@pytest.mark.parametrize("sampler", ["her", "dtgsh", "hebp", "per", "hgr", "cher"])
+def test_every_sampler_trains_through_the_cli(tmp_path, sampler):
+    run = tmp_path / sampler
+    argv = ["train", *TINY, "--sampler", sampler, "--batch-size", "64", "--epochs", "1"]
+    assert cli.main([*argv, "--run-dir", str(run)]) == 0
+    (row,) = _rows(run)
+    assert int(row["grad_steps"]) == 4 and math.isfinite(float(row["critic_loss"]))

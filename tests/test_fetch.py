@@ -265,10 +265,9 @@ def _obs_slices(has_object: bool):
     return {"positions": np.r_[0:5], "velocities": np.r_[5:10]}
 
 
-# Slide's prism-mesh colliders make its compiles the slowest (~60 s for step): slow-marked.
-TASKS_FAST = tuple(
-    pytest.param(t, marks=pytest.mark.slow) if t == "FetchSlide" else t for t in TASKS
-)
+# Every registered Fetch task runs in CI; Slide's prism-mesh colliders make its compiles the
+# slowest (~60 s for the step), about 1m45s for its three tests on a 2-core CPU.
+TASKS_FAST = TASKS
 
 
 @pytest.mark.parametrize("name", TASKS_FAST)

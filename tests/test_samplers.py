@@ -653,3 +653,19 @@ def test_every_sampler_learns_point_reach_better_than_no_her(sampler, no_her_suc
     final = _final_success(sampler)
     assert final.min() >= no_her_success.max(), (final, no_her_success)
     assert final.mean() >= no_her_success.mean() + 0.2, (final, no_her_success)
+
+
+def test_task_options_are_the_reference_tables_and_names_are_checked():
+    assert samplers.task_options("dtgsh", "HandManipulateBlockRotateXYZ-v0") == {
+        "goal_type": "rotation",
+        "sigma": 0.1,
+        "clip": None,
+    }
+    assert samplers.task_options("hgr", "FetchPush") == {
+        "alpha": 0.8,
+        "beta0": 0.5,
+        "alpha_pair": 0.0,
+    }
+    assert samplers.task_options("her", "FetchPush") == {}
+    with pytest.raises(ValueError, match="unknown sampler 'nope'; allowed: cher, dtgsh"):
+        samplers.task_options("nope", "FetchPush")

@@ -13,6 +13,7 @@ import inspect
 from collections.abc import Callable
 from typing import Any
 
+from jaxher.samplers import cher, dtgsh, hebp, hgr, per
 from jaxher.samplers.base import Sampler, SamplerState
 from jaxher.samplers.cher import make_cher_sampler
 from jaxher.samplers.dtgsh import make_dtgsh_sampler
@@ -21,7 +22,7 @@ from jaxher.samplers.her import make_her_sampler
 from jaxher.samplers.hgr import make_hgr_sampler
 from jaxher.samplers.per import make_per_sampler
 
-__all__ = ["SAMPLERS", "Sampler", "SamplerState", "make", "registered"]
+__all__ = ["SAMPLERS", "Sampler", "SamplerState", "make", "registered", "task_options"]
 
 SAMPLERS: dict[str, Callable[..., Sampler]] = {
     "her": make_her_sampler,
@@ -31,6 +32,22 @@ SAMPLERS: dict[str, Callable[..., Sampler]] = {
     "hgr": make_hgr_sampler,
     "cher": make_cher_sampler,
 }
+
+
+_TASK_TABLES = {"dtgsh": dtgsh, "hebp": hebp, "per": per, "hgr": hgr, "cher": cher}
+
+
+def task_options(name: str, env_name: str) -> dict[str, Any]:
+    """The reference's per-task options of sampler ``name`` for ``env_name`` (often ``{}``).
+
+    E.g. ``task_options("dtgsh", "HandManipulateBlockRotateXYZ")`` gives the rotation-only
+    goals, sigma 0.1 and no clip of the DTGSH runs. :func:`jaxher.train.make_train` applies
+    these under the user's ``train.sampler_options``.
+    """
+    if name not in SAMPLERS:
+        raise ValueError(f"unknown sampler {name!r}; allowed: {', '.join(registered())}")
+    module = _TASK_TABLES.get(name)
+    return module.options_for(env_name) if module is not None else {}
 
 
 def registered() -> tuple[str, ...]:
