@@ -19,12 +19,38 @@ from __future__ import annotations
 
 import abc
 import dataclasses
+from collections.abc import Callable
 from typing import Any, ClassVar
 
 import jax
 from brax.envs.base import Env, State
 
-__all__ = ["GoalEnv", "State", "goal_obs"]
+__all__ = ["BATCHING", "GoalEnv", "State", "default_batching", "goal_obs", "over_envs"]
+
+BATCHING = ("vmap", "map")
+"""How many envs run in one program: ``jax.vmap`` (one batched program, what an
+accelerator wants) or ``lax.map`` (one env after the other inside the program). MJX on a
+CPU needs ``map``: XLA's constant folding of a vmapped MJX step runs for many minutes
+(2 FetchReach envs did not compile in 7 min), and vmap with folding disabled runs seconds
+per step, while ``lax.map`` over 2 envs compiles in ~35 s and steps in ~22 ms per env."""
+
+
+def over_envs(fn: Callable[..., Any], batching: str) -> Callable[..., Any]:
+    """``fn`` mapped over the leading axis of all its arguments, by vmap or ``lax.map``."""
+    if batching == "vmap":
+        return jax.vmap(fn)
+    if batching == "map":
+        return lambda *xs: jax.lax.map(lambda x: fn(*x), xs)
+    raise ValueError(f"batching must be one of {', '.join(BATCHING)}, got {batching!r}")
+
+
+def default_batching(env: Any) -> str:
+    """``"map"`` for an MJX env (``env.backend == "mjx"``) on a CPU backend, else ``"vmap"``.
+
+    Asks ``jax.default_backend()``, so call it when a run or adapter is built, not at import.
+    """
+    on_cpu = jax.default_backend() == "cpu"
+    return "map" if on_cpu and getattr(env, "backend", "jax") == "mjx" else "vmap"
 
 
 def goal_obs(observation: jax.Array, achieved_goal: jax.Array, desired_goal: jax.Array) -> dict:

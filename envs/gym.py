@@ -23,7 +23,7 @@ import numpy as np
 from gymnasium.vector import AutoresetMode
 from gymnasium.vector.utils import batch_space
 
-from envs.base import GoalEnv
+from envs.base import BATCHING, GoalEnv, default_batching, over_envs
 
 __all__ = ["GymGoalEnv", "GymVectorGoalEnv", "goal_observation_space"]
 
@@ -57,28 +57,35 @@ class GymVectorGoalEnv(gymnasium.vector.VectorEnv):
     Args:
       env: the goal env (e.g. ``envs.make("FetchPush")``).
       num_envs: batch size N (>= 1).
+      batching: ``"vmap"``, ``"map"`` or ``"auto"`` (``lax.map`` for MJX envs on a CPU,
+        where vmapped MJX compiles for minutes; see :data:`envs.base.BATCHING`).
     """
 
     metadata: ClassVar[dict] = {"autoreset_mode": AutoresetMode.SAME_STEP}
 
-    def __init__(self, env: GoalEnv, num_envs: int):
+    def __init__(self, env: GoalEnv, num_envs: int, batching: str = "auto"):
         if not (isinstance(num_envs, int) and num_envs >= 1):
             raise ValueError(f"num_envs must be an int >= 1, got {num_envs!r}")
+        if batching not in ("auto", *BATCHING):
+            raise ValueError(
+                f"batching must be one of auto, {', '.join(BATCHING)}, got {batching!r}"
+            )
         self.env = env
         self.num_envs = num_envs
+        self.batching = default_batching(env) if batching == "auto" else batching
         self.single_observation_space = goal_observation_space(env)
         self.single_action_space = _action_space(env)
         self.observation_space = batch_space(self.single_observation_space, num_envs)
         self.action_space = batch_space(self.single_action_space, num_envs)
-        self._reset = jax.jit(jax.vmap(env.reset))
+        self._reset = jax.jit(over_envs(env.reset, self.batching))
         self._step = jax.jit(self._step_and_autoreset)
         self._state = None
         self._key = jax.random.key(0)
 
     def _step_and_autoreset(self, state, action, keys):
-        stepped = jax.vmap(self.env.step)(state, action)
+        stepped = over_envs(self.env.step, self.batching)(state, action)
         truncated = stepped.info["steps"] >= self.env.episode_length
-        fresh = jax.vmap(self.env.reset)(keys)
+        fresh = over_envs(self.env.reset, self.batching)(keys)
 
         def pick(new, old):
             mask = truncated.reshape(truncated.shape + (1,) * (new.ndim - 1))

@@ -22,6 +22,7 @@ from typing import Any, NamedTuple
 import jax
 import jax.numpy as jnp
 
+from envs.base import over_envs
 from jaxher.types import Episode
 
 __all__ = ["RolloutInfo", "exploration_action", "is_finite_obs", "rollout"]
@@ -79,23 +80,6 @@ def _select(keep_new: jax.Array, new: Any, old: Any) -> Any:
     return jax.tree.map(pick, new, old)
 
 
-BATCHING = ("vmap", "map")
-"""How :func:`rollout` runs its envs: ``jax.vmap`` (one batched program, what an
-accelerator wants) or ``lax.map`` (one env after the other inside the program). MJX on a
-CPU needs ``map``: XLA's constant folding of a vmapped MJX step runs for many minutes
-(2 FetchReach envs did not compile in 7 min), and vmap with folding disabled runs seconds
-per step, while ``lax.map`` over 2 envs compiles in ~35 s and steps in ~22 ms per env."""
-
-
-def over_envs(fn: Callable[..., Any], batching: str) -> Callable[..., Any]:
-    """``fn`` mapped over the leading axis of all its arguments, by vmap or ``lax.map``."""
-    if batching == "vmap":
-        return jax.vmap(fn)
-    if batching == "map":
-        return lambda *xs: jax.lax.map(lambda x: fn(*x), xs)
-    raise ValueError(f"batching must be one of {', '.join(BATCHING)}, got {batching!r}")
-
-
 def rollout(
     env: Any,
     act: ActFn,
@@ -113,7 +97,7 @@ def rollout(
       key: PRNG key.
       num_envs: N, static.
       episode_length: T, static.
-      batching: ``"vmap"`` or ``"map"`` (see :data:`BATCHING`).
+      batching: ``"vmap"`` or ``"map"`` (see :data:`envs.base.BATCHING`).
 
     Returns:
       The :class:`jaxher.types.Episode` batch (leading axis N) and :class:`RolloutInfo`.

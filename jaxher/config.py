@@ -35,6 +35,7 @@ import typing
 from collections.abc import Mapping
 from typing import Any, NamedTuple
 
+from envs.base import BATCHING
 from jaxher import her
 from jaxher.replay import REPLACEMENTS
 
@@ -179,7 +180,7 @@ class TrainConfig:
       env_batching: how rollouts run the parallel envs: ``"vmap"``, ``"map"`` (``lax.map``,
         one env after the other) or ``"auto"``: ``"map"`` for MJX envs on a CPU backend
         (vmapped MJX compiles for many minutes there), ``"vmap"`` otherwise. See
-        :data:`jaxher.acting.BATCHING`.
+        :data:`envs.base.BATCHING`.
     """
 
     env: str = "PointReach"
@@ -216,7 +217,7 @@ class TrainConfig:
             "epochs",
         ):
             _check_positive_int("train", name, getattr(self, name))
-        _check_choice("train", "env_batching", self.env_batching, ("auto", "vmap", "map"))
+        _check_choice("train", "env_batching", self.env_batching, ("auto", *BATCHING))
 
 
 @dataclasses.dataclass(frozen=True)
@@ -282,10 +283,9 @@ def derive(cfg: Config, env: Any) -> Derived:
     transitions = cfg.train.num_envs * T
     batching = cfg.train.env_batching
     if batching == "auto":
-        import jax  # deferred: the backend is only asked when a run is built
+        from envs.base import default_batching  # deferred: asks the backend, at build time
 
-        on_cpu = jax.default_backend() == "cpu"
-        batching = "map" if on_cpu and getattr(env, "backend", "jax") == "mjx" else "vmap"
+        batching = default_batching(env)
     return Derived(
         episode_length=T,
         gamma=gamma,

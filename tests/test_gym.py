@@ -1,4 +1,4 @@
-"""envs.gym adapters, on a tiny pure-JAX goal env (cheap compiles)."""
+"""envs.gym adapters: on a tiny pure-JAX goal env (cheap compiles) and on FetchReach."""
 
 from __future__ import annotations
 
@@ -89,12 +89,45 @@ def test_vector_env_spaces_autoreset_and_reward():
     assert vec._step._cache_size() == 1  # no retrace across steps
 
 
+def test_vector_env_by_lax_map_equals_vmap():
+    runs = {}
+    for batching in ("vmap", "map"):
+        vec = GymVectorGoalEnv(_Point(_Point.Config()), num_envs=3, batching=batching)
+        assert vec.batching == batching
+        out = [vec.reset(seed=1)[0]]
+        for _ in range(6):  # crosses the autoreset at step 5
+            out.append(vec.step(np.full((3, 2), 0.7, np.float32))[0])
+        runs[batching] = out
+    for a, b in zip(runs["vmap"], runs["map"], strict=True):
+        for key in a:
+            np.testing.assert_allclose(a[key], b[key], rtol=1e-6)
+    assert GymVectorGoalEnv(_Point(_Point.Config()), num_envs=2).batching == "vmap"
+
+
 def test_vector_env_bad_input_raises():
     with pytest.raises(ValueError, match="num_envs"):
         GymVectorGoalEnv(_Point(_Point.Config()), num_envs=0)
+    with pytest.raises(ValueError, match="batching must be one of auto, vmap, map, got 'pmap'"):
+        GymVectorGoalEnv(_Point(_Point.Config()), num_envs=2, batching="pmap")
     vec = GymVectorGoalEnv(_Point(_Point.Config()), num_envs=2)
     with pytest.raises(RuntimeError, match="reset"):
         vec.step(np.zeros((2, 2)))
     vec.reset(seed=0)
     with pytest.raises(ValueError, match="actions must have shape"):
         vec.step(np.zeros((3, 2)))
+
+
+def test_fetch_reach_through_the_single_env_adapter_passes_gymnasium_checker():
+    """The MJX port behind the adapter: gymnasium's checker, goal-env spaces, reward API."""
+    import envs
+
+    env = GymGoalEnv(envs.make("FetchReach"))
+    check_env(env, skip_render_check=True)
+    obs, info = env.reset(seed=0)
+    assert obs["observation"].shape == (10,) and obs["desired_goal"].shape == (3,)
+    obs, reward, terminated, truncated, info = env.step(env.action_space.sample())
+    assert obs in env.observation_space and not terminated and not truncated
+    assert reward == env.compute_reward(obs["achieved_goal"], obs["desired_goal"], info)
+    assert GymVectorGoalEnv(env.env, num_envs=2).batching == (
+        "map" if jax.default_backend() == "cpu" else "vmap"
+    )
