@@ -254,6 +254,49 @@ def candidate_inputs(rng, kind, batch, count):
     return out
 
 
+def stage_breakdown(rng, inner: int, budget: float) -> dict:
+    """Amortised cost of each stage of one DTGSH minibatch's 4 x k-DPP (fetch goals).
+
+    The stages are the private pieces :func:`jaxher.dpp.sample_kdpp` composes, each timed
+    alone on the outputs of the previous ones, vmapped over the 4 kernels and scanned
+    ``inner`` times in one jitted call.
+    """
+    sigma = GOALS["fetch"][1]
+    rtol = dpp._resolve_rtol(None, jnp.float32)
+    goals = jnp.asarray(make_goals(rng, "fetch", (inner, DRAWS_PER_MINIBATCH, NUM_CANDIDATES)))
+    keys = jax.random.split(jax.random.key(9), (inner, DRAWS_PER_MINIBATCH))
+    k = NUM_SELECTED
+
+    L = jax.vmap(jax.vmap(lambda g: dpp.rbf_kernel(g, sigma)))(goals)
+    _, lam, vecs = jax.vmap(jax.vmap(lambda x: dpp._eigh_floored(x, rtol)))(L)
+    log_lam = jnp.log(lam)
+    table = jax.vmap(jax.vmap(lambda x: dpp._esp_table(x, dpp._esp_init(k, x.dtype))))(log_lam)
+    u = jax.vmap(jax.vmap(lambda key: dpp._uniform(key, (k + 1, NUM_CANDIDATES), jnp.float32)))(
+        keys
+    )
+
+    stages = {
+        "rbf_kernel": (lambda g: dpp.rbf_kernel(g, sigma), (goals,)),
+        "eigh": (lambda x: dpp._eigh_floored(x, rtol)[1:], (L,)),
+        "esp_table": (lambda x: dpp._esp_table(x, dpp._esp_init(k, x.dtype)), (log_lam,)),
+        "walk": (
+            lambda uu, x, t: dpp._select_eigenvectors(uu[0], x, t, k)[0],
+            (u, log_lam, table),
+        ),
+        "chain_rule": (lambda uu, v: dpp._chain_rule(uu[1:], v[:, :k]), (u, vecs)),
+    }
+    out = {}
+    for name, (fn, args) in stages.items():
+        batched = jax.vmap(fn)
+
+        def run(*xs, batched=batched):
+            return jax.lax.scan(lambda c, x: (c, batched(*x)), 0, xs)[1]
+
+        timing = _common.time_call(jax.jit(run), [args], budget_s=budget, min_repeats=3)
+        out[name] = {**timing, "amortised_s": timing["median_s"] / inner}
+    return out
+
+
 def numerical_rank(goals: np.ndarray, sigma: float) -> list[int]:
     """Eigenvalues above the samplers' default floor, per candidate set (float32 eigh)."""
     lam = np.asarray(jnp.linalg.eigvalsh(dpp.rbf_kernel(jnp.asarray(goals), sigma)))
@@ -374,6 +417,13 @@ def main(argv=None) -> None:
             f"  DTGSH selection {kind}: {minibatch[kind]['ratio_call']:.2f}x a DDPG step per call,"
             f" {minibatch[kind]['ratio_amortised']:.2f}x amortised"
         )
+    minibatch["stages"] = stage_breakdown(rng, inner, budget)
+    print(
+        "  stages (amortised, 4 kernels): "
+        + ", ".join(
+            f"{k} {_common.fmt_time(v['amortised_s'])}" for k, v in minibatch["stages"].items()
+        )
+    )
     results["minibatch"] = minibatch
 
     # (c) + (d) trajectory diversity, JAX vs the NumPy reference.
@@ -522,6 +572,23 @@ def to_markdown(payload: dict) -> str:
             ["work", "per call", "amortised in a scan", "ratio (call)", "ratio (amortised)"], rows
         ),
         "",
+    ]
+    if "stages" in mb:
+        ddpg = mb["ddpg_step_amortised_s"]
+        lines += [
+            "Stages of the fetch selection, each timed alone (4 kernels, amortised in a scan;"
+            " the ESP table and the walk run the log-depth formulation off CPU):",
+            "",
+            _common.markdown_table(
+                ["stage", "amortised", "x DDPG step"],
+                [
+                    [name, ft(v["amortised_s"]), f"{v['amortised_s'] / ddpg:.2f}"]
+                    for name, v in mb["stages"].items()
+                ],
+            ),
+            "",
+        ]
+    lines += [
         "## (c, d) Trajectory diversity and the NumPy reference",
         "",
     ]

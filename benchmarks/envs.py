@@ -1,19 +1,21 @@
-"""Throughput of the MJX Fetch envs on the default JAX device, next to raw ``mjx.step``.
+"""Throughput of the MJX envs on the default JAX device, next to raw ``mjx.step``.
 
     PYTHONPATH=. python benchmarks/envs.py [--tasks FetchPush ...] [--sizes 1024 4096 16384]
+        [--physics reference fast]
     PYTHONPATH=. python benchmarks/envs.py --quick     # tiny CPU smoke run (N = 2, FetchReach)
 
-For every task and batch size N, in one process on ``jax.devices()[0]``:
+For every task, physics preset (``envs.make(name, physics=...)``) and batch size N, in one
+process on ``jax.devices()[0]``:
   - env steps/s of ``jit(vmap(env.step))`` (one env step = ``n_substeps`` physics steps,
-    the mocap / gripper logic and the observation) and the physics steps/s it implies;
-  - physics steps/s of ``jit(vmap(mjx.step))`` on the same model and batch;
+    the action / mocap logic and the observation) and the physics steps/s it implies;
+  - the raw baseline: ``jit(vmap(fori_loop(n_substeps, mjx.step)))`` on the same model,
+    batch and substep count, i.e. the physics of one env step without the env's logic;
+    ``wrapper overhead`` = env step time / raw time - 1;
   (``lax.map`` instead of ``vmap`` on a CPU, see ``_batch``)
   - compile time (lower + compile) of the batched reset, env step and raw step;
-  - peak device memory after the run, where the backend reports it.
+  - device memory in use after the case and the running peak, where the backend reports it.
 Writes ``<out>/envs-<device>.json`` and ``<out>/envs-<device>.md`` with device name, jax /
-mujoco / mjx versions and the command. The raw ``mjx.step`` column is one physics step per
-jitted call, so at small N it includes a per-call dispatch cost that the env step (20
-substeps in one call) amortises.
+mujoco / mjx versions and the command.
 """
 
 from __future__ import annotations
@@ -36,6 +38,15 @@ from benchmarks import _common
 TASKS = ("FetchReach", "FetchPush", "FetchSlide", "FetchPickAndPlace")
 
 
+def _mjx_tasks() -> list[str]:
+    """Every registered env with a physics-preset table (the MJX ports), sparse names."""
+    return [
+        n
+        for n in envs.registered()
+        if envs.spec(n).resolve().PHYSICS and not envs.make_config(n).dense
+    ]
+
+
 def _compile(fn, *args):
     t0 = time.perf_counter()
     compiled = jax.jit(fn).lower(*args).compile()
@@ -56,11 +67,16 @@ def bench_task(name: str, n: int, budget_s: float, overrides: dict, mode: str) -
     reset, t_reset = _compile(_batch(env.reset, mode), keys)
     state = jax.block_until_ready(reset(keys))
     actions = [
-        jax.random.uniform(jax.random.key(i), (n, 4), minval=-1.0, maxval=1.0) for i in range(4)
+        jax.random.uniform(jax.random.key(i), (n, env.action_size), minval=-1.0, maxval=1.0)
+        for i in range(4)
     ]
     step, t_step = _compile(_batch(env.step, mode), state, actions[0])
-    raw_step = _batch(lambda d: mjx.step(env.mjx_model, d), mode)
-    raw, t_raw = _compile(raw_step, state.pipeline_state)
+    substeps = env.config.n_substeps
+
+    def raw_env_step(d):  # the physics of one env step, nothing else
+        return jax.lax.fori_loop(0, substeps, lambda _, x: mjx.step(env.mjx_model, x), d)
+
+    raw, t_raw = _compile(_batch(raw_env_step, mode), state.pipeline_state)
 
     # Chain states so that every timed call starts from where the previous one ended.
     holder = {"s": state, "d": state.pipeline_state, "i": 0}
@@ -78,19 +94,31 @@ def bench_task(name: str, n: int, budget_s: float, overrides: dict, mode: str) -
     raw_t = _common.time_call(raw_call, [()], warmup=2, budget_s=budget_s)
     finite = bool(jnp.all(jnp.isfinite(holder["s"].obs["observation"])))
     env_sps = n / env_t["median_s"]
+    raw_sps = n / raw_t["median_s"]
     return {
         "task": name,
         "n": n,
         "overrides": overrides,
         "batching": mode,
-        "n_substeps": env.config.n_substeps,
+        "n_substeps": substeps,
+        "timestep": env.config.timestep,
+        "physics": {
+            "timestep": env.config.timestep,
+            "n_substeps": substeps,
+            "iterations": int(env.mj_model.opt.iterations),
+            "ls_iterations": int(env.mj_model.opt.ls_iterations),
+            "jacobian": env.config.jacobian,
+        },
         "env_steps_per_s": env_sps,
-        "env_physics_steps_per_s": env_sps * env.config.n_substeps,
-        "raw_physics_steps_per_s": n / raw_t["median_s"],
+        "env_physics_steps_per_s": env_sps * substeps,
+        "raw_env_steps_per_s": raw_sps,
+        "raw_physics_steps_per_s": raw_sps * substeps,
+        "wrapper_overhead": env_t["median_s"] / raw_t["median_s"] - 1.0,
         "env_step_time": env_t,
         "raw_step_time": raw_t,
         "compile_s": {"reset": t_reset, "step": t_step, "raw_step": t_raw},
         "finite": finite,
+        "memory": _memory(),
         "nv": int(env.mj_model.nv),
         "ngeom": int(env.mj_model.ngeom),
     }
@@ -100,12 +128,73 @@ def _memory() -> dict | None:
     stats = getattr(jax.devices()[0], "memory_stats", lambda: None)()
     if not stats:
         return None
-    return {k: stats[k] for k in ("peak_bytes_in_use", "bytes_limit") if k in stats}
+    keys = ("bytes_in_use", "peak_bytes_in_use", "bytes_limit")
+    return {k: stats[k] for k in keys if k in stats}
+
+
+def render(payload: dict) -> str:
+    """The Markdown summary of a results payload (also used to re-render merged files)."""
+
+    def mib(r):
+        mem = r.get("memory") or {}
+        return f"{mem['bytes_in_use'] / 2**20:,.0f}" if "bytes_in_use" in mem else "-"
+
+    def overhead(r):
+        if "raw_env_steps_per_s" not in r:  # rows of the older single-physics-step baseline
+            return "-"
+        return f"{r['raw_env_steps_per_s']:,.0f} ({100 * r['wrapper_overhead']:+.0f}%)"
+
+    rows = [
+        [
+            r["task"],
+            r["n"],
+            ", ".join(f"{k}={v}" for k, v in r.get("overrides", {}).items()) or "default",
+            f"{r['env_steps_per_s']:,.0f}",
+            f"{r['env_physics_steps_per_s']:,.0f}",
+            overhead(r),
+            f"{r['compile_s']['reset']:.1f} / {r['compile_s']['step']:.1f} / "
+            f"{r['compile_s']['raw_step']:.1f}",
+            mib(r),
+        ]
+        for r in payload["results"]
+    ]
+    table = _common.markdown_table(
+        [
+            "task",
+            "N",
+            "physics",
+            "env steps/s",
+            "physics steps/s (env)",
+            "raw env steps/s (env overhead)",
+            "compile s",
+            "device MiB in use",
+        ],
+        rows,
+    )
+    info = payload["device"]
+    md = (
+        f"# MJX env throughput on {info['device_kind']}\n\n"
+        f"jax {payload['versions']['jax']}, mujoco {payload['versions']['mujoco']}, "
+        f"mujoco-mjx {payload['mjx_version']}. Physics: the row's env options; 'default' "
+        f"or physics=reference = gymnasium-robotics' settings (implicitfast, 20 x 0.002 s, "
+        f"the XML's solver: Newton, 100 iterations, 50 line-search); each row's resolved "
+        f"solver settings are in the JSON (`physics`). Which settings pass the parity tests "
+        f"is in `benchmarks/README.md`.\n\nCommand (latest run; each row's own is in the "
+        f"JSON): "
+        f"`{payload['command']}`\n\n{table}\n\n"
+        f"Raw = `vmap(fori_loop(n_substeps, mjx.step))` of the same model and batch (older "
+        f"rows without it measured one physics step per call). Compile column: batched "
+        f"reset / env step / raw step. Peak device memory: {payload['memory']}\n"
+    )
+    return md
 
 
 def main(argv=None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--tasks", nargs="+", default=list(TASKS), choices=TASKS)
+    parser.add_argument("--tasks", nargs="+", default=list(TASKS), choices=_mjx_tasks())
+    parser.add_argument(
+        "--physics", nargs="+", default=["reference"], help="physics presets to measure"
+    )
     parser.add_argument("--sizes", nargs="+", type=int, default=[1024, 4096, 16384])
     parser.add_argument("--budget", type=float, default=2.0, help="timing seconds per case")
     parser.add_argument("--quick", action="store_true", help="N = 2, FetchReach, CPU smoke")
@@ -119,25 +208,29 @@ def main(argv=None) -> None:
     args = parser.parse_args(argv)
     if args.quick:
         args.tasks, args.sizes, args.budget = ["FetchReach"], [2], 0.5
-    overrides = {
+    solver = {
         k: v
         for k, v in (("iterations", args.iterations), ("ls_iterations", args.ls_iterations))
         if v is not None
     }
+    for name in args.tasks:  # fail before any compile on a bad preset name
+        for physics in args.physics:
+            envs.make_config(name, physics=physics, **solver)
     mode = args.batching or ("map" if jax.default_backend() == "cpu" else "vmap")
     results = []
     for name in args.tasks:
-        for n in args.sizes:
-            r = bench_task(name, n, args.budget, overrides, mode)
-            r["command"] = _common.command_line()
-            results.append(r)
-            print(
-                f"{name} N={n}: {r['env_steps_per_s']:,.0f} env steps/s "
-                f"({r['env_physics_steps_per_s']:,.0f} physics/s; raw mjx.step "
-                f"{r['raw_physics_steps_per_s']:,.0f}/s); "
-                f"compile step {r['compile_s']['step']:.1f} s",
-                flush=True,
-            )
+        for physics in args.physics:
+            for n in args.sizes:
+                r = bench_task(name, n, args.budget, {"physics": physics, **solver}, mode)
+                r["command"] = _common.command_line()
+                results.append(r)
+                print(
+                    f"{name} [{physics}] N={n}: {r['env_steps_per_s']:,.0f} env steps/s, "
+                    f"raw {r['raw_env_steps_per_s']:,.0f}/s (overhead "
+                    f"{100 * r['wrapper_overhead']:.0f}%); compile step "
+                    f"{r['compile_s']['step']:.1f} s; mem {r['memory']}",
+                    flush=True,
+                )
     if args.append:
         # Keep earlier runs' rows (other tasks / sizes) from the same device's JSON.
         slug = _common.device_info()["slug"]
@@ -150,48 +243,14 @@ def main(argv=None) -> None:
             done = {case(r) for r in results}
             earlier = json.loads(old.read_text())["results"]
             results = [r for r in earlier if case(r) not in done] + results
-    rows = [
-        [
-            r["task"],
-            r["n"],
-            ", ".join(f"{k}={v}" for k, v in r.get("overrides", {}).items()) or "default",
-            f"{r['env_steps_per_s']:,.0f}",
-            f"{r['env_physics_steps_per_s']:,.0f}",
-            f"{r['raw_physics_steps_per_s']:,.0f}",
-            f"{r['compile_s']['reset']:.1f} / {r['compile_s']['step']:.1f} / "
-            f"{r['compile_s']['raw_step']:.1f}",
-        ]
-        for r in results
-    ]
+
     payload = _common.metadata(
         benchmark="envs",
         mjx_version=_common._version("mujoco-mjx"),
         memory=_memory(),
         results=results,
     )
-    table = _common.markdown_table(
-        [
-            "task",
-            "N",
-            "physics",
-            "env steps/s",
-            "physics steps/s (env)",
-            "raw mjx.step /s",
-            "compile s",
-        ],
-        rows,
-    )
-    info = payload["device"]
-    md = (
-        f"# MJX Fetch env throughput on {info['device_kind']}\n\n"
-        f"jax {payload['versions']['jax']}, mujoco {payload['versions']['mujoco']}, "
-        f"mujoco-mjx {payload['mjx_version']}. Physics 'default' = the env defaults "
-        f"(implicitfast, 20 x 0.002 s, the XML's solver settings: Newton, 100 iterations, "
-        f"50 line-search).\n\nCommand (latest run; each row's own is in the JSON): "
-        f"`{payload['command']}`\n\n{table}\n\n"
-        f"Compile column: batched reset / env step / raw mjx.step. Peak device memory: "
-        f"{payload['memory']}\n"
-    )
+    md = render(payload)
     json_path, md_path = _common.write_results(args.out, "envs", payload, md)
     print(f"wrote {json_path} and {md_path}")
 

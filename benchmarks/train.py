@@ -49,6 +49,11 @@ def _args(argv=None):
     p.add_argument("--env-option", action="append", default=[], metavar="KEY=VALUE")
     p.add_argument("--out", default=str(_common.REPO_ROOT / "benchmarks" / "results"))
     p.add_argument(
+        "--no-pieces",
+        action="store_true",
+        help="skip the standalone timings of the cycle's pieces (saves their compiles)",
+    )
+    p.add_argument(
         "--time-budget",
         type=float,
         default=None,
@@ -160,12 +165,6 @@ def _run_one(args, backend, sampler):
 
     epoch_s = sorted(r["epoch_s"] for r in curve)[len(curve) // 2]
     rollout_steps = t_cfg.num_envs * d.episode_length * n
-    one = jax.tree.map(lambda x: x[0], state) if n == 1 else state
-    pieces = _pieces(parts, one, jax.random.key(1), n)
-    parts_s = (
-        t_cfg.cycles_per_epoch * (pieces["rollout"]["median_s"] + pieces["grad_steps"]["median_s"])
-        + pieces["evaluate"]["median_s"]
-    )
     throughput = {
         "epoch_s_median": epoch_s,
         "env_steps_per_s_in_training": t_cfg.cycles_per_epoch * rollout_steps / epoch_s,
@@ -173,11 +172,21 @@ def _run_one(args, backend, sampler):
         * t_cfg.grad_steps_per_cycle
         * n
         / epoch_s,
-        "env_steps_per_s_rollout_alone": rollout_steps / pieces["rollout"]["median_s"],
-        "grad_steps_per_s_alone": t_cfg.grad_steps_per_cycle * n / pieces["grad_steps"]["median_s"],
-        "sum_of_pieces_s": parts_s,
-        "loop_overhead": epoch_s / parts_s - 1.0,
     }
+    pieces = None
+    if not args.no_pieces:
+        one = jax.tree.map(lambda x: x[0], state) if n == 1 else state
+        pieces = _pieces(parts, one, jax.random.key(1), n)
+        cycle_s = pieces["rollout"]["median_s"] + pieces["grad_steps"]["median_s"]
+        parts_s = t_cfg.cycles_per_epoch * cycle_s + pieces["evaluate"]["median_s"]
+        throughput.update(
+            env_steps_per_s_rollout_alone=rollout_steps / pieces["rollout"]["median_s"],
+            grad_steps_per_s_alone=t_cfg.grad_steps_per_cycle
+            * n
+            / pieces["grad_steps"]["median_s"],
+            sum_of_pieces_s=parts_s,
+            loop_overhead=epoch_s / parts_s - 1.0,
+        )
     return {
         "sampler": sampler,
         "env_options": env_options,
@@ -206,10 +215,10 @@ def _markdown(args, payload, runs):
                 else "not reached",
                 _common.fmt_time(tp["epoch_s_median"]),
                 f"{tp['env_steps_per_s_in_training']:,.0f}",
-                f"{tp['env_steps_per_s_rollout_alone']:,.0f}",
+                f"{tp['env_steps_per_s_rollout_alone']:,.0f}" if r["pieces"] else "-",
                 f"{tp['grad_steps_per_s_in_training']:,.1f}",
-                f"{tp['grad_steps_per_s_alone']:,.1f}",
-                f"{100 * tp['loop_overhead']:.1f} %",
+                f"{tp['grad_steps_per_s_alone']:,.1f}" if r["pieces"] else "-",
+                f"{100 * tp['loop_overhead']:.1f} %" if "loop_overhead" in tp else "-",
             ]
         )
     return "\n".join(
@@ -218,7 +227,8 @@ def _markdown(args, payload, runs):
             "",
             f"Command: `{payload['command']}`  ",
             f"Versions: {payload['versions']}  ",
-            f"Date: {payload['date']}",
+            f"Date: {payload['date']}  ",
+            f"Env options: {runs[0]['env_options'] or 'none (reference physics)'}",
             "",
             f"{args.seeds} seed(s) vmapped in one program per sampler; per epoch "
             f"{t['cycles_per_epoch']} cycles x ({t['num_envs']} episodes of "
@@ -294,7 +304,8 @@ def main(argv=None) -> int:
         benchmark="train", env=args.env, seeds=args.seeds, target=args.target, runs=runs
     )
     payload["versions"].update(_common.versions(("mujoco-mjx", "brax")))
-    name = f"train-{args.env}-{'-'.join(names)}".lower()
+    physics = runs[0]["env_options"].get("physics")
+    name = f"train-{args.env}-{'-'.join(names)}{'-' + physics if physics else ''}".lower()
     md = _markdown(args, payload, runs)
     json_path, _ = _common.write_results(args.out, name, payload, md)
     _plot(args, payload, runs, Path(args.out) / f"{name}-{payload['device']['slug']}.png")

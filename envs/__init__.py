@@ -96,11 +96,24 @@ def spec(name: str) -> EnvSpec:
 
 
 def make_config(name: str, **overrides: Any) -> Any:
-    """The resolved config :func:`make` would use (validated, nothing built)."""
+    """The resolved config :func:`make` would use (validated, nothing built).
+
+    ``physics=PRESET`` (for envs whose class defines ``PHYSICS``) expands to the preset's
+    config values; explicit overrides win over them.
+    """
     entry = spec(name)
     cls = entry.resolve()
     fields = {f.name for f in dataclasses.fields(cls.Config)}
-    values = {**entry.defaults, **overrides}
+    preset = {}
+    if "physics" in overrides:
+        overrides = dict(overrides)
+        choice = overrides.pop("physics")
+        presets = getattr(cls, "PHYSICS", {})
+        if choice not in presets:
+            allowed = ", ".join(map(repr, sorted(presets))) or "none (this env has no presets)"
+            raise ValueError(f"physics must be one of {allowed} for env {name!r}, got {choice!r}")
+        preset = dict(presets[choice])
+    values = {**entry.defaults, **preset, **overrides}
     unknown = sorted(set(values) - fields)
     if unknown:
         raise ValueError(
@@ -115,7 +128,8 @@ def make(name: str, **overrides: Any) -> GoalEnv:
 
     Args:
       name: a name from :func:`registered`.
-      **overrides: values for fields of the env's ``Config`` (e.g. ``dense=True``).
+      **overrides: values for fields of the env's ``Config`` (e.g. ``dense=True``), and
+        ``physics=PRESET`` for a named group of them (e.g. ``physics="fast"`` for Fetch).
 
     Returns:
       The environment, ready to ``jax.jit(env.reset)`` / ``jax.jit(env.step)``.

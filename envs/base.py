@@ -19,7 +19,7 @@ from __future__ import annotations
 
 import abc
 import dataclasses
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from typing import Any, ClassVar
 
 import jax
@@ -67,10 +67,13 @@ class GoalEnv(Env, abc.ABC):
 
     Subclasses define a frozen dataclass ``Config`` (validated in ``__post_init__``) and
     take an instance of it as the only constructor argument. :func:`envs.make` builds that
-    config from the registered defaults plus user overrides.
+    config from the registered defaults plus user overrides. Simulated tasks may name
+    physics presets in ``PHYSICS``: groups of ``Config`` values selected with
+    ``envs.make(name, physics=NAME)``.
     """
 
     Config: ClassVar[type]
+    PHYSICS: ClassVar[Mapping[str, Mapping[str, Any]]] = {}
 
     def __init__(self, config: Any):
         if not dataclasses.is_dataclass(config):

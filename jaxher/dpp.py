@@ -88,6 +88,17 @@ _RESIDUAL_EPS = 100
 # was 15% / 95% / 130% slower, so CPU scans are not unrolled.
 _ACCELERATOR_UNROLL = 8
 
+# Tests set this to trace the accelerator formulations (log-depth ESP table and walk) on
+# CPU; read at trace time only.
+_PARALLEL_EVERYWHERE = False
+
+
+def _by_platform(*args, cpu, default):
+    """``lax.platform_dependent``: ``cpu`` when lowered for a CPU, else ``default``."""
+    if _PARALLEL_EVERYWHERE:
+        return default(*args)
+    return lax.platform_dependent(*args, cpu=cpu, default=default)
+
 
 # --------------------------------------------------------------------------------------
 # Validation helpers (eager, on static Python values and static shapes).
@@ -400,9 +411,16 @@ def _scan(step, init, xs):
 def _esp_table(log_lam: jax.Array, log_init: jax.Array) -> jax.Array:
     """Prefix ESP table from an initial column: log_lam (n,), log_init (k+1,) -> (k+1, n+1).
 
-    Column j holds log e_l of (the items behind log_init, lambda_1..lambda_j), built by
-    e_l^j = e_l^{j-1} + lambda_j e_{l-1}^{j-1} [KT, Eq. 205] with logaddexp.
+    Column j holds log e_l of (the items behind log_init, lambda_1..lambda_j). On CPU the
+    sequential recursion (:func:`_esp_table_scan`); elsewhere the log-depth prefix product
+    (:func:`_esp_table_assoc`), which does ~k/2 times the arithmetic in O(log n) parallel
+    rounds: on GPUs the n dependent steps, not the flops, are the cost.
     """
+    return _by_platform(log_lam, log_init, cpu=_esp_table_scan, default=_esp_table_assoc)
+
+
+def _esp_table_scan(log_lam: jax.Array, log_init: jax.Array) -> jax.Array:
+    """:func:`_esp_table` by e_l^j = e_l^{j-1} + lambda_j e_{l-1}^{j-1} [KT, Eq. 205]."""
     neg_inf = jnp.full((1,), -jnp.inf, log_init.dtype)
 
     def step(col, log_lam_j):
@@ -411,6 +429,43 @@ def _esp_table(log_lam: jax.Array, log_init: jax.Array) -> jax.Array:
 
     _, cols = _scan(step, log_init, log_lam)
     return jnp.concatenate([log_init[:, None], cols.T], axis=1)
+
+
+def _safe_logsumexp(x: jax.Array, axis: int) -> jax.Array:
+    """logsumexp that returns -inf (with zero, not NaN, gradients) for all -inf slices."""
+    top = jnp.max(x, axis=axis, keepdims=True)
+    finite = jnp.isfinite(top)
+    top = jnp.where(finite, top, 0.0)
+    total = jnp.sum(jnp.exp(x - top), axis=axis, keepdims=True)
+    ok = finite & (total > 0)
+    out = jnp.where(ok, jnp.log(jnp.where(ok, total, 1.0)) + top, -jnp.inf)
+    return jnp.squeeze(out, axis)
+
+
+def _esp_table_assoc(log_lam: jax.Array, log_init: jax.Array) -> jax.Array:
+    """:func:`_esp_table` as prefix products of the polynomials prod_j (1 + lambda_j x).
+
+    e_0..e_k of a set are the coefficients of prod_j (1 + lambda_j x) up to x^k, and
+    truncated polynomial multiplication is associative, so all prefixes come from one
+    ``lax.associative_scan`` of log-coefficient vectors, combined by a log-space
+    convolution (O(k^2) per combine, log2(n + 1) rounds).
+    """
+    k1 = log_init.shape[0]
+    dtype = log_init.dtype
+    factors = jnp.full((log_lam.shape[0], k1), -jnp.inf, dtype).at[:, 0].set(0.0)
+    if k1 > 1:
+        factors = factors.at[:, 1].set(log_lam)
+    elems = jnp.concatenate([log_init[None], factors], axis=0)  # (n + 1, k + 1)
+    deg = jnp.arange(k1)
+    shift = deg[None, :] - deg[:, None]  # [i, l] = l - i
+    valid = shift >= 0
+    shift = jnp.maximum(shift, 0)
+
+    def combine(a, b):  # (..., k + 1) each: coefficients of a(x) b(x) up to x^k
+        b_shifted = jnp.where(valid, jnp.take(b, shift, axis=-1), -jnp.inf)  # (..., i, l)
+        return _safe_logsumexp(a[..., :, None] + b_shifted, axis=-2)
+
+    return lax.associative_scan(combine, elems).T
 
 
 def _esp_init(k: int, dtype) -> jax.Array:
@@ -500,8 +555,35 @@ def _select_eigenvectors(u: jax.Array, log_lam: jax.Array, table: jax.Array, k: 
         return r - take.astype(r.dtype), take
 
     xs = (log_lam[::-1], prev[::-1], cur[::-1], log_u)
-    r_left, take = _scan(step, jnp.asarray(k, jnp.int32), xs)
+    r_left, take = _by_platform(
+        xs,
+        cpu=lambda xs: _scan(step, jnp.asarray(k, jnp.int32), xs),
+        default=lambda xs: _walk_assoc(xs, k),
+    )
     return take[::-1], r_left
+
+
+def _walk_assoc(xs, k: int):
+    """The eigenvector walk of :func:`_select_eigenvectors` in O(log N) parallel rounds.
+
+    Step n maps the count still to pick, r in {0..k}, to r - take_n(r), and take_n(r)
+    depends only on r and step n's inputs, so each step is a function on {0..k} (a
+    (k + 1,) int table); composing tables is associative (``lax.associative_scan``), and
+    the prefix compositions applied to the initial r = k give every step's count exactly
+    as the sequential walk does (same comparisons, same inputs).
+    """
+    log_lam, prev, cur, log_u = xs  # (N,), (N, k + 1), (N, k + 1), (N,) in walk order
+    r = jnp.arange(k + 1, dtype=jnp.int32)
+    log_p = log_lam[:, None] + prev[:, jnp.maximum(r - 1, 0)] - cur  # (N, k + 1)
+    take = (r > 0)[None, :] & (log_u[:, None] < log_p)
+    tables = r[None, :] - take.astype(jnp.int32)  # (N, k + 1): r -> r after step n
+
+    def compose(first, then):  # apply `first`, then `then`
+        return jnp.take_along_axis(then, first, axis=-1)
+
+    after = lax.associative_scan(compose, tables)[:, k]  # (N,) r after each step
+    before = jnp.concatenate([jnp.full((1,), k, jnp.int32), after[:-1]])
+    return after[-1], before > after
 
 
 def _chain_rule(u: jax.Array, v: jax.Array, size: jax.Array | None = None):

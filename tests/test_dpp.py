@@ -187,6 +187,56 @@ def test_sample_kdpp_exact_distribution(name):
     assert_kdpp_matches(samples, L, k)
 
 
+@pytest.fixture
+def parallel_formulation(monkeypatch):
+    """Traces the accelerator branch (log-depth ESP table and walk) on this CPU."""
+    monkeypatch.setattr(dpp, "_PARALLEL_EVERYWHERE", True)
+
+
+@pytest.mark.parametrize("name", ["random_psd_m7_k4", "near_singular_rbf_k_above_rank", "rank2_k3"])
+def test_sample_kdpp_parallel_formulation_exact_distribution(name, parallel_formulation):
+    L, k = KDPP_CASES[name]
+    many = jax.jit(jax.vmap(dpp.sample_kdpp, (0, None, None)), static_argnums=2)
+    assert_kdpp_matches(many(keys(10), jnp.asarray(L, jnp.float32), k), L, k)
+
+
+def test_parallel_esp_table_and_walk_match_sequential():
+    rng = np.random.default_rng(3)
+    for m, k in [(1, 1), (7, 3), (30, 10), (100, 64)]:
+        log_lam = jnp.asarray(np.log(rng.uniform(1e-6, 3.0, m)), jnp.float32)
+        log_lam = log_lam.at[0].set(-jnp.inf)  # a zero eigenvalue
+        init = dpp._esp_init(k, jnp.float32)
+        seq = np.asarray(jax.jit(dpp._esp_table_scan)(log_lam, init))
+        par = np.asarray(jax.jit(dpp._esp_table_assoc)(log_lam, init))
+        np.testing.assert_array_equal(np.isneginf(par), np.isneginf(seq))
+        finite = np.isfinite(seq)
+        np.testing.assert_allclose(par[finite], seq[finite], rtol=2e-5, atol=2e-5)
+        # The walk: identical decisions on identical inputs (the sequential table feeds both).
+        table = jnp.asarray(seq)
+        prev, cur = table[:, :-1].T, table[:, 1:].T
+        for seed in range(5):
+            log_u = jnp.log(jax.random.uniform(jax.random.key(seed), (m,), minval=1e-30))
+            xs = (log_lam[::-1], prev[::-1], cur[::-1], log_u)
+
+            def step(r, x):
+                log_lam_n, prev_n, cur_n, log_u_n = x
+                log_p = log_lam_n + prev_n[jnp.maximum(r - 1, 0)] - cur_n[r]
+                take = (r > 0) & (log_u_n < log_p)
+                return r - take.astype(r.dtype), take
+
+            want_r, want_take = jax.lax.scan(step, jnp.int32(k), xs)
+            got_r, got_take = jax.jit(dpp._walk_assoc, static_argnums=1)(xs, k)
+            np.testing.assert_array_equal(np.asarray(got_take), np.asarray(want_take))
+            assert int(got_r) == int(want_r) == (0 if m > k else 1)  # m == k: item 0 is 0
+
+
+def test_parallel_esp_table_grad_finite():
+    grad = jax.grad(lambda x: dpp._esp_table_assoc(x, dpp._esp_init(4, jnp.float32))[4, -1])(
+        jnp.zeros(6)
+    )
+    np.testing.assert_allclose(np.asarray(grad), np.full(6, 4 / 6), rtol=1e-5)
+
+
 def test_all_ones_and_zero_kernels_are_uniform():
     # Exchangeable kernels: the k-DPP of the floored kernel is uniform over k-subsets.
     _, probs = kdpp_exact(np.ones((6, 6)), 3)

@@ -45,11 +45,32 @@ def test_every_fetch_name_is_registered():
         ("FetchPush", {"dense": "yes"}, "dense must be a bool"),
         ("FetchPush", {"iterations": 0}, "iterations must be"),
         ("FetchSlide", {"object_candidates": 0}, "object_candidates must be"),
+        ("FetchPush", {"physics": "turbo"}, "physics must be one of 'fast', 'reference'"),
+        ("PointReach", {"physics": "fast"}, "physics must be one of none"),
     ],
 )
 def test_bad_names_and_options_raise(name, overrides, match):
     with pytest.raises(ValueError, match=match):
         envs.make(name, **overrides)
+
+
+def test_physics_preset_expands_and_explicit_options_win():
+    fast = envs.make_config("FetchPush", physics="fast")
+    assert (fast.timestep, fast.n_substeps, fast.iterations, fast.ls_iterations) == (
+        0.002,
+        20,
+        10,
+        10,
+    )
+    reach = envs.make_config("FetchReach", physics="fast")
+    assert (reach.timestep, reach.n_substeps, reach.iterations, reach.jacobian) == (
+        0.004,
+        10,
+        4,
+        "dense",
+    )
+    assert envs.make_config("FetchPush", physics="reference") == envs.make_config("FetchPush")
+    assert envs.make_config("FetchPush", physics="fast", iterations=6).iterations == 6
 
 
 @functools.cache
@@ -58,9 +79,9 @@ def _ref(name: str):
 
 
 @functools.cache
-def _cached(name: str):
+def _cached(name: str, physics: str = "reference"):
     """The env and its jitted entry points, each wrapped in a trace counter."""
-    env = envs.make(name)
+    env = envs.make(name, physics=physics)
     counters = {
         "reset": TraceCounter(env.reset),
         "step": TraceCounter(env.step),
@@ -69,8 +90,8 @@ def _cached(name: str):
     return env, counters, {k: jax.jit(c) for k, c in counters.items()}
 
 
-def _state_from_reference(name, ref):
-    env, _, fns = _cached(name)
+def _state_from_reference(name, ref, physics="reference"):
+    env, _, fns = _cached(name, physics)
     qpos, qvel = fetch_base.map_state(ref.model, ref.data.qpos, ref.data.qvel, env.mj_model)
     return fns["from_state"](qpos, qvel, jnp.asarray(ref.goal, jnp.float32))
 
@@ -320,12 +341,21 @@ GRIP_ATOL = 3e-3
 OBJECT_ATOL = 1e-3
 
 
-@pytest.mark.parametrize("name", TASKS_FAST)
-def test_trajectory_matches_reference(name):
-    env, counters, fns = _cached(name)
+# The "fast" physics presets must pass the same check; FetchReach's (its own preset) runs in
+# CI (one more step compile), the object tasks' with the slow tests, as does the scripted-
+# controller test that decides their contact fidelity.
+TRAJECTORY_CASES = [(name, "reference") for name in TASKS_FAST] + [
+    ("FetchReach", "fast"),
+    *(pytest.param(n, "fast", marks=pytest.mark.slow) for n in TASKS if n != "FetchReach"),
+]
+
+
+@pytest.mark.parametrize("name,physics", TRAJECTORY_CASES)
+def test_trajectory_matches_reference(name, physics):
+    env, counters, fns = _cached(name, physics)
     ref = _ref(name)
     ref_obs, _ = ref.reset(seed=7)
-    state = _state_from_reference(name, ref)
+    state = _state_from_reference(name, ref, physics)
     actions = np.random.default_rng(7).uniform(-1, 1, size=(TRAJ_STEPS, 4)).astype(np.float32)
     for t, action in enumerate(actions):
         ref_obs, *_ = ref.step(action)
@@ -358,8 +388,8 @@ def _success_rate_reference(name: str, episodes: int) -> float:
     return successes / episodes
 
 
-def _success_rate_ours(name: str, episodes: int) -> float:
-    _, _, fns = _cached(name)
+def _success_rate_ours(name: str, episodes: int, physics: str) -> float:
+    _, _, fns = _cached(name, physics)
     successes = 0
     for seed in range(episodes):
         state = fns["reset"](jax.random.key(10_000 + seed))
@@ -371,13 +401,17 @@ def _success_rate_ours(name: str, episodes: int) -> float:
 
 
 @pytest.mark.slow
+@pytest.mark.parametrize("physics", ["reference", "fast"])
 @pytest.mark.parametrize("name", ["FetchPush", "FetchPickAndPlace"])
-def test_scripted_success_matches_reference(name):
+def test_scripted_success_matches_reference(name, physics):
     """Same closed-loop success rate (two-proportion test, alpha 1e-3) over 100 episodes each."""
     episodes = 100
     p_ref = _success_rate_reference(name, episodes)
-    p_ours = _success_rate_ours(name, episodes)
-    print(f"{name}: scripted success reference {p_ref:.2f}, port {p_ours:.2f} ({episodes} eps)")
+    p_ours = _success_rate_ours(name, episodes, physics)
+    print(
+        f"{name} ({physics} physics): scripted success reference {p_ref:.2f}, "
+        f"port {p_ours:.2f} ({episodes} eps)"
+    )
     assert p_ref > 0.5  # the controller solves the reference task
     table = np.array([[p_ref, 1 - p_ref], [p_ours, 1 - p_ours]]) * episodes
     if np.all(table.sum(0) > 0):

@@ -142,6 +142,45 @@ class FetchConfig:
             raise ValueError(f"puck_sides must be an int >= 6, got {self.puck_sides!r}")
 
 
+_REFERENCE_PHYSICS = {
+    "timestep": 0.002,
+    "n_substeps": 20,
+    "iterations": None,
+    "ls_iterations": None,
+    "jacobian": "auto",
+}
+
+PHYSICS = {
+    "reference": _REFERENCE_PHYSICS,
+    # Object tasks: the reference's timestep, 10 Newton / 10 line-search iterations (the
+    # XML's 100 / 50 are upper bounds the solver's tolerance rarely stops before on GPU).
+    # Chosen by the scripted-controller parity test (100 FetchPush episodes, same seeds):
+    # reference 0.68, port with the reference physics 0.66, this preset 0.59; cheaper
+    # settings lost contact fidelity there: 4 / 8 iterations 0.49, 10 x 0.004 s with
+    # 10 / 10 iterations 0.51, with 4 / 8 iterations 0.39, although all of them keep the
+    # free gripper within 3 mm of the reference (the trajectory test).
+    "fast": {**_REFERENCE_PHYSICS, "iterations": 10, "ls_iterations": 10},
+}
+"""Physics presets of the object tasks: ``envs.make("FetchPush", physics="fast")``."""
+
+REACH_PHYSICS = {
+    "reference": _REFERENCE_PHYSICS,
+    # FetchReach has no object, so only the free gripper's motion matters: the control
+    # period is kept (10 x 0.004 s = 0.04 s) with 4 Newton / 8 line-search iterations and
+    # a dense Jacobian. Over 12 random actions from 3 resets the gripper stays within
+    # 2.7e-3 m of the reference (the reference physics: 2.9e-3 m); 3 iterations drifted
+    # 11 mm, 2 iterations 54 mm.
+    "fast": {
+        "timestep": 0.004,
+        "n_substeps": 10,
+        "iterations": 4,
+        "ls_iterations": 8,
+        "jacobian": "dense",
+    },
+}
+"""Physics presets of FetchReach."""
+
+
 class Settled(NamedTuple):
     """The reference's state after ``_env_setup`` (C MuJoCo, unedited model)."""
 
@@ -291,6 +330,7 @@ class FetchEnv(GoalEnv):
     """
 
     Config: ClassVar[type] = FetchConfig
+    PHYSICS: ClassVar[dict] = PHYSICS
     task: ClassVar[FetchTask]
 
     def __init__(self, config: FetchConfig):

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from envs.fetch.base import FetchEnv, FetchTask
+from envs.fetch.base import REACH_PHYSICS, FetchEnv, FetchTask
 
 __all__ = ["FetchPickAndPlace", "FetchPush", "FetchReach", "FetchSlide"]
 
@@ -21,6 +21,7 @@ _ROBOT_AT_SLIDE = (
 class FetchReach(FetchEnv):
     """Move the gripper to a goal position (gymnasium-robotics ``FetchReach-v4``)."""
 
+    PHYSICS = REACH_PHYSICS
     task = FetchTask(
         xml="fetch/reach.xml",
         has_object=False,

@@ -23,9 +23,11 @@ __all__ = [
     "check_choice",
     "check_int",
     "check_real",
+    "keep_state_on_add",
     "options_for",
     "sample_proportional",
     "stored_mask",
+    "update_counter_init",
 ]
 
 
@@ -129,3 +131,19 @@ def options_for(table: Mapping[str, Mapping[str, Any]], env_name: str) -> dict[s
         raise ValueError(f"env_name must be a str, got {env_name!r}")
     base = env_name.split("-v")[0] if "-v" in env_name else env_name
     return dict(table.get(base, {}))
+
+
+def update_counter_init(state_cls):
+    """``init`` of a sampler whose only state is its update counter ``num_updates``."""
+
+    def init(spec):
+        del spec
+        return state_cls(num_updates=jnp.zeros((), jnp.int32))
+
+    return init
+
+
+def keep_state_on_add(state, buffer: BufferState, slots: jax.Array, episodes):
+    """``on_add`` of a sampler whose state does not depend on the stored episodes."""
+    del buffer, slots, episodes
+    return state

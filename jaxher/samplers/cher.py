@@ -41,10 +41,10 @@ import jax
 import jax.numpy as jnp
 
 from jaxher import dpp, her
-from jaxher.replay import BufferSpec, BufferState
+from jaxher.replay import BufferState
 from jaxher.samplers import _common
 from jaxher.samplers.base import Sampler
-from jaxher.types import Batch, Episode
+from jaxher.types import Batch
 
 __all__ = [
     "TASK_DEFAULTS",
@@ -198,16 +198,6 @@ def make_cher_sampler(
     cfg = CHERConfig(num_candidates, k, num_evals, lambda_rate, lambda_period)
     relabel_p = her.relabel_probability(strategy, replay_k)
 
-    def init(spec: BufferSpec) -> CHERState:
-        del spec
-        return CHERState(num_updates=jnp.zeros((), jnp.int32))
-
-    def on_add(
-        state: CHERState, buffer: BufferState, slots: jax.Array, episodes: Episode
-    ) -> CHERState:
-        del buffer, slots, episodes
-        return state
-
     def sample(key: jax.Array, buffer: BufferState, state: CHERState, batch_size: int) -> Batch:
         if batch_size % cfg.k:
             raise ValueError(
@@ -243,4 +233,9 @@ def make_cher_sampler(
         del batch, td_error
         return CHERState(num_updates=state.num_updates + 1)
 
-    return Sampler(init=init, on_add=on_add, sample=sample, update=update)
+    return Sampler(
+        init=_common.update_counter_init(CHERState),
+        on_add=_common.keep_state_on_add,
+        sample=sample,
+        update=update,
+    )

@@ -6,12 +6,12 @@ from collections.abc import Callable
 from typing import NamedTuple
 
 import jax
-import jax.numpy as jnp
 
 from jaxher import her
-from jaxher.replay import BufferSpec, BufferState
+from jaxher.replay import BufferState
+from jaxher.samplers import _common
 from jaxher.samplers.base import Sampler
-from jaxher.types import Batch, Episode
+from jaxher.types import Batch
 
 __all__ = ["HerSamplerState", "make_her_sampler"]
 
@@ -44,16 +44,6 @@ def make_her_sampler(
     """
     relabel_p = her.relabel_probability(strategy, replay_k)
 
-    def init(spec: BufferSpec) -> HerSamplerState:
-        del spec
-        return HerSamplerState(num_updates=jnp.zeros((), jnp.int32))
-
-    def on_add(
-        state: HerSamplerState, buffer: BufferState, slots: jax.Array, episodes: Episode
-    ) -> HerSamplerState:
-        del buffer, slots, episodes
-        return state
-
     def sample(
         key: jax.Array, buffer: BufferState, state: HerSamplerState, batch_size: int
     ) -> Batch:
@@ -66,4 +56,9 @@ def make_her_sampler(
         del batch, td_error
         return HerSamplerState(num_updates=state.num_updates + 1)
 
-    return Sampler(init=init, on_add=on_add, sample=sample, update=update)
+    return Sampler(
+        init=_common.update_counter_init(HerSamplerState),
+        on_add=_common.keep_state_on_add,
+        sample=sample,
+        update=update,
+    )
