@@ -34,3 +34,36 @@ register(
     "envs.point:PointPush",
     description="pure-JAX 2-D point pushing a puck to a goal",
 )
+
+# name -> (class in envs.hand.tasks, what it asks). HandManipulate{Block,Egg,Pen} are the
+# reference's aliases of the Full variants.
+_HAND = {
+    "HandReach": ("HandReach", "move the fingertips to target positions"),
+    "HandManipulateBlockRotateZ": ("HandManipulateBlockRotateZ", "rotate a block about z"),
+    "HandManipulateBlockRotateParallel": (
+        "HandManipulateBlockRotateParallel",
+        "rotate a block about z and by an axis-aligned turn",
+    ),
+    "HandManipulateBlockRotateXYZ": ("HandManipulateBlockRotateXYZ", "rotate a block freely"),
+    "HandManipulateBlockFull": ("HandManipulateBlockFull", "move and rotate a block"),
+    "HandManipulateBlock": ("HandManipulateBlockFull", "move and rotate a block"),
+    "HandManipulateEggRotate": ("HandManipulateEggRotate", "rotate an egg freely"),
+    "HandManipulateEggFull": ("HandManipulateEggFull", "move and rotate an egg"),
+    "HandManipulateEgg": ("HandManipulateEggFull", "move and rotate an egg"),
+    "HandManipulatePenRotate": ("HandManipulatePenRotate", "rotate a pen (own axis ignored)"),
+    "HandManipulatePenFull": ("HandManipulatePenFull", "move and rotate a pen"),
+    "HandManipulatePen": ("HandManipulatePenFull", "move and rotate a pen"),
+}
+for _name, (_cls, _what) in _HAND.items():
+    _version = "v3" if _name == "HandReach" else "v1"
+    register(
+        _name,
+        f"envs.hand.tasks:{_cls}",
+        description=f"gymnasium-robotics {_name}-{_version} on MJX: {_what} (sparse reward)",
+    )
+    register(
+        f"{_name}Dense",
+        f"envs.hand.tasks:{_cls}",
+        description=f"gymnasium-robotics {_name}Dense-{_version} on MJX: {_what} (dense reward)",
+        dense=True,
+    )

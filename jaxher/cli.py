@@ -4,6 +4,7 @@
     jaxher train --env FetchPush --sampler her --seed 0 --epochs 50
     jaxher train --set ddpg.lr_actor=3e-4 --set train.batch_size=1024
     jaxher train --resume runs/FetchPush-her-s0     # continue where it stopped
+    jaxher train --env FetchPush --devices all       # data-parallel over all local devices
     jaxher eval runs/FetchPush-her-s0 --episodes 100
     jaxher list
 
@@ -30,14 +31,26 @@ EXIT_NONFINITE = 3
 EXIT_INTERRUPTED = 130
 
 
-def backend_defaults(backend: str, env_name: str) -> dict[str, Any]:
+def backend_defaults(backend: str, env_name: str, shards: int = 1) -> dict[str, Any]:
     """Config overrides that size a run for the backend (printed by ``jaxher train``).
 
     On a CPU the toy tasks get a few small parallel envs and a short schedule that learns in
     a couple of minutes. On an accelerator the defaults reproduce one *reference* epoch of
     the published runs (19 MPI workers: 38 episodes per cycle, 40 steps of batch 19 x 256;
     see :mod:`jaxher.config`) with all 19 workers' buffers.
+
+    With ``shards > 1`` the envs, batch and test episodes are rounded up to multiples of
+    ``shards`` (e.g. 38 -> 40 envs for 4 shards), so that every shard gets an equal part.
     """
+    out = _backend_defaults(backend, env_name)
+    if shards > 1:
+        for key in ("train.num_envs", "train.batch_size", "train.n_test_episodes"):
+            if key in out:
+                out[key] = -(-out[key] // shards) * shards
+    return out
+
+
+def _backend_defaults(backend: str, env_name: str) -> dict[str, Any]:
     if backend == "cpu":
         if env_name.startswith("Point"):
             return {
@@ -120,7 +133,7 @@ def _parser() -> argparse.ArgumentParser:
         "--resume",
         default=None,
         metavar="RUN_DIR",
-        help="continue the run in RUN_DIR (--epochs may extend it)",
+        help="continue the run in RUN_DIR (--epochs may extend it, --devices change)",
     )
     t.add_argument(
         "--checkpoint-every",
@@ -128,6 +141,13 @@ def _parser() -> argparse.ArgumentParser:
         default=5,
         metavar="EPOCHS",
         help="checkpoint period in epochs (the last epoch is always saved)",
+    )
+    t.add_argument(
+        "--devices",
+        default=None,
+        metavar="all|N",
+        help="local devices to train on, data-parallel (default 1); train.shards defaults "
+        "to their number and must be divisible by it (may change on --resume)",
     )
     t.add_argument("--no-progress", action="store_true", help="no progress bar")
 
@@ -143,12 +163,37 @@ def _parser() -> argparse.ArgumentParser:
 # --- config resolution (no JAX tracing here) ---------------------------------------------
 
 
-def _resolve_new(args: argparse.Namespace, backend: str):
+def _num_devices(text: str | None, available: int) -> int:
+    """``--devices``: ``all`` (every local device) or a positive int <= ``available``."""
+    if text is None:
+        return 1
+    if text == "all":
+        return available
+    try:
+        n = int(text)
+    except ValueError:
+        n = 0
+    if n < 1:
+        raise SystemExit(f"jaxher: --devices must be 'all' or a positive int, got {text!r}")
+    if n > available:
+        raise SystemExit(
+            f"jaxher: --devices {n} but jax.local_device_count() = {available}; pass "
+            f"--devices all or at most {available}"
+        )
+    return n
+
+
+def _resolve_new(args: argparse.Namespace, backend: str, devices: int = 1):
     from jaxher.config import Config, with_overrides
 
     env_name = args.env or "PointReach"
     overrides: dict[str, Any] = {"train.env": env_name}
-    overrides.update(backend_defaults(backend, env_name))
+    user = _parse_pairs(args.overrides, "--set")
+    # one shard per device unless --set train.shards says otherwise
+    shards = user.get("train.shards", devices)
+    overrides.update(backend_defaults(backend, env_name, shards if _positive(shards) else 1))
+    if devices > 1:
+        overrides["train.shards"] = shards
     flags = {
         "train.sampler": args.sampler,
         "train.epochs": args.epochs,
@@ -158,11 +203,15 @@ def _resolve_new(args: argparse.Namespace, backend: str):
         "train.cycles_per_epoch": args.cycles,
     }
     overrides.update({k: v for k, v in flags.items() if v is not None})
-    overrides.update(_parse_pairs(args.overrides, "--set"))
+    overrides.update(user)
     cfg = with_overrides(Config(), overrides)
     seed = 0 if args.seed is None else args.seed
     env_options = _parse_pairs(args.env_option, "--env-option")
     return cfg, seed, env_options
+
+
+def _positive(value: Any) -> bool:
+    return isinstance(value, int) and not isinstance(value, bool) and value > 0
 
 
 def _resolve_resume(args: argparse.Namespace):
@@ -183,15 +232,15 @@ def _resolve_resume(args: argparse.Namespace):
     given = [k for k, v in fixed.items() if v is not None]
     if given or args.overrides or args.env_option:
         raise SystemExit(
-            f"jaxher: --resume continues {run.path} with its own config; only --epochs may "
-            f"change, got {', '.join(given + ['--set'] * bool(args.overrides))}"
+            f"jaxher: --resume continues {run.path} with its own config; only --epochs and "
+            f"--devices may change, got {', '.join(given + ['--set'] * bool(args.overrides))}"
         )
     if args.epochs is not None:
         cfg = with_overrides(cfg, {"train.epochs": args.epochs})
     return run, cfg, seed, env_options
 
 
-def _summary(cfg, derived, env_options, backend: str, run_path: str) -> str:
+def _summary(cfg, derived, env_options, backend: str, run_path: str, devices: int = 1) -> str:
     t, r = cfg.train, cfg.replay
     lines = [
         f"jaxher train: env {t.env}{' ' + str(env_options) if env_options else ''}, "
@@ -205,6 +254,14 @@ def _summary(cfg, derived, env_options, backend: str, run_path: str) -> str:
         f"envs batched by {derived.batching}",
         f"  run directory {run_path}",
     ]
+    if t.shards > 1:
+        lines.insert(
+            3,
+            f"  {t.shards} data-parallel shards on {devices} device(s): per shard "
+            f"{t.num_envs // t.shards} envs, batch {t.batch_size // t.shards}, "
+            f"{derived.capacity_episodes // t.shards} buffer episodes, "
+            f"{t.n_test_episodes // t.shards} test episodes",
+        )
     if t.env.startswith("Point"):
         lines.append("  (PointReach/PointPush are pure-JAX toy tasks: the CPU demo, not a robot)")
     return "\n".join(lines)
@@ -258,11 +315,12 @@ def _train(args: argparse.Namespace) -> int:
     if args.checkpoint_every < 1:
         raise SystemExit(f"jaxher: --checkpoint-every must be >= 1, got {args.checkpoint_every}")
     backend = jax.default_backend()
+    devices = _num_devices(args.devices, jax.local_device_count())
     try:
         if args.resume:
             run, cfg, seed, env_options = _resolve_resume(args)
         else:
-            cfg, seed, env_options = _resolve_new(args, backend)
+            cfg, seed, env_options = _resolve_new(args, backend, devices)
             default = f"runs/{cfg.train.env}-{cfg.train.sampler}-s{seed}"
             run = RunDir(args.run_dir or default)
             if run.exists():
@@ -271,16 +329,15 @@ def _train(args: argparse.Namespace) -> int:
                     "continue it or --run-dir to start another"
                 )
         env = envs.make(cfg.train.env, **env_options)
-        trainer = make_train(cfg, env)
-    except ValueError as err:  # config / env / sampler validation, before any tracing
+        trainer = make_train(cfg, env, devices=devices)
+    except ValueError as err:  # config / env / sampler / devices validation, before tracing
         raise SystemExit(f"jaxher: {err}") from None
 
-    print(_summary(cfg, trainer.derived, env_options, backend, run.path), flush=True)
+    print(_summary(cfg, trainer.derived, env_options, backend, run.path, devices), flush=True)
     k_init, k_run = jax.random.split(jax.random.key(seed))
     store = CheckpointStore(run.checkpoint_dir)
     if args.resume:
-        template = jax.eval_shape(trainer.init, k_init)
-        state = store.restore(template)
+        state = store.restore(_template(trainer, k_init))
         start = int(state.epoch)
         run.truncate_metrics(start)
         print(f"  resumed at epoch {start} from {store.directory}", flush=True)
@@ -377,6 +434,20 @@ def _train(args: argparse.Namespace) -> int:
     return status
 
 
+def _template(trainer, k_init):
+    """The abstract state to restore into, with the devices' shardings when there are some."""
+    import jax
+
+    template = jax.eval_shape(trainer.init, k_init)
+    if trainer.shardings is None:
+        return template
+    return jax.tree.map(
+        lambda x, s: jax.ShapeDtypeStruct(x.shape, x.dtype, sharding=s),
+        template,
+        trainer.shardings,
+    )
+
+
 def _eval(args: argparse.Namespace) -> int:
     import jax
 
@@ -393,14 +464,17 @@ def _eval(args: argparse.Namespace) -> int:
         cfg, seed, env_options, _ = run.read_config()
     except FileNotFoundError as err:
         raise SystemExit(f"jaxher: {err}") from None
-    cfg = with_overrides(cfg, {"train.n_test_episodes": args.episodes})
-    trainer = make_train(cfg, envs.make(cfg.train.env, **env_options))
+    env = envs.make(cfg.train.env, **env_options)
     k_init, _ = jax.random.split(jax.random.key(seed))
     store = CheckpointStore(run.checkpoint_dir)
     try:
-        state = store.restore(jax.eval_shape(trainer.init, k_init))
+        state = store.restore(jax.eval_shape(make_train(cfg, env).init, k_init))
     except FileNotFoundError as err:
         raise SystemExit(f"jaxher: {err}") from None
+    # evaluation reads only the (replicated) policy and statistics: run it unsharded, so that
+    # any --episodes fits a sharded run's state
+    one = with_overrides(cfg, {"train.n_test_episodes": args.episodes, "train.shards": 1})
+    trainer = make_train(one, env)
     metrics = jax.device_get(jax.jit(trainer.evaluate)(state, jax.random.key(args.seed)))
     result = {
         "epoch": int(state.epoch),

@@ -23,6 +23,10 @@ for Fetch. Scaling ``num_envs`` up on an accelerator while keeping this ratio me
 ``batch_size`` (or ``grad_steps_per_cycle``) by the same factor. The defaults below are
 ``W = 1``.
 
+``train.shards = S`` splits a run into ``S`` data-parallel shards (see :mod:`jaxher.train`):
+``num_envs``, ``batch_size``, ``n_test_episodes`` and the buffer's episodes stay *global*
+sizes, each shard getting ``1/S`` of them, so they must all be divisible by ``S``.
+
 Overrides use dotted keys, ``with_overrides(cfg, {"ddpg.lr_actor": 3e-4})``; derived values
 (gamma, the return clip, buffer capacity in episodes) come from :func:`derive`, never stored.
 """
@@ -181,6 +185,11 @@ class TrainConfig:
         one env after the other) or ``"auto"``: ``"map"`` for MJX envs on a CPU backend
         (vmapped MJX compiles for many minutes there), ``"vmap"`` otherwise. See
         :data:`envs.base.BATCHING`.
+      shards: data-parallel shards S (:mod:`jaxher.train`): each shard runs
+        ``num_envs / S`` envs, keeps ``1 / S`` of the buffer and samples ``batch_size / S``
+        of every minibatch; gradients and normaliser statistics are combined over shards.
+        The shards run vmapped on one device or split over several (``make_train``'s
+        ``devices``); the result does not depend on how. 1 (default): no sharding.
     """
 
     env: str = "PointReach"
@@ -193,6 +202,7 @@ class TrainConfig:
     n_test_episodes: int = 10
     epochs: int = 50
     env_batching: str = "auto"
+    shards: int = 1
 
     def __post_init__(self):
         from jaxher import samplers  # deferred: samplers import nothing from config
@@ -215,9 +225,18 @@ class TrainConfig:
             "batch_size",
             "n_test_episodes",
             "epochs",
+            "shards",
         ):
             _check_positive_int("train", name, getattr(self, name))
         _check_choice("train", "env_batching", self.env_batching, ("auto", *BATCHING))
+        for name in ("num_envs", "batch_size", "n_test_episodes"):
+            value = getattr(self, name)
+            if value % self.shards:
+                raise ValueError(
+                    f"train.{name} = {value} is not divisible by train.shards = {self.shards}; "
+                    f"every shard gets train.{name} / train.shards (e.g. "
+                    f"train.{name} = {-(-value // self.shards) * self.shards})"
+                )
 
 
 @dataclasses.dataclass(frozen=True)
@@ -279,6 +298,13 @@ def derive(cfg: Config, env: Any) -> Derived:
             f"replay.capacity {cfg.replay.capacity} holds {capacity_episodes} episodes of "
             f"{T} steps, fewer than one cycle (train.num_envs = {cfg.train.num_envs}); "
             f"need replay.capacity >= {cfg.train.num_envs * T}"
+        )
+    if capacity_episodes % cfg.train.shards:
+        shards = cfg.train.shards
+        raise ValueError(
+            f"replay.capacity {cfg.replay.capacity} holds {capacity_episodes} episodes of {T} "
+            f"steps, not divisible by train.shards = {shards}; every shard keeps 1/{shards} of "
+            f"the episodes (e.g. replay.capacity = {-(-capacity_episodes // shards) * shards * T})"
         )
     transitions = cfg.train.num_envs * T
     batching = cfg.train.env_batching

@@ -10,6 +10,13 @@ with the HER paper's settings (Andrychowicz et al., 2017, App. A):
 - both gradients from the same pre-update parameters, then one Adam step each (the
   reference computes ``Q_grad`` and ``pi_grad`` in one ``sess.run`` before applying them);
 - target networks ``polyak``-averaged once per cycle, after the cycle's gradient steps.
+
+Data-parallel shards (``axis_name``): each shard computes the gradients of its part of the
+batch, which are ``pmean``-ed over the shards before the Adam steps. With equal shard batches
+the mean of the shards' mean losses is the global batch's mean loss, so this is the gradient
+step of one batch of all shards' transitions, and every shard applies the same update to its
+replicated parameters. The reported losses and ``q_mean`` are ``pmean``-ed too; ``td_error``
+stays the shard's own (its sampler's priorities).
 """
 
 from __future__ import annotations
@@ -99,6 +106,7 @@ def make_ddpg(
     *,
     gamma: float,
     clip_return: float,
+    axis_name: Any = None,
 ) -> DDPG:
     """Builds the DDPG learner.
 
@@ -109,6 +117,9 @@ def make_ddpg(
       cfg: learning rates, Adam moments, ``polyak``, ``action_l2``, ``max_u``.
       gamma: discount (``1 - 1/T``, from :func:`jaxher.config.derive`).
       clip_return: bound of the Q target (``1 / (1 - gamma)``).
+      axis_name: named axis (or tuple of them) of data-parallel shards whose gradients and
+        losses ``update`` averages (call it under ``vmap``/``shard_map`` binding the name);
+        None: no collectives.
 
     Returns:
       A :class:`DDPG`: ``init(key)``, ``update(state, stats, batch) -> (state, info)`` (one
@@ -120,6 +131,9 @@ def make_ddpg(
         return optax.adam(lr, b1=cfg.adam_b1, b2=cfg.adam_b2, eps=cfg.adam_eps)
 
     actor_tx, critic_tx = adam(cfg.lr_actor), adam(cfg.lr_critic)
+
+    def pmean(x):
+        return x if axis_name is None else jax.lax.pmean(x, axis_name)
 
     def init(key: jax.Array) -> LearnerState:
         actor, critic = networks.init(key)
@@ -157,6 +171,9 @@ def make_ddpg(
 
         (c_loss, q), c_grad = jax.value_and_grad(critic_objective, has_aux=True)(state.critic)
         (a_loss, q_pi), a_grad = jax.value_and_grad(actor_objective, has_aux=True)(state.actor)
+        c_grad, a_grad, c_loss, a_loss, q_pi_mean = pmean(
+            (c_grad, a_grad, c_loss, a_loss, jnp.mean(q_pi))
+        )
         c_step, critic_opt = critic_tx.update(c_grad, state.critic_opt, state.critic)
         a_step, actor_opt = actor_tx.update(a_grad, state.actor_opt, state.actor)
         new_state = state._replace(
@@ -166,7 +183,7 @@ def make_ddpg(
             critic_opt=critic_opt,
         )
         info = UpdateInfo(
-            critic_loss=c_loss, actor_loss=a_loss, q_mean=jnp.mean(q_pi), td_error=target - q
+            critic_loss=c_loss, actor_loss=a_loss, q_mean=q_pi_mean, td_error=target - q
         )
         return new_state, info
 

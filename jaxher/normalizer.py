@@ -14,11 +14,16 @@ We store the same statistics as ``(count, mean, m2)`` and merge batches with Cha
 parallel formula, which is algebraically identical to the running sums (with the same
 phantom sample) but does not lose the variance to cancellation in float32 when the count
 grows large.
+
+Data-parallel shards (``axis_name``): each shard holds a part of every update's batch; the
+batch's count, sum and sum of squared deviations are ``psum``-ed over the shards (in two
+passes, the deviations taken from the global batch mean), so that every shard merges the
+same global batch moments into the same replicated statistics.
 """
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Hashable
 from typing import NamedTuple
 
 import jax
@@ -32,6 +37,9 @@ __all__ = [
     "make_input_normalizer",
     "make_normalizer",
 ]
+
+
+AxisName = Hashable | tuple[Hashable, ...] | None  # named axes of collectives, None: none
 
 
 class RunningStats(NamedTuple):
@@ -51,8 +59,17 @@ class Normalizer(NamedTuple):
     std: Callable[[RunningStats], jax.Array]  # (stats) -> (size,)
 
 
+def _psum(x: jax.Array, axis_name: AxisName) -> jax.Array:
+    return x if axis_name is None else jax.lax.psum(x, axis_name)
+
+
 def make_normalizer(
-    size: int, *, eps: float = 0.01, clip_range: float = 5.0, clip_raw: float = 200.0
+    size: int,
+    *,
+    eps: float = 0.01,
+    clip_range: float = 5.0,
+    clip_raw: float = 200.0,
+    axis_name: AxisName = None,
 ) -> Normalizer:
     """Builds the reference normaliser for vectors of ``size`` entries.
 
@@ -62,6 +79,9 @@ def make_normalizer(
       clip_range: bound of the normalised values (reference ``norm_clip`` 5).
       clip_raw: bound of raw values, applied before update and normalisation (reference
         ``clip_obs`` 200).
+      axis_name: named axis (or tuple of them) of data-parallel shards: ``update`` then
+        combines the batches of all shards (call it under ``vmap``/``shard_map`` binding the
+        name); None: no collectives.
 
     Returns:
       A :class:`Normalizer`. ``update(stats, x, weight=None)`` adds the rows of ``x``
@@ -91,9 +111,9 @@ def make_normalizer(
         weight = weight.astype(jnp.float32)
         # where, not multiply: masked rows may be NaN and 0 * NaN is NaN
         x = jnp.where(weight[:, None] > 0, jnp.clip(x, -clip_raw, clip_raw), 0.0)
-        n_b = weight.sum()
-        mean_b = (weight[:, None] * x).sum(0) / jnp.maximum(n_b, 1e-12)
-        m2_b = (weight[:, None] * jnp.square(x - mean_b)).sum(0)
+        n_b = _psum(weight.sum(), axis_name)
+        mean_b = _psum((weight[:, None] * x).sum(0), axis_name) / jnp.maximum(n_b, 1e-12)
+        m2_b = _psum((weight[:, None] * jnp.square(x - mean_b)).sum(0), axis_name)
         n = stats.count + n_b
         delta = mean_b - stats.mean
         # Chan, Golub & LeVeque (1979), Eq. 2.1b: exact merge of two sample moments
@@ -138,10 +158,15 @@ def make_input_normalizer(
     eps: float = 0.01,
     clip_range: float = 5.0,
     clip_raw: float = 200.0,
+    axis_name: AxisName = None,
 ) -> InputNormalizer:
-    """Separate observation and goal normalisers, as the reference's ``o_stats``/``g_stats``."""
-    obs_norm = make_normalizer(obs_size, eps=eps, clip_range=clip_range, clip_raw=clip_raw)
-    goal_norm = make_normalizer(goal_size, eps=eps, clip_range=clip_range, clip_raw=clip_raw)
+    """Separate observation and goal normalisers, as the reference's ``o_stats``/``g_stats``.
+
+    ``axis_name``: see :func:`make_normalizer`.
+    """
+    kw = dict(eps=eps, clip_range=clip_range, clip_raw=clip_raw, axis_name=axis_name)
+    obs_norm = make_normalizer(obs_size, **kw)
+    goal_norm = make_normalizer(goal_size, **kw)
 
     def init() -> InputStats:
         return InputStats(obs=obs_norm.init(), goal=goal_norm.init())

@@ -17,12 +17,46 @@ One epoch is ``cycles_per_epoch`` cycles of
 then ``n_test_episodes`` deterministic test episodes, all inside one function. The
 functions returned by :func:`make_train` are pure and not jitted: jit them (donating the
 state) or vmap them over seeds, e.g. ``jax.jit(jax.vmap(trainer.train))(keys)``.
+
+Data parallelism (``train.shards = S > 1``). A run is split into ``S`` shards, each with its
+own envs, replay buffer and sampler state; parameters, optimiser states, normaliser
+statistics and counters are replicated. The sizes of the config stay global::
+
+    envs per shard          = num_envs / S           (an epoch still collects num_envs per cycle)
+    minibatch per shard     = batch_size / S         (each shard samples its own buffer)
+    buffer per shard        = (capacity // T) / S episodes
+    test episodes per shard = n_test_episodes / S
+
+Every shard runs the same code (the functions below, written once) with collectives over
+the shard axis: the gradients and losses are ``pmean``-ed (:mod:`jaxher.ddpg`), so each step
+is the step of one global batch of ``batch_size``; the normaliser's batch moments are
+``psum``-ed (:mod:`jaxher.normalizer`); success counts, valid episodes and the buffer size
+are ``psum``-ed into global metrics. Shard ``i`` draws its randomness from
+``fold_in(key, i)`` (the network initialisation is shared). Sampling is stratified: each
+shard draws ``batch_size / S`` transitions from its own ``1 / S`` of the buffer (prioritised
+samplers prioritise within their shard).
+
+How the shards are run is a placement choice that does not change the result:
+``make_train(cfg, devices=D)`` runs them under ``jax.shard_map`` over a 1-D mesh of ``D``
+devices (``S`` divisible by ``D``), each device ``vmap``-ping its ``S / D`` shards; with one
+device all ``S`` shards are ``vmap``-ped. The collectives cover all ``S`` shards either way,
+so runs with the same ``S`` and seed agree on any number of devices up to float rounding
+(the order of the cross-shard sums), and a checkpoint resumes on any ``D`` dividing ``S``.
+The state's sharded parts (``buffer``, ``sampler``) have a leading axis of ``S``, split over
+the devices (``Trainer.shardings``). ``S = 1`` on one device is the plain, unwrapped program.
+
+Several hosts: call ``jax.distributed.initialize()`` on every host, then
+``make_train(cfg, devices=jax.devices())`` (all hosts' devices, ``S`` divisible by their
+number) and run the same program on every host with the same keys; the state arrays are
+then global arrays spanning the hosts (orbax checkpoints them collectively). The CLI's
+``--devices`` counts the local devices of one host.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import functools
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from typing import Any, NamedTuple
 
 import jax
@@ -36,7 +70,12 @@ from jaxher.normalizer import InputNormalizer, InputStats, make_input_normalizer
 from jaxher.replay import BufferState, EpisodeBuffer, make_episode_buffer
 from jaxher.types import Episode
 
-__all__ = ["METRICS", "TrainState", "Trainer", "make_train"]
+__all__ = ["DEVICE_AXIS", "METRICS", "SHARD_AXIS", "TrainState", "Trainer", "make_train"]
+
+SHARD_AXIS = "shards"
+"""Name of the ``vmap`` axis of the shards on one device (innermost collective axis)."""
+DEVICE_AXIS = "devices"
+"""Name of the mesh axis of the devices the shards are split over."""
 
 METRICS = (
     "epoch",
@@ -85,10 +124,16 @@ class Trainer(NamedTuple):
     config: Config
     derived: Derived
     env: Any
+    # per TrainState leaf its jax.sharding.NamedSharding on the devices; None on one device
+    shardings: Any = None
 
 
 class _Parts(NamedTuple):
-    """The components a run is composed of (Python objects, closed over)."""
+    """The components a run is composed of (Python objects, closed over).
+
+    With ``shards > 1`` these are the parts of *one* shard: ``cfg`` and ``derived`` hold
+    the shard's sizes (:func:`_shard_config`) and ``axes`` names the collective axes.
+    """
 
     cfg: Config
     derived: Derived
@@ -97,6 +142,35 @@ class _Parts(NamedTuple):
     ddpg: DDPG
     buffer: EpisodeBuffer
     sampler: samplers.Sampler
+    shards: int = 1  # S: the global sizes are S times the shard's
+    axes: tuple[str, ...] | None = None  # collective axes over the shards; None: unsharded
+
+
+def _psum(p: _Parts, x: Any) -> Any:
+    """Sum over all shards (identity when unsharded)."""
+    return x if p.axes is None else jax.lax.psum(x, p.axes)
+
+
+def _pmean(p: _Parts, x: Any) -> Any:
+    """Mean over all shards (identity when unsharded)."""
+    return x if p.axes is None else jax.lax.pmean(x, p.axes)
+
+
+def _shard_config(cfg: Config, episode_length: int) -> Config:
+    """The config of one of ``cfg.train.shards`` shards (validated divisible by ``derive``)."""
+    s = cfg.train.shards
+    per_shard = (cfg.replay.capacity // episode_length) // s * episode_length
+    return dataclasses.replace(
+        cfg,
+        replay=dataclasses.replace(cfg.replay, capacity=per_shard),
+        train=dataclasses.replace(
+            cfg.train,
+            num_envs=cfg.train.num_envs // s,
+            batch_size=cfg.train.batch_size // s,
+            n_test_episodes=cfg.train.n_test_episodes // s,
+            shards=1,
+        ),
+    )
 
 
 class _CycleMetrics(NamedTuple):
@@ -108,18 +182,30 @@ class _CycleMetrics(NamedTuple):
     nonfinite_loss: jax.Array  # () bool
 
 
-def _build(cfg: Config, env: Any) -> _Parts:
-    """Validates ``cfg`` against ``env`` and builds every component (nothing is traced)."""
+def _build(cfg: Config, env: Any, axes: tuple[str, ...] | None = None) -> _Parts:
+    """Validates ``cfg`` against ``env`` and builds every component (nothing is traced).
+
+    With ``cfg.train.shards > 1`` builds the parts of one shard, whose collectives run over
+    ``axes`` (default ``(SHARD_AXIS,)``).
+    """
     for name in ("reset", "step", "compute_reward"):
         if not callable(getattr(env, name, None)):
             raise ValueError(f"env {env!r} has no method {name!r}; expected an envs.GoalEnv")
     d = derive(cfg, env)
+    shards = cfg.train.shards
+    if shards > 1:
+        axes = axes or (SHARD_AXIS,)
+        cfg = _shard_config(cfg, d.episode_length)
+        d = derive(cfg, env)
+    else:
+        axes = None
     normalizer = make_input_normalizer(
         d.obs_size,
         d.goal_size,
         eps=cfg.ddpg.norm_eps,
         clip_range=cfg.ddpg.norm_clip,
         clip_raw=cfg.ddpg.clip_obs,
+        axis_name=axes,
     )
     networks = make_networks(
         d.obs_size,
@@ -147,8 +233,10 @@ def _build(cfg: Config, env: Any) -> _Parts:
             **dict(cfg.train.sampler_options),
         },
     )
-    ddpg = make_ddpg(networks, normalizer, cfg.ddpg, gamma=d.gamma, clip_return=d.clip_return)
-    return _Parts(cfg, d, env, normalizer, ddpg, buffer, sampler)
+    ddpg = make_ddpg(
+        networks, normalizer, cfg.ddpg, gamma=d.gamma, clip_return=d.clip_return, axis_name=axes
+    )
+    return _Parts(cfg, d, env, normalizer, ddpg, buffer, sampler, shards, axes)
 
 
 def _init(p: _Parts, key: jax.Array) -> TrainState:
@@ -234,12 +322,12 @@ def _cycle(p: _Parts, state: TrainState, key: jax.Array) -> tuple[TrainState, _C
     state = state._replace(
         learner=p.ddpg.update_targets(learner),
         sampler=sampler_state,
-        episodes=state.episodes + t.num_envs,
+        episodes=state.episodes + t.num_envs * p.shards,
         grad_steps=state.grad_steps + t.grad_steps_per_cycle,
     )
     metrics = _CycleMetrics(
-        successes=info.success.sum(),
-        valid=info.valid.sum(dtype=jnp.int32),
+        successes=_psum(p, info.success.sum()),
+        valid=_psum(p, info.valid.sum(dtype=jnp.int32)),
         critic_loss=c_loss.mean(),
         actor_loss=a_loss.mean(),
         q_mean=q.mean(),
@@ -254,8 +342,8 @@ def _evaluate(p: _Parts, state: TrainState, key: jax.Array) -> dict[str, jax.Arr
     act = lambda k, obs, goal: _policy(p, state, obs, goal)
     _, info = acting.rollout(p.env, act, key, n, p.derived.episode_length, p.derived.batching)
     return {
-        "test_success_rate": info.success.mean(),
-        "test_nonfinite_resets": n - info.valid.sum(dtype=jnp.int32),
+        "test_success_rate": _pmean(p, info.success.mean()),  # equal shares: the global mean
+        "test_nonfinite_resets": n * p.shards - _psum(p, info.valid.sum(dtype=jnp.int32)),
     }
 
 
@@ -264,7 +352,7 @@ def _run_epoch(p: _Parts, state: TrainState, key: jax.Array):
     keys = jax.random.split(k_cycles, p.cfg.train.cycles_per_epoch)
     state, m = jax.lax.scan(functools.partial(_cycle, p), state, keys)
     state = state._replace(epoch=state.epoch + 1)
-    n_train = p.cfg.train.cycles_per_epoch * p.cfg.train.num_envs
+    n_train = p.cfg.train.cycles_per_epoch * p.cfg.train.num_envs * p.shards
     valid = m.valid.sum()
     metrics = {
         "epoch": state.epoch,
@@ -275,7 +363,7 @@ def _run_epoch(p: _Parts, state: TrainState, key: jax.Array):
         "env_steps": state.episodes.astype(jnp.float32) * p.derived.episode_length,
         "episodes": state.episodes,
         "grad_steps": state.grad_steps,
-        "buffer_size": state.buffer.size,
+        "buffer_size": _psum(p, state.buffer.size),
         "nonfinite_resets": n_train - valid,
         "nonfinite_loss": m.nonfinite_loss.any(),
         **_evaluate(p, state, k_test),
@@ -283,25 +371,135 @@ def _run_epoch(p: _Parts, state: TrainState, key: jax.Array):
     return state, {k: metrics[k] for k in METRICS}
 
 
-def _train(p: _Parts, key: jax.Array):
+def _epoch_loop(init: Callable, run_epoch: Callable, epochs: int, key: jax.Array):
+    """``init(k_init)`` then ``epochs`` epochs keyed ``fold_in(k_run, e)`` (``lax.scan``)."""
     k_init, k_run = jax.random.split(key)
 
     def epoch(state, e):
-        return _run_epoch(p, state, jax.random.fold_in(k_run, e))
+        return run_epoch(state, jax.random.fold_in(k_run, e))
 
-    return jax.lax.scan(epoch, _init(p, k_init), jnp.arange(p.cfg.train.epochs))
+    return jax.lax.scan(epoch, init(k_init), jnp.arange(epochs))
 
 
-def make_train(cfg: Config, env: Any = None) -> Trainer:
+def _train(p: _Parts, key: jax.Array):
+    return _epoch_loop(
+        functools.partial(_init, p), functools.partial(_run_epoch, p), p.cfg.train.epochs, key
+    )
+
+
+# --- shards ---------------------------------------------------------------------------------
+def _state_tree(sharded: Any, replicated: Any) -> TrainState:
+    """A TrainState-shaped prefix tree: ``sharded`` for buffer and sampler, else ``replicated``."""
+    return TrainState(
+        learner=replicated,
+        stats=replicated,
+        buffer=sharded,
+        sampler=sharded,
+        epoch=replicated,
+        episodes=replicated,
+        grad_steps=replicated,
+    )
+
+
+def _state_shardings(p: _Parts, mesh: jax.sharding.Mesh) -> TrainState:
+    """The NamedSharding of every TrainState leaf: shard rows over the mesh, the rest copied."""
+    shapes = jax.eval_shape(functools.partial(_init, p), jax.random.key(0))
+    split = jax.sharding.NamedSharding(mesh, jax.sharding.PartitionSpec(DEVICE_AXIS))
+    copy = jax.sharding.NamedSharding(mesh, jax.sharding.PartitionSpec())
+    return TrainState(
+        *(
+            jax.tree.map(lambda _, s=spec: s, field)
+            for field, spec in zip(shapes, _state_tree(split, copy), strict=True)
+        )
+    )
+
+
+def _init_shards(p: _Parts, shardings: TrainState | None, key: jax.Array) -> TrainState:
+    """One shard's fresh state, the buffer and sampler state stacked S times (leading axis)."""
+    state = _init(p, key)
+    stack = lambda x: jnp.broadcast_to(x, (p.shards, *x.shape))
+    state = state._replace(
+        buffer=jax.tree.map(stack, state.buffer), sampler=jax.tree.map(stack, state.sampler)
+    )
+    if shardings is not None:  # place it on the devices as run_epoch expects it
+        state = jax.lax.with_sharding_constraint(state, shardings)
+    return state
+
+
+def _over_shards(
+    p: _Parts, mesh: jax.sharding.Mesh | None, fn: Callable, returns_state: bool
+) -> Callable:
+    """``fn(p, state, key)`` of one shard as a function of the whole state (all S shards).
+
+    Shard ``i`` gets the key ``fold_in(key, i)``. On one device (``mesh`` None) the shards
+    are vmapped with axis name SHARD_AXIS; on a mesh each device vmaps its ``S / D`` shards
+    inside a ``shard_map`` over DEVICE_AXIS. Outputs other than the buffer and sampler state
+    come out of collectives or the replicated state, hence are equal over the shards.
+    """
+
+    def one(index, state, key):
+        return fn(p, state, jax.random.fold_in(key, index))
+
+    out_axes = (_state_tree(0, None), None) if returns_state else None
+    local = jax.vmap(
+        one, in_axes=(0, _state_tree(0, None), None), out_axes=out_axes, axis_name=SHARD_AXIS
+    )
+    if mesh is not None:
+        P = jax.sharding.PartitionSpec
+        specs = _state_tree(P(DEVICE_AXIS), P())
+        local = jax.shard_map(
+            local,
+            mesh=mesh,
+            in_specs=(P(DEVICE_AXIS), specs, P()),
+            out_specs=(specs, P()) if returns_state else P(),
+            # the replication checker cannot follow collectives over a vmapped axis inside
+            # shard_map (jax 0.10); the replicated outputs are collective results or copies
+            check_vma=False,
+        )
+    return lambda state, key: local(jnp.arange(p.shards), state, key)
+
+
+def _devices(devices: int | Sequence[Any] | None, shards: int) -> list[Any]:
+    """The devices of a run; validates their number against the local devices and ``shards``."""
+    available = jax.local_device_count()
+    if devices is None:
+        devices = 1
+    if isinstance(devices, int) and not isinstance(devices, bool):
+        if not 1 <= devices <= available:
+            raise ValueError(
+                f"devices = {devices}: need 1 <= devices <= jax.local_device_count() = "
+                f"{available} ({jax.default_backend()})"
+            )
+        devices = jax.local_devices()[:devices]
+    elif not isinstance(devices, Sequence) or not devices:
+        raise ValueError(f"devices must be a positive int or a list of devices, got {devices!r}")
+    devices = list(devices)
+    if shards % len(devices):
+        raise ValueError(
+            f"train.shards = {shards} is not divisible by the number of devices {len(devices)} "
+            f"(jax.local_device_count() = {available}); every device runs train.shards / devices "
+            "shards"
+        )
+    return devices
+
+
+def make_train(
+    cfg: Config, env: Any = None, *, devices: int | Sequence[Any] | None = None
+) -> Trainer:
     """Builds a DDPG + HER training run for ``cfg``.
 
     Everything is validated here, before anything is traced: the config, the env's sizes,
-    the buffer capacity against ``num_envs``, the sampler and its options.
+    the buffer capacity against ``num_envs``, the sampler and its options, the shards
+    against the sizes and the devices.
 
     Args:
       cfg: the run's :class:`jaxher.config.Config`.
       env: the :class:`envs.base.GoalEnv` to train on; default ``envs.make(cfg.train.env)``
         (an env given here takes precedence over ``cfg.train.env``).
+      devices: where the ``cfg.train.shards`` shards run (see the module docstring): a number
+        of local devices (default 1) or a list of devices (e.g. ``jax.devices()`` of all
+        hosts); ``train.shards`` must be divisible by their number. The result is the same
+        for any choice, up to float rounding.
 
     Returns:
       A :class:`Trainer`:
@@ -313,11 +511,17 @@ def make_train(cfg: Config, env: Any = None) -> Trainer:
       - ``train(key) -> (state, metrics)``: ``init(k_init)`` then ``epochs`` epochs with keys
         ``fold_in(k_run, e)``, where ``k_init, k_run = jax.random.split(key)``; metrics
         stacked over epochs (``lax.scan``); vmappable over keys;
-      - ``policy(state, obs, goal) -> action``: the deterministic policy.
+      - ``policy(state, obs, goal) -> action``: the deterministic policy;
+      - ``shardings``: on several devices, the ``NamedSharding`` of every state leaf (give
+        them to a checkpoint restore; ``init`` places its state so), else None.
+
+      With ``train.shards > 1`` the state's ``buffer`` and ``sampler`` have a leading axis
+      of the shards. ``train`` vmaps over keys on one device or several (the seeds are then
+      a batch axis of every device's shards).
 
     Raises:
-      ValueError: for an unknown env or sampler, a sampler option, or a config that does not
-        fit the env.
+      ValueError: for an unknown env or sampler, a sampler option, a config that does not
+        fit the env, or devices that do not fit the local devices or ``train.shards``.
     """
     if not isinstance(cfg, Config):
         raise ValueError(f"cfg must be a jaxher.config.Config, got {type(cfg).__name__}")
@@ -325,14 +529,38 @@ def make_train(cfg: Config, env: Any = None) -> Trainer:
         import envs  # deferred: only needed to build the env by name
 
         env = envs.make(cfg.train.env)
-    p = _build(cfg, env)
+    devices = _devices(devices, cfg.train.shards)
+    if cfg.train.shards == 1:  # the plain program: no shard axis, no collectives
+        p = _build(cfg, env)
+        return Trainer(
+            init=functools.partial(_init, p),
+            run_epoch=functools.partial(_run_epoch, p),
+            evaluate=functools.partial(_evaluate, p),
+            train=functools.partial(_train, p),
+            policy=functools.partial(_policy, p),
+            config=cfg,
+            derived=p.derived,
+            env=env,
+        )
+    mesh, shardings, axes = None, None, (SHARD_AXIS,)
+    if len(devices) > 1:
+        import numpy as np  # deferred: only to shape the mesh's device array
+
+        mesh = jax.sharding.Mesh(np.asarray(devices), (DEVICE_AXIS,))
+        axes = (DEVICE_AXIS, SHARD_AXIS)
+    p = _build(cfg, env, axes)
+    if mesh is not None:
+        shardings = _state_shardings(p, mesh)
+    init = functools.partial(_init_shards, p, shardings)
+    run_epoch = _over_shards(p, mesh, _run_epoch, returns_state=True)
     return Trainer(
-        init=functools.partial(_init, p),
-        run_epoch=functools.partial(_run_epoch, p),
-        evaluate=functools.partial(_evaluate, p),
-        train=functools.partial(_train, p),
+        init=init,
+        run_epoch=run_epoch,
+        evaluate=_over_shards(p, mesh, _evaluate, returns_state=False),
+        train=functools.partial(_epoch_loop, init, run_epoch, cfg.train.epochs),
         policy=functools.partial(_policy, p),
         config=cfg,
-        derived=p.derived,
+        derived=derive(cfg, env),
         env=env,
+        shardings=shardings,
     )

@@ -87,6 +87,8 @@ def test_same_seed_same_metrics(tmp_path):
         (["train", "--env-option", "bogus=1"], "bogus"),
         (["train", "--set", "oops"], "KEY=VALUE"),
         (["train", "--checkpoint-every", "0"], "--checkpoint-every"),
+        (["train", "--devices", "two"], "--devices must be 'all' or a positive int"),
+        (["train", "--devices", "1", "--set", "train.shards=3"], "train.shards = 3"),
         (["eval", "/no/such/run"], "not a jaxher run directory"),
     ],
 )
@@ -116,8 +118,8 @@ def test_nonfinite_loss_stops_without_saving_the_bad_state(tmp_path, monkeypatch
 
     real = train_mod.make_train
 
-    def poisoned(cfg, env=None):
-        trainer = real(cfg, env)
+    def poisoned(cfg, env=None, **kwargs):
+        trainer = real(cfg, env, **kwargs)
 
         def run_epoch(state, key):
             state, metrics = trainer.run_epoch(state, key)

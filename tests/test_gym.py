@@ -131,3 +131,18 @@ def test_fetch_reach_through_the_single_env_adapter_passes_gymnasium_checker():
     assert GymVectorGoalEnv(env.env, num_envs=2).batching == (
         "map" if jax.default_backend() == "cpu" else "vmap"
     )
+
+
+def test_hand_reach_through_the_single_env_adapter_passes_gymnasium_checker():
+    """A Shadow Hand port behind the adapter: 20-d actions, 63-d observation, 15-d goals."""
+    import envs
+
+    env = GymGoalEnv(envs.make("HandReach"))
+    check_env(env, skip_render_check=True)
+    obs, info = env.reset(seed=0)
+    assert obs["observation"].shape == (63,) and obs["desired_goal"].shape == (15,)
+    assert env.action_space.shape == (20,)
+    obs, reward, terminated, truncated, info = env.step(env.action_space.sample())
+    assert obs in env.observation_space and not terminated and not truncated
+    assert reward == env.compute_reward(obs["achieved_goal"], obs["desired_goal"], info)
+    assert info["is_success"] in (0.0, 1.0)

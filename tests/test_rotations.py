@@ -6,6 +6,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from gymnasium_robotics.envs.shadow_dexterous_hand import manipulate as ref_manipulate
 from gymnasium_robotics.utils import rotations as ref
 
 from envs import rotations
@@ -80,3 +81,37 @@ def test_euler_roundtrip_and_no_retrace():
 def test_bad_shapes_raise(fn, shape):
     with pytest.raises(ValueError, match="must end with shape"):
         fn(jnp.zeros(shape))
+
+
+def test_hand_quaternion_helpers_match_reference():
+    rng = np.random.default_rng(6)
+    angles = rng.uniform(-np.pi, np.pi, size=300)
+    axes = rng.uniform(-1.0, 1.0, size=(300, 3))
+    want = np.stack(
+        [
+            ref_manipulate.quat_from_angle_and_axis(a, x.copy())
+            for a, x in zip(angles, axes, strict=True)
+        ]
+    )
+    got = rotations.quat_from_angle_and_axis(
+        jnp.asarray(angles, jnp.float32), jnp.asarray(axes, jnp.float32)
+    )
+    np.testing.assert_allclose(got, want, atol=ATOL)
+    # The reference's rotation distance, no abs(): q and -q are 2 pi apart.
+    q0, q1 = _random_quats(500, 7), _random_quats(500, 8)
+    q1[:5] = q0[:5]
+    q1[5:10] = -q0[5:10]
+    diff = ref.quat_mul(q0, ref.quat_conjugate(q1.copy()))
+    want = 2 * np.arccos(np.clip(diff[..., 0], -1.0, 1.0))
+    got = rotations.quat_angle_diff(jnp.asarray(q0, jnp.float32), jnp.asarray(q1, jnp.float32))
+    far = np.abs(want) > 1e-2  # arccos near w = 1 loses float32 precision (~5e-4 rad)
+    np.testing.assert_allclose(np.asarray(got)[far], want[far], atol=1e-5)
+    np.testing.assert_allclose(np.asarray(got)[:5], 0.0, atol=1e-3)
+    np.testing.assert_allclose(np.asarray(got)[5:10], 2 * np.pi, atol=1e-3)
+
+
+def test_parallel_quats_match_reference():
+    want = np.stack([ref.euler2quat(r) for r in ref.get_parallel_rotations()])
+    # Exactly the reference's values rounded to float32, round-off zeros and their signs
+    # included: they decide the sign of w of the Parallel goals.
+    np.testing.assert_array_equal(rotations.parallel_quats(), want.astype(np.float32))
