@@ -83,14 +83,14 @@ def _device_counts(text, available):
 
 def _config(args, backend, env_name, devices):
     """The run's config for ``devices`` devices (one shard each), scaled per ``--mode``."""
-    from jaxher.cli import _parse_pairs, backend_defaults
+    from jaxher.cli import backend_defaults, parse_pairs
     from jaxher.config import Config, with_overrides
 
     overrides = {"train.env": env_name, "train.sampler": args.sampler}
     overrides.update(backend_defaults(backend, env_name))
     if args.epochs is not None:
         overrides["train.epochs"] = args.epochs
-    overrides.update(_parse_pairs(args.overrides, "--set"))
+    overrides.update(parse_pairs(args.overrides, "--set"))
     base = with_overrides(Config(), overrides)
     scaled = {"train.shards": devices}
     if args.mode == "weak":  # the base sizes are one device's
@@ -105,11 +105,11 @@ def _run(args, backend, env_name, devices):
     import numpy as np
 
     import envs
-    from jaxher.cli import _parse_pairs
+    from jaxher.cli import parse_pairs
     from jaxher.train import make_train
 
     cfg = _config(args, backend, env_name, devices)
-    env = envs.make(env_name, **_parse_pairs(args.env_option, "--env-option"))
+    env = envs.make(env_name, **parse_pairs(args.env_option, "--env-option"))
     trainer = make_train(cfg, env, devices=devices)
     t, d = cfg.train, trainer.derived
     k_init, k_run = jax.random.split(jax.random.key(args.seed))

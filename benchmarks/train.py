@@ -24,7 +24,6 @@ seeds, and puts them side by side. Writes
 from __future__ import annotations
 
 import argparse
-import functools
 import sys
 import time
 from pathlib import Path
@@ -63,47 +62,50 @@ def _args(argv=None):
 
 
 def _config(args, backend, sampler):
-    from jaxher.cli import _parse_pairs, backend_defaults
+    from jaxher.cli import backend_defaults, parse_pairs
     from jaxher.config import Config, with_overrides
 
     overrides = {"train.env": args.env, "train.sampler": sampler}
     overrides.update(backend_defaults(backend, args.env))
     if args.epochs is not None:
         overrides["train.epochs"] = args.epochs
-    overrides.update(_parse_pairs(args.overrides, "--set"))
-    return with_overrides(Config(), overrides), _parse_pairs(args.env_option, "--env-option")
+    overrides.update(parse_pairs(args.overrides, "--set"))
+    return with_overrides(Config(), overrides), parse_pairs(args.env_option, "--env-option")
 
 
-def _pieces(parts, state, key, n_seeds):
+def _pieces(pieces, state, key, n_seeds):
     """Standalone timings of one cycle's rollout, its gradient steps and the evaluation."""
     import jax
-
-    from jaxher import acting, train
-
-    cfg, d = parts.cfg, parts.derived
-
-    def roll(st, k):
-        act = functools.partial(train._explore, parts, st)
-        return acting.rollout(parts.env, act, k, cfg.train.num_envs, d.episode_length, d.batching)
-
-    def grads(st, k):
-        return train._grad_steps(parts, st, k)
-
-    def evaluate(st, k):
-        return train._evaluate(parts, st, k)
 
     out = {}
     keys = [(state, k) for k in jax.random.split(key, 4)]
     if n_seeds > 1:
         keys = [(state, jax.random.split(k, n_seeds)) for _, k in keys]
-    for name, fn in (("rollout", roll), ("grad_steps", grads), ("evaluate", evaluate)):
+    for name, fn in pieces._asdict().items():
         f = jax.jit(jax.vmap(fn) if n_seeds > 1 else fn)
         out[name] = _common.time_call(f, keys, warmup=2, min_repeats=5, budget_s=2.0)
     return out
 
 
-def _run_one(args, backend, sampler):
-    """Trains one sampler (``--seeds`` vmapped) and times its pieces; returns a record."""
+def _throughput(curve, t_cfg, episode_length, n):
+    epoch_s = sorted(r["epoch_s"] for r in curve)[len(curve) // 2]
+    rollout_steps = t_cfg.num_envs * episode_length * n
+    return {
+        "epoch_s_median": epoch_s,
+        "env_steps_per_s_in_training": t_cfg.cycles_per_epoch * rollout_steps / epoch_s,
+        "grad_steps_per_s_in_training": t_cfg.cycles_per_epoch
+        * t_cfg.grad_steps_per_cycle
+        * n
+        / epoch_s,
+    }
+
+
+def _run_one(args, backend, sampler, on_epoch=lambda record: None):
+    """Trains one sampler (``--seeds`` vmapped) and times its pieces; returns a record.
+
+    ``on_epoch(record)`` gets the record so far (``complete`` False) after every epoch, so
+    that a run cut short still leaves its curve behind.
+    """
     import dataclasses
 
     import jax
@@ -116,7 +118,6 @@ def _run_one(args, backend, sampler):
     cfg, env_options = _config(args, backend, sampler)
     env = envs.make(cfg.train.env, **env_options)
     trainer = make_train(cfg, env)
-    parts = train._build(cfg, env)
     n = args.seeds
     t_cfg, d = cfg.train, trainer.derived
 
@@ -132,6 +133,17 @@ def _run_one(args, backend, sampler):
     print(f"{t_cfg.env}/{sampler} on {backend}: {n} seed(s), compile {compile_s:.1f} s", flush=True)
 
     curve, wall, reached = [], 0.0, None
+    record = {
+        "sampler": sampler,
+        "env_options": env_options,
+        "config": dataclasses.asdict(cfg),
+        "episode_length": d.episode_length,
+        "compile_s": compile_s,
+        "reached_target": None,
+        "curve": curve,
+        "pieces": None,
+        "complete": False,
+    }
     for e in range(t_cfg.epochs):
         t0 = time.perf_counter()
         state, m = compiled(state, epoch_keys(e))
@@ -160,23 +172,20 @@ def _run_one(args, backend, sampler):
                 "wall_s": wall,
                 "env_steps_per_seed": row["env_steps_per_seed"],
             }
+        record.update(
+            reached_target=reached, throughput=_throughput(curve, t_cfg, d.episode_length, n)
+        )
+        on_epoch(record)
         if args.time_budget is not None and wall > args.time_budget:
             break
 
-    epoch_s = sorted(r["epoch_s"] for r in curve)[len(curve) // 2]
+    throughput = _throughput(curve, t_cfg, d.episode_length, n)
+    epoch_s = throughput["epoch_s_median"]
     rollout_steps = t_cfg.num_envs * d.episode_length * n
-    throughput = {
-        "epoch_s_median": epoch_s,
-        "env_steps_per_s_in_training": t_cfg.cycles_per_epoch * rollout_steps / epoch_s,
-        "grad_steps_per_s_in_training": t_cfg.cycles_per_epoch
-        * t_cfg.grad_steps_per_cycle
-        * n
-        / epoch_s,
-    }
     pieces = None
     if not args.no_pieces:
         one = jax.tree.map(lambda x: x[0], state) if n == 1 else state
-        pieces = _pieces(parts, one, jax.random.key(1), n)
+        pieces = _pieces(train.make_cycle_pieces(cfg, env), one, jax.random.key(1), n)
         cycle_s = pieces["rollout"]["median_s"] + pieces["grad_steps"]["median_s"]
         parts_s = t_cfg.cycles_per_epoch * cycle_s + pieces["evaluate"]["median_s"]
         throughput.update(
@@ -187,17 +196,8 @@ def _run_one(args, backend, sampler):
             sum_of_pieces_s=parts_s,
             loop_overhead=epoch_s / parts_s - 1.0,
         )
-    return {
-        "sampler": sampler,
-        "env_options": env_options,
-        "config": dataclasses.asdict(cfg),
-        "episode_length": d.episode_length,
-        "compile_s": compile_s,
-        "reached_target": reached,
-        "curve": curve,
-        "pieces": pieces,
-        "throughput": throughput,
-    }
+    record.update(pieces=pieces, throughput=throughput, complete=True)
+    return record
 
 
 def _markdown(args, payload, runs):
@@ -207,7 +207,7 @@ def _markdown(args, payload, runs):
         fin, tp, hit = r["curve"][-1], r["throughput"], r["reached_target"]
         rows.append(
             [
-                r["sampler"],
+                r["sampler"] + ("" if r.get("complete", True) else " (partial)"),
                 f"{r['compile_s']:.1f} s",
                 f"{fin['test_success_median']:.3f} (epoch {fin['epoch']}, {fin['wall_s']:.1f} s)",
                 f"{hit['wall_s']:.1f} s / epoch {hit['epoch']} / {hit['env_steps_per_seed']:.0f}"
@@ -294,20 +294,29 @@ def _plot(args, payload, runs, path):
 def main(argv=None) -> int:
     import jax
 
+    from jaxher.cli import parse_pairs
+
     args = _args(argv)
     backend = jax.default_backend()
     names = [s.strip() for s in args.sampler.split(",") if s.strip()]
     if not names:
         raise SystemExit(f"--sampler needs at least one name, got {args.sampler!r}")
-    runs = [_run_one(args, backend, name) for name in names]
-    payload = _common.metadata(
-        benchmark="train", env=args.env, seeds=args.seeds, target=args.target, runs=runs
-    )
-    payload["versions"].update(_common.versions(("mujoco-mjx", "brax")))
-    physics = runs[0]["env_options"].get("physics")
+    physics = parse_pairs(args.env_option, "--env-option").get("physics")
     name = f"train-{args.env}-{'-'.join(names)}{'-' + physics if physics else ''}".lower()
-    md = _markdown(args, payload, runs)
-    json_path, _ = _common.write_results(args.out, name, payload, md)
+
+    def write(runs):
+        payload = _common.metadata(
+            benchmark="train", env=args.env, seeds=args.seeds, target=args.target, runs=runs
+        )
+        payload["versions"].update(_common.versions(("mujoco-mjx", "brax")))
+        md = _markdown(args, payload, runs)
+        json_path, _ = _common.write_results(args.out, name, payload, md)
+        return payload, md, json_path
+
+    runs = []
+    for sampler in names:  # results are rewritten after every epoch: a cut-off run keeps them
+        runs.append(_run_one(args, backend, sampler, lambda r, done=list(runs): write([*done, r])))
+    payload, md, json_path = write(runs)
     _plot(args, payload, runs, Path(args.out) / f"{name}-{payload['device']['slug']}.png")
     print(md)
     print(f"wrote {json_path}")

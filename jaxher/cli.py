@@ -25,7 +25,7 @@ import time
 from collections.abc import Sequence
 from typing import Any
 
-__all__ = ["backend_defaults", "main"]
+__all__ = ["backend_defaults", "main", "parse_pairs"]
 
 EXIT_NONFINITE = 3
 EXIT_INTERRUPTED = 130
@@ -90,7 +90,12 @@ def _parse_value(text: str) -> Any:
         return text
 
 
-def _parse_pairs(pairs: Sequence[str], flag: str) -> dict[str, Any]:
+def parse_pairs(pairs: Sequence[str], flag: str) -> dict[str, Any]:
+    """``["k=v", ...]`` of a repeatable ``flag`` as a dict; values parsed as JSON if they are.
+
+    Raises:
+      SystemExit: naming ``flag`` and the pair without ``=`` or key.
+    """
     out = {}
     for pair in pairs:
         key, sep, value = pair.partition("=")
@@ -188,7 +193,7 @@ def _resolve_new(args: argparse.Namespace, backend: str, devices: int = 1):
 
     env_name = args.env or "PointReach"
     overrides: dict[str, Any] = {"train.env": env_name}
-    user = _parse_pairs(args.overrides, "--set")
+    user = parse_pairs(args.overrides, "--set")
     # one shard per device unless --set train.shards says otherwise
     shards = user.get("train.shards", devices)
     overrides.update(backend_defaults(backend, env_name, shards if _positive(shards) else 1))
@@ -206,7 +211,7 @@ def _resolve_new(args: argparse.Namespace, backend: str, devices: int = 1):
     overrides.update(user)
     cfg = with_overrides(Config(), overrides)
     seed = 0 if args.seed is None else args.seed
-    env_options = _parse_pairs(args.env_option, "--env-option")
+    env_options = parse_pairs(args.env_option, "--env-option")
     return cfg, seed, env_options
 
 

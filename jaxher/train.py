@@ -70,7 +70,16 @@ from jaxher.normalizer import InputNormalizer, InputStats, make_input_normalizer
 from jaxher.replay import BufferState, EpisodeBuffer, make_episode_buffer
 from jaxher.types import Episode
 
-__all__ = ["DEVICE_AXIS", "METRICS", "SHARD_AXIS", "TrainState", "Trainer", "make_train"]
+__all__ = [
+    "DEVICE_AXIS",
+    "METRICS",
+    "SHARD_AXIS",
+    "CyclePieces",
+    "TrainState",
+    "Trainer",
+    "make_cycle_pieces",
+    "make_train",
+]
 
 SHARD_AXIS = "shards"
 """Name of the ``vmap`` axis of the shards on one device (innermost collective axis)."""
@@ -308,10 +317,7 @@ def _cycle(p: _Parts, state: TrainState, key: jax.Array) -> tuple[TrainState, _C
     """Collect, store, update the normaliser, train, update the targets."""
     k_roll, k_add, k_norm, k_train = jax.random.split(key, 4)
     t = p.cfg.train
-    act = functools.partial(_explore, p, state)
-    episodes, info = acting.rollout(
-        p.env, act, k_roll, t.num_envs, p.derived.episode_length, p.derived.batching
-    )
+    episodes, info = _rollout(p, state, k_roll)
     buffer, slots = p.buffer.add(state.buffer, episodes, k_add, info.valid)
     state = state._replace(
         buffer=buffer,
@@ -481,6 +487,50 @@ def _devices(devices: int | Sequence[Any] | None, shards: int) -> list[Any]:
             "shards"
         )
     return devices
+
+
+class CyclePieces(NamedTuple):
+    """The pieces of one training cycle as separate pure functions (for profiling).
+
+    Each takes ``(state, key)`` of an unsharded :class:`TrainState` and does what the cycle
+    does in that step, without the rest: ``rollout`` collects ``num_envs`` exploration
+    episodes (returns ``(episodes, info)``); ``grad_steps`` takes ``grad_steps_per_cycle``
+    sampler batches and DDPG updates on the state's buffer (returns
+    ``(learner, sampler_state, losses)``); ``evaluate`` runs the test episodes (returns the
+    ``test_*`` metrics).
+    """
+
+    rollout: Callable[[TrainState, jax.Array], Any]
+    grad_steps: Callable[[TrainState, jax.Array], Any]
+    evaluate: Callable[[TrainState, jax.Array], dict[str, jax.Array]]
+
+
+def _rollout(p: _Parts, state: TrainState, key: jax.Array):
+    t = p.cfg.train
+    act = functools.partial(_explore, p, state)
+    return acting.rollout(p.env, act, key, t.num_envs, p.derived.episode_length, p.derived.batching)
+
+
+def make_cycle_pieces(cfg: Config, env: Any) -> CyclePieces:
+    """The cycle's rollout, gradient steps and evaluation of ``make_train(cfg, env)``, apart.
+
+    ``benchmarks/train.py`` times them alone to show what composing them in one jitted
+    epoch costs. Single-shard configs only (``train.shards == 1``).
+
+    Raises:
+      ValueError: as :func:`make_train`, or for ``train.shards > 1``.
+    """
+    if cfg.train.shards != 1:
+        raise ValueError(
+            f"make_cycle_pieces times one shard's program: needs train.shards = 1, got "
+            f"{cfg.train.shards}"
+        )
+    p = _build(cfg, env)
+    return CyclePieces(
+        rollout=functools.partial(_rollout, p),
+        grad_steps=functools.partial(_grad_steps, p),
+        evaluate=functools.partial(_evaluate, p),
+    )
 
 
 def make_train(

@@ -13,6 +13,7 @@ from scipy import stats
 import envs
 from envs.point import PointReach
 from jaxher import acting
+from jaxher import train as train_mod
 from jaxher.config import (
     Config,
     DDPGConfig,
@@ -353,3 +354,24 @@ def test_her_learns_point_reach_and_plain_ddpg_does_not():
         final[strategy] = np.asarray(metrics["test_success_rate"][:, -1])
     assert final["future"].min() >= 0.9, final
     assert final["none"].max() <= final["future"].min() - 0.5, final
+
+
+def test_cycle_pieces_are_the_cycle_taken_apart():
+    cfg = with_overrides(Config(), {**TINY, "train.env": "PointReach"})
+    trainer = make_train(cfg, TINY_ENV)
+    pieces = train_mod.make_cycle_pieces(cfg, TINY_ENV)
+    state = jax.jit(trainer.init)(jax.random.key(0))
+    state, _ = jax.jit(trainer.run_epoch)(state, jax.random.key(1))
+    episodes, info = jax.jit(pieces.rollout)(state, jax.random.key(2))
+    assert episodes.obs.shape[:2] == (TINY["train.num_envs"], 6)  # T + 1 observations
+    assert info.valid.shape == (TINY["train.num_envs"],)
+    learner, _, losses = jax.jit(pieces.grad_steps)(state, jax.random.key(3))
+    assert losses[0].shape == (TINY["train.grad_steps_per_cycle"],)
+    moved = jax.tree.map(lambda a, b: bool(jnp.any(a != b)), learner.actor, state.learner.actor)
+    assert any(jax.tree.leaves(moved))  # the gradient steps changed the actor
+    assert set(jax.jit(pieces.evaluate)(state, jax.random.key(4))) == {
+        "test_success_rate",
+        "test_nonfinite_resets",
+    }
+    with pytest.raises(ValueError, match=r"needs train\.shards = 1, got 2"):
+        train_mod.make_cycle_pieces(with_overrides(cfg, {"train.shards": 2}), TINY_ENV)
