@@ -278,6 +278,18 @@ def stage_breakdown(rng, inner: int, budget: float) -> dict:
     stages = {
         "rbf_kernel": (lambda g: dpp.rbf_kernel(g, sigma), (goals,)),
         "eigh": (lambda x: dpp._eigh_floored(x, rtol)[1:], (L,)),
+        **(
+            {}  # cuSOLVER's Jacobi eigensolver: a candidate replacement, GPU only
+            if jax.default_backend() == "cpu"
+            else {
+                "eigh (jacobi)": (
+                    lambda x: jax.lax.linalg.eigh(
+                        x, implementation=jax.lax.linalg.EighImplementation.JACOBI
+                    ),
+                    (L,),
+                )
+            }
+        ),
         "esp_table": (lambda x: dpp._esp_table(x, dpp._esp_init(k, x.dtype)), (log_lam,)),
         "walk": (
             lambda uu, x, t: dpp._select_eigenvectors(uu[0], x, t, k)[0],
