@@ -656,3 +656,12 @@ def test_fast_physics_trajectory_in_mjx(model):
         )
     print(f"{model} fast preset, MJX vs reference object error per step (m): {np.array(errors)}")
     assert max(errors) < 5e-3
+
+
+def test_physics_presets_through_the_registry():
+    for preset, values in hand_base.PHYSICS.items():
+        cfg = envs.make_config("HandManipulatePenRotate", physics=preset)
+        assert {k: getattr(cfg, k) for k in values} == values
+    assert envs.make_config("HandReach", physics="fast", iterations=6).iterations == 6
+    with pytest.raises(ValueError, match="physics must be one of 'fast', 'reference'"):
+        envs.make_config("HandReach", physics="turbo")
