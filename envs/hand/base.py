@@ -201,6 +201,8 @@ PHYSICS = {
     # the palm throughout. In MJX over 7 random actions: block 2.8e-3 m, pen 1.1e-3 m (the
     # reference physics: 9e-4 / 5e-4 m). 2 iterations / 4 line-search steps (ENVS.md's
     # fastest) is not faithful: in C the block drifts 1 cm in 7 steps and the pen falls off.
+    # Provisional: on Fetch the same kind of short open-loop check passed settings that a
+    # closed-loop (scripted-controller) test then rejected; the hand has no such test yet.
     "fast": {
         "timestep": 0.004,
         "n_substeps": 10,
