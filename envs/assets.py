@@ -22,7 +22,10 @@ __all__ = [
     "assets_dir",
     "box_from_mesh_geom",
     "delete_joints_fix_bodies",
+    "element_id",
+    "joint_address",
     "load_spec",
+    "map_state",
     "prism_mesh_vertices",
     "reset_weld_data",
     "set_physics",
@@ -192,3 +195,46 @@ def check_names(kind: str, names: Sequence[str], allowed: Sequence[str]) -> None
     bad = [n for n in names if n not in allowed]
     if bad:
         raise ValueError(f"unknown {kind} {bad}; allowed: {list(allowed)}")
+
+
+_OBJ = {
+    "body": mujoco.mjtObj.mjOBJ_BODY,
+    "site": mujoco.mjtObj.mjOBJ_SITE,
+    "joint": mujoco.mjtObj.mjOBJ_JOINT,
+}
+# qpos and qvel widths of a joint, by mjtJoint: free, ball, slide, hinge.
+_JOINT_WIDTHS = {0: (7, 6), 1: (4, 3), 2: (1, 1), 3: (1, 1)}
+
+
+def element_id(model: mujoco.MjModel, kind: str, name: str) -> int:
+    """Id of the ``kind`` ("body", "site" or "joint") called ``name``; ValueError if absent."""
+    idx = mujoco.mj_name2id(model, _OBJ[kind], name)
+    if idx < 0:
+        raise ValueError(f"{kind} {name!r} not in the model")
+    return int(idx)
+
+
+def joint_address(model: mujoco.MjModel, name: str) -> tuple[int, int]:
+    """(qpos address, dof address) of joint ``name``; ValueError if absent."""
+    jid = element_id(model, "joint", name)
+    return int(model.jnt_qposadr[jid]), int(model.jnt_dofadr[jid])
+
+
+def map_state(
+    src_model: mujoco.MjModel, qpos: np.ndarray, qvel: np.ndarray, dst_model: mujoco.MjModel
+) -> tuple[np.ndarray, np.ndarray]:
+    """Copies the joints of ``dst_model`` by name from a state of ``src_model``.
+
+    Starts a port from a reference state: joints the port deleted are dropped; a joint of
+    ``dst_model`` missing from ``src_model`` raises ValueError.
+    """
+    dst_qpos = dst_model.qpos0.copy()
+    dst_qvel = np.zeros(dst_model.nv)
+    for j in range(dst_model.njnt):
+        name = mujoco.mj_id2name(dst_model, mujoco.mjtObj.mjOBJ_JOINT, j)
+        nq, nv = _JOINT_WIDTHS[int(dst_model.jnt_type[j])]
+        sq, sv = joint_address(src_model, name)
+        dq, dv = int(dst_model.jnt_qposadr[j]), int(dst_model.jnt_dofadr[j])
+        dst_qpos[dq : dq + nq] = qpos[sq : sq + nq]
+        dst_qvel[dv : dv + nv] = qvel[sv : sv + nv]
+    return dst_qpos, dst_qvel

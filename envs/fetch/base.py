@@ -288,39 +288,7 @@ def build_model(task: FetchTask, config: FetchConfig, settled: Settled) -> mujoc
     return spec.compile()
 
 
-def _address(model: mujoco.MjModel, kind: str, name: str) -> int:
-    obj = {"body": mujoco.mjtObj.mjOBJ_BODY, "site": mujoco.mjtObj.mjOBJ_SITE}[kind]
-    idx = mujoco.mj_name2id(model, obj, name)
-    if idx < 0:
-        raise ValueError(f"{kind} {name!r} not in the model")
-    return idx
-
-
-def _joint(model: mujoco.MjModel, name: str) -> tuple[int, int]:
-    jid = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_JOINT, name)
-    if jid < 0:
-        raise ValueError(f"joint {name!r} not in the model")
-    return int(model.jnt_qposadr[jid]), int(model.jnt_dofadr[jid])
-
-
-def map_state(
-    src_model: mujoco.MjModel, qpos: np.ndarray, qvel: np.ndarray, dst_model: mujoco.MjModel
-) -> tuple[np.ndarray, np.ndarray]:
-    """Copies the joints of ``dst_model`` by name from a state of ``src_model``.
-
-    Used to start the port from a reference state: joints the port deleted are dropped.
-    """
-    dst_qpos = dst_model.qpos0.copy()
-    dst_qvel = np.zeros(dst_model.nv)
-    sizes = {0: (7, 6), 1: (4, 3), 2: (1, 1), 3: (1, 1)}  # free, ball, slide, hinge
-    for j in range(dst_model.njnt):
-        name = mujoco.mj_id2name(dst_model, mujoco.mjtObj.mjOBJ_JOINT, j)
-        nq, nv = sizes[int(dst_model.jnt_type[j])]
-        sq, sv = _joint(src_model, name)
-        dq, dv = int(dst_model.jnt_qposadr[j]), int(dst_model.jnt_dofadr[j])
-        dst_qpos[dq : dq + nq] = qpos[sq : sq + nq]
-        dst_qvel[dv : dv + nv] = qvel[sv : sv + nv]
-    return dst_qpos, dst_qvel
+map_state = assets.map_state  # re-exported: the tests start the port from reference states
 
 
 class FetchEnv(GoalEnv):
@@ -341,17 +309,17 @@ class FetchEnv(GoalEnv):
         self.mjx_model = mjx.put_model(self.mj_model)
         m = self.mj_model
         self._dt = config.n_substeps * config.timestep
-        self._grip_site = _address(m, "site", "robot0:grip")
-        self._gripper_body = _address(m, "body", "robot0:gripper_link")
-        self._finger_qadr = np.array([_joint(m, n)[0] for n in FINGER_JOINTS])
-        self._finger_vadr = np.array([_joint(m, n)[1] for n in FINGER_JOINTS])
+        self._grip_site = assets.element_id(m, "site", "robot0:grip")
+        self._gripper_body = assets.element_id(m, "body", "robot0:gripper_link")
+        self._finger_qadr = np.array([assets.joint_address(m, n)[0] for n in FINGER_JOINTS])
+        self._finger_vadr = np.array([assets.joint_address(m, n)[1] for n in FINGER_JOINTS])
         # Position actuators read qpos of their own joint (reference ctrl_set_action).
         self._act_qadr = np.array(
             [m.jnt_qposadr[m.actuator_trnid[i, 0]] for i in range(m.nu)], dtype=np.int32
         )
         if task.has_object:
-            self._object_site = _address(m, "site", "object0")
-            self._object_qadr = _joint(m, "object0:joint")[0]
+            self._object_site = assets.element_id(m, "site", "object0")
+            self._object_qadr = assets.joint_address(m, "object0:joint")[0]
         qpos, qvel = map_state(
             self._settled.model, self._settled.data.qpos, self._settled.data.qvel, m
         )

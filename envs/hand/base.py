@@ -300,41 +300,7 @@ def build_model(task: HandTask, config: HandConfig) -> mujoco.MjModel:
     return spec.compile()
 
 
-_JOINT_SIZES = {0: (7, 6), 1: (4, 3), 2: (1, 1), 3: (1, 1)}  # free, ball, slide, hinge
-
-
-def _joint(model: mujoco.MjModel, name: str) -> tuple[int, int]:
-    jid = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_JOINT, name)
-    if jid < 0:
-        raise ValueError(f"joint {name!r} not in the model")
-    return int(model.jnt_qposadr[jid]), int(model.jnt_dofadr[jid])
-
-
-def _site(model: mujoco.MjModel, name: str) -> int:
-    sid = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_SITE, name)
-    if sid < 0:
-        raise ValueError(f"site {name!r} not in the model")
-    return int(sid)
-
-
-def map_state(
-    src_model: mujoco.MjModel, qpos: np.ndarray, qvel: np.ndarray, dst_model: mujoco.MjModel
-) -> tuple[np.ndarray, np.ndarray]:
-    """Copies the joints of ``dst_model`` by name from a state of ``src_model``.
-
-    Starts the port from a reference state: the joints the port deleted (the target's free
-    joint) are dropped.
-    """
-    dst_qpos = dst_model.qpos0.copy()
-    dst_qvel = np.zeros(dst_model.nv)
-    for j in range(dst_model.njnt):
-        name = mujoco.mj_id2name(dst_model, mujoco.mjtObj.mjOBJ_JOINT, j)
-        nq, nv = _JOINT_SIZES[int(dst_model.jnt_type[j])]
-        sq, sv = _joint(src_model, name)
-        dq, dv = int(dst_model.jnt_qposadr[j]), int(dst_model.jnt_dofadr[j])
-        dst_qpos[dq : dq + nq] = qpos[sq : sq + nq]
-        dst_qvel[dv : dv + nv] = qvel[sv : sv + nv]
-    return dst_qpos, dst_qvel
+map_state = assets.map_state  # re-exported: the tests start the port from reference states
 
 
 class HandEnv(GoalEnv):
@@ -360,7 +326,7 @@ class HandEnv(GoalEnv):
         )
         names = [mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_JOINT, j) for j in range(m.njnt)]
         # reference robot_get_obs: the joints whose names start with "robot", model order.
-        robot = [_joint(m, n) for n in names if n.startswith("robot")]
+        robot = [assets.joint_address(m, n) for n in names if n.startswith("robot")]
         self._robot_qadr = np.array([q for q, _ in robot], np.int32)
         self._robot_vadr = np.array([v for _, v in robot], np.int32)
         lo, hi = m.actuator_ctrlrange[:, 0], m.actuator_ctrlrange[:, 1]
@@ -459,8 +425,8 @@ class HandManipulateEnv(HandEnv):
             )
         super().__init__(config)
         m = self.mj_model
-        self._object_qadr, self._object_vadr = _joint(m, "object:joint")
-        self._object_site = _site(m, "object:center")
+        self._object_qadr, self._object_vadr = assets.joint_address(m, "object:joint")
+        self._object_site = assets.element_id(m, "site", "object:center")
         self._init_qpos = m.qpos0.astype(np.float32)
         self._parallel = rotations.parallel_quats()
 
@@ -639,12 +605,14 @@ class HandReachEnv(HandEnv):
         m = self.mj_model
         qpos = m.qpos0.copy()
         for name, value in REACH_INITIAL_QPOS:
-            qpos[_joint(m, name)[0]] = value
+            qpos[assets.joint_address(m, name)[0]] = value
         # Reference _env_setup: the goal frame is read once from the initial configuration.
         data = mujoco.MjData(m)
         data.qpos[:] = qpos
         mujoco.mj_kinematics(m, data)
-        self._tip_sites = np.array([_site(m, n) for n in FINGERTIP_SITES], np.int32)
+        self._tip_sites = np.array(
+            [assets.element_id(m, "site", n) for n in FINGERTIP_SITES], np.int32
+        )
         self.initial_goal = data.site_xpos[self._tip_sites].astype(np.float32).ravel()
         palm = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, "robot0:palm")
         self.palm_xpos = data.xpos[palm].astype(np.float32)
