@@ -18,6 +18,7 @@ import numpy as np
 
 __all__ = [
     "JACOBIANS",
+    "REFERENCE_PHYSICS",
     "asset_path",
     "assets_dir",
     "box_from_mesh_geom",
@@ -31,6 +32,16 @@ __all__ = [
     "set_physics",
     "zero_margins",
 ]
+
+REFERENCE_PHYSICS = {
+    "timestep": 0.002,
+    "n_substeps": 20,
+    "iterations": None,
+    "ls_iterations": None,
+    "jacobian": "auto",
+}
+"""The "reference" physics preset: gymnasium-robotics' settings for every Fetch and Hand task
+(20 x 0.002 s per control step; the XML's solver settings)."""
 
 # MjSpec's jacobian option by name (mjtJacobian order).
 JACOBIANS = {"dense": 0, "sparse": 1, "auto": 2}

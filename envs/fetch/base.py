@@ -142,13 +142,7 @@ class FetchConfig:
             raise ValueError(f"puck_sides must be an int >= 6, got {self.puck_sides!r}")
 
 
-_REFERENCE_PHYSICS = {
-    "timestep": 0.002,
-    "n_substeps": 20,
-    "iterations": None,
-    "ls_iterations": None,
-    "jacobian": "auto",
-}
+_REFERENCE_PHYSICS = assets.REFERENCE_PHYSICS
 
 PHYSICS = {
     "reference": _REFERENCE_PHYSICS,

@@ -187,13 +187,7 @@ class HandConfig:
 
 
 PHYSICS = {
-    "reference": {
-        "timestep": 0.002,
-        "n_substeps": 20,
-        "iterations": None,
-        "ls_iterations": None,
-        "jacobian": "auto",
-    },
+    "reference": assets.REFERENCE_PHYSICS,
     # Same control period (10 x 0.004 s = 0.04 s), 4 Newton iterations / 8 line-search steps,
     # dense Jacobian. Measured in C MuJoCo on the ported model against gymnasium-robotics (3
     # resets x {random, zero} actions): block within 1.2e-3 m after 7 steps and 4.3e-3 m after
