@@ -636,6 +636,44 @@ def test_fast_physics_stays_close_to_reference_in_c(model):
             assert _object_qpos(env.mj_model, data)[2] > 0.04
 
 
+def _final_object_poses(env, ref, episodes: int, steps: int) -> np.ndarray:
+    """Object qpos after ``steps`` uniform random actions from reference resets 0..episodes-1,
+    in C MuJoCo: on the reference when ``env`` is None, else on ``env``'s ported model."""
+    out = []
+    for seed in range(episodes):
+        ref.reset(seed=seed)
+        actions = np.random.default_rng(seed).uniform(-1, 1, (steps, 20)).astype(np.float32)
+        if env is None:
+            for action in actions:
+                ref.step(action)
+            out.append(_object_qpos(ref.model, ref.data).copy())  # a view of ref.data otherwise
+        else:
+            data = _c_data(env, ref)
+            for action in actions:
+                _c_step(env, data, action)
+            out.append(_object_qpos(env.mj_model, data).copy())
+    return np.array(out)
+
+
+def test_fast_physics_keeps_the_long_horizon_statistics_in_c():
+    """Over 50 random actions (2 s) the trajectories of any two physics settings diverge, so
+    the check is on distributions: the block's final pose (7 coordinates) under the "fast"
+    preset and under the reference, 100 resets each, by KS tests (Bonferroni over the 7 at
+    ALPHA). Power check: 2 / 4 iterations, which is known to drift (see PHYSICS), must be
+    rejected. Measured: fast min p 0.82; 2 / 4 min p 1.7e-9."""
+    name = MODELS["block"]
+    ref = _ref(name)
+    want = _final_object_poses(None, ref, 100, 50)
+
+    def min_p(overrides):
+        got = _final_object_poses(envs.make(name, **overrides), ref, 100, 50)
+        return min(stats.ks_2samp(got[:, i], want[:, i]).pvalue for i in range(7))
+
+    fast = hand_base.PHYSICS["fast"]
+    assert min_p(fast) > ALPHA / 7
+    assert min_p({**fast, "iterations": 2, "ls_iterations": 4}) < ALPHA / 7
+
+
 @pytest.mark.slow
 @pytest.mark.parametrize("model", ["block", "pen"])
 def test_fast_physics_trajectory_in_mjx(model):

@@ -195,8 +195,10 @@ PHYSICS = {
     # the palm throughout. In MJX over 7 random actions: block 2.8e-3 m, pen 1.1e-3 m (the
     # reference physics: 9e-4 / 5e-4 m). 2 iterations / 4 line-search steps (ENVS.md's
     # fastest) is not faithful: in C the block drifts 1 cm in 7 steps and the pen falls off.
-    # Provisional: on Fetch the same kind of short open-loop check passed settings that a
-    # closed-loop (scripted-controller) test then rejected; the hand has no such test yet.
+    # Over 2 s of random actions (C, 100 resets) the block's final pose distribution matches
+    # the reference's by KS tests (min p 0.82) while 2 / 4 iterations is rejected (1.7e-9).
+    # Still provisional: on Fetch, short open-loop checks passed settings that a closed-loop
+    # (scripted-controller) test then rejected, and the hand has no closed-loop test yet.
     "fast": {
         "timestep": 0.004,
         "n_substeps": 10,
