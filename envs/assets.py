@@ -22,6 +22,7 @@ __all__ = [
     "asset_path",
     "assets_dir",
     "box_from_mesh_geom",
+    "check_physics_options",
     "delete_joints_fix_bodies",
     "element_id",
     "joint_address",
@@ -174,6 +175,21 @@ def prism_mesh_vertices(radius: float, half_height: float, sides: int) -> np.nda
     top = np.concatenate([ring, np.full((sides, 1), half_height)], axis=-1)
     bottom = np.concatenate([ring, np.full((sides, 1), -half_height)], axis=-1)
     return np.concatenate([top, bottom], axis=0)
+
+
+def check_physics_options(config) -> None:
+    """Validates a task config's physics fields (``n_substeps``, ``timestep``, ``iterations``,
+    ``ls_iterations``, ``jacobian``); ValueError names the bad value and the allowed ones."""
+    if not (isinstance(config.n_substeps, int) and config.n_substeps >= 1):
+        raise ValueError(f"n_substeps must be an int >= 1, got {config.n_substeps!r}")
+    if not config.timestep > 0:
+        raise ValueError(f"timestep must be > 0, got {config.timestep!r}")
+    for name in ("iterations", "ls_iterations"):
+        value = getattr(config, name)
+        if value is not None and not (isinstance(value, int) and value >= 1):
+            raise ValueError(f"{name} must be None or an int >= 1, got {value!r}")
+    if config.jacobian not in JACOBIANS:
+        raise ValueError(f"jacobian must be one of {sorted(JACOBIANS)}, got {config.jacobian!r}")
 
 
 def set_physics(

@@ -122,18 +122,7 @@ class FetchConfig:
             raise ValueError(f"dense must be a bool, got {self.dense!r}")
         if not self.distance_threshold > 0:
             raise ValueError(f"distance_threshold must be > 0, got {self.distance_threshold!r}")
-        if not (isinstance(self.n_substeps, int) and self.n_substeps >= 1):
-            raise ValueError(f"n_substeps must be an int >= 1, got {self.n_substeps!r}")
-        if not self.timestep > 0:
-            raise ValueError(f"timestep must be > 0, got {self.timestep!r}")
-        for name in ("iterations", "ls_iterations"):
-            value = getattr(self, name)
-            if value is not None and not (isinstance(value, int) and value >= 1):
-                raise ValueError(f"{name} must be None or an int >= 1, got {value!r}")
-        if self.jacobian not in assets.JACOBIANS:
-            raise ValueError(
-                f"jacobian must be one of {sorted(assets.JACOBIANS)}, got {self.jacobian!r}"
-            )
+        assets.check_physics_options(self)
         if not (isinstance(self.object_candidates, int) and self.object_candidates >= 1):
             raise ValueError(
                 f"object_candidates must be an int >= 1, got {self.object_candidates!r}"

@@ -166,18 +166,7 @@ class HandConfig:
             )
         if not self.rotation_threshold > 0:
             raise ValueError(f"rotation_threshold must be > 0, got {self.rotation_threshold!r}")
-        if not (isinstance(self.n_substeps, int) and self.n_substeps >= 1):
-            raise ValueError(f"n_substeps must be an int >= 1, got {self.n_substeps!r}")
-        if not self.timestep > 0:
-            raise ValueError(f"timestep must be > 0, got {self.timestep!r}")
-        for name in ("iterations", "ls_iterations"):
-            value = getattr(self, name)
-            if value is not None and not (isinstance(value, int) and value >= 1):
-                raise ValueError(f"{name} must be None or an int >= 1, got {value!r}")
-        if self.jacobian not in assets.JACOBIANS:
-            raise ValueError(
-                f"jacobian must be one of {sorted(assets.JACOBIANS)}, got {self.jacobian!r}"
-            )
+        assets.check_physics_options(self)
         if not (isinstance(self.reset_attempts, int) and self.reset_attempts >= 1):
             raise ValueError(f"reset_attempts must be an int >= 1, got {self.reset_attempts!r}")
         if not (isinstance(self.egg_rings, int) and self.egg_rings >= 3):
