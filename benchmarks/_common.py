@@ -110,13 +110,7 @@ def time_call(
         t0 = time.perf_counter()
         jax.block_until_ready(fn(*args))
         times.append(time.perf_counter() - t0)
-    times.sort()
-    return {
-        "median_s": statistics.median(times),
-        "p10_s": times[int(0.1 * (len(times) - 1))],
-        "p90_s": times[int(0.9 * (len(times) - 1))],
-        "repeats": len(times),
-    }
+    return _summary(times)
 
 
 def time_python(fn: Callable[[], Any], repeats: int) -> dict[str, float]:
@@ -126,12 +120,16 @@ def time_python(fn: Callable[[], Any], repeats: int) -> dict[str, float]:
         t0 = time.perf_counter()
         fn()
         times.append(time.perf_counter() - t0)
-    times.sort()
+    return _summary(times)
+
+
+def _summary(times: list[float]) -> dict[str, float]:
+    times = sorted(times)
     return {
         "median_s": statistics.median(times),
         "p10_s": times[int(0.1 * (len(times) - 1))],
         "p90_s": times[int(0.9 * (len(times) - 1))],
-        "repeats": repeats,
+        "repeats": len(times),
     }
 
 
