@@ -10,8 +10,10 @@
 #
 # Stages, in the order they are worth running:
 #   reach        FetchReach, her, fast physics: time to 0.95 test success (target: 1 min)
-#   push         FetchPush, her, 3 vmapped seeds, fast physics: time to 0.95 median (5 min)
-#   envs-fetch   FetchPush throughput, fast physics, N = 16k / 64k
+#   push         FetchPush, her, 3 vmapped seeds, fast physics: time to 0.95 median (5 min),
+#                side by side with 3 SB3 DDPG + HER processes on the same machine's CPU cores
+#                (benchmarks/side_by_side.py; carry the SB3 / gymnasium wheels too)
+#   envs-fetch   FetchPush throughput, fast physics, N = 1,536 (the push run's) / 16k
 #   envs-hand    HandManipulateBlockRotateXYZ throughput, reference and fast, N = 4k / 16k
 #   dpp          benchmarks/dpp.py (stages of the DTGSH selection, Jacobi eigh on GPU)
 #   samplers     benchmarks/samplers.py
@@ -27,12 +29,22 @@ if [ -d .whl ] && ! python3 -c "import mujoco.mjx" 2>/dev/null; then
   export PYTHONPATH=/tmp/site${PYTHONPATH:+:$PYTHONPATH}
 fi
 export PYTHONPATH=$PWD${PYTHONPATH:+:$PYTHONPATH} PYTHONUNBUFFERED=1
-train="python3 benchmarks/train.py --out $out --no-pieces --target 0.95"
+train_args="--no-pieces --target 0.95"
+train="python3 benchmarks/train.py --out $out $train_args"
 envs="python3 benchmarks/envs.py --out $out --append --budget 1.0"
 case $stage in
   reach) $train --env FetchReach --env-option physics=fast --epochs 5 ;;
-  push) $train --env FetchPush --env-option physics=fast --seeds 3 --epochs 40 --time-budget 300 ;;
-  envs-fetch) $envs --tasks FetchPush --physics fast --sizes 16384 65536 ;;
+  # 512 envs a seed: the env step's latency, not the batch, bounds the reference's 38 (each
+  # cycle is 50 sequential steps), so a cycle takes 13x the reference's episodes and
+  # 539 = 40 x 512 / 38 gradient steps of its batch: the same replay ratio (102.4), with the
+  # targets updated every 40 steps as in the reference's cycle (without it, 2026-12-14: no
+  # learning in 1.2M env steps a seed, the targets moving once per 539 steps).
+  push) python3 benchmarks/side_by_side.py --out "$out" --sb3-out "$out/sb3" --sb3-env FetchPush-v4 \
+          --sb3-seeds 3 --sb3-threads 4 --sb3-budget 330 -- \
+          $train_args --env FetchPush --env-option physics=fast --seeds 3 \
+          --epochs 60 --time-budget 300 --set train.num_envs=512 --set train.cycles_per_epoch=4 \
+          --set train.grad_steps_per_cycle=539 --set train.target_update_every=40 ;;
+  envs-fetch) $envs --tasks FetchPush --physics fast --sizes 1536 16384 ;;
   envs-hand) $envs --tasks HandManipulateBlockRotateXYZ --physics reference fast --sizes 4096 16384 ;;
   dpp) python3 benchmarks/dpp.py --out "$out" ;;
   samplers) python3 benchmarks/samplers.py --out "$out" ;;

@@ -291,7 +291,8 @@ def _plot(args, payload, runs, path):
     fig.savefig(path, dpi=110)
 
 
-def main(argv=None) -> int:
+def run(argv=None) -> tuple[dict, Path]:
+    """Trains and writes the results as ``main`` does; returns the payload and JSON path."""
     import jax
 
     from jaxher.cli import parse_pairs
@@ -320,6 +321,11 @@ def main(argv=None) -> int:
     _plot(args, payload, runs, Path(args.out) / f"{name}-{payload['device']['slug']}.png")
     print(md)
     print(f"wrote {json_path}")
+    return payload, json_path
+
+
+def main(argv=None) -> int:
+    run(argv)
     return 0
 
 

@@ -185,6 +185,13 @@ class TrainConfig:
         one env after the other) or ``"auto"``: ``"map"`` for MJX envs on a CPU backend
         (vmapped MJX compiles for many minutes there), ``"vmap"`` otherwise. See
         :data:`envs.base.BATCHING`.
+      target_update_every: gradient steps between target-network updates
+        (``target <- polyak target + (1 - polyak) online``), counted over the whole run;
+        ``None`` (default) updates once per cycle, after its gradient steps, as the
+        reference does. The reference ties the target's pace to the cycle: scaling
+        ``grad_steps_per_cycle`` up for many parallel envs without this slows the target
+        (and the propagation of values through it) by the same factor. Set it to the
+        reference's 40 to keep its pace in any cycle size.
       shards: data-parallel shards S (:mod:`jaxher.train`): each shard runs
         ``num_envs / S`` envs, keeps ``1 / S`` of the buffer and samples ``batch_size / S``
         of every minibatch; gradients and normaliser statistics are combined over shards.
@@ -202,6 +209,7 @@ class TrainConfig:
     n_test_episodes: int = 10
     epochs: int = 50
     env_batching: str = "auto"
+    target_update_every: int | None = None
     shards: int = 1
 
     def __post_init__(self):
@@ -229,6 +237,12 @@ class TrainConfig:
         ):
             _check_positive_int("train", name, getattr(self, name))
         _check_choice("train", "env_batching", self.env_batching, ("auto", *BATCHING))
+        if self.target_update_every is not None:
+            if not _is_int(self.target_update_every) or self.target_update_every < 1:
+                raise ValueError(
+                    "train.target_update_every must be a positive int (gradient steps) or "
+                    f"None (once per cycle), got {self.target_update_every!r}"
+                )
         for name in ("num_envs", "batch_size", "n_test_episodes"):
             value = getattr(self, name)
             if value % self.shards:
@@ -268,6 +282,7 @@ class Derived(NamedTuple):
     action_size: int
     transitions_per_cycle: int  # num_envs * T
     replay_ratio: float  # grad_steps_per_cycle * batch_size / transitions_per_cycle
+    target_update_every: int  # train.target_update_every, None resolved: grad_steps_per_cycle
     batching: str  # "vmap" or "map": train.env_batching with "auto" resolved
 
 
@@ -323,6 +338,7 @@ def derive(cfg: Config, env: Any) -> Derived:
         action_size=sizes["action_size"],
         transitions_per_cycle=transitions,
         replay_ratio=cfg.train.grad_steps_per_cycle * cfg.train.batch_size / transitions,
+        target_update_every=cfg.train.target_update_every or cfg.train.grad_steps_per_cycle,
         batching=batching,
     )
 
@@ -338,7 +354,12 @@ def _allowed_keys(cfg: Config) -> list[str]:
 def _coerce(key: str, value: Any, hint: Any) -> Any:
     """Checks ``value`` against the field type ``hint``; returns it in canonical form."""
     origin = typing.get_origin(hint)
-    if hint is int:
+    type_name = getattr(hint, "__name__", hint)
+    if hint == int | None:
+        if value is None or _is_int(value):
+            return value
+        type_name = "int or None (JSON null)"
+    elif hint is int:
         if _is_int(value):
             return value
     elif hint is float:
@@ -360,10 +381,7 @@ def _coerce(key: str, value: Any, hint: Any) -> Any:
             return tuple(tuple(v) if isinstance(v, list) else v for v in value)
     else:  # pragma: no cover - every field has one of the types above
         return value
-    raise ValueError(
-        f"{key} must be of type {getattr(hint, '__name__', hint)}, "
-        f"got {value!r} ({type(value).__name__})"
-    )
+    raise ValueError(f"{key} must be of type {type_name}, got {value!r} ({type(value).__name__})")
 
 
 def with_overrides(cfg: Config, overrides: Mapping[str, Any]) -> Config:

@@ -12,7 +12,8 @@ One epoch is ``cycles_per_epoch`` cycles of
 2. storing the valid episodes in the replay buffer and telling the sampler;
 3. updating the normaliser from a HER-relabelled sample of the new episodes;
 4. ``grad_steps_per_cycle`` DDPG gradient steps on sampler batches;
-5. one Polyak update of the target networks;
+5. one Polyak update of the target networks (or one every ``train.target_update_every``
+   gradient steps, for cycles much larger than the reference's 40 steps);
 
 then ``n_test_episodes`` deterministic test episodes, all inside one function. The
 functions returned by :func:`make_train` are pure and not jitted: jit them (donating the
@@ -298,18 +299,36 @@ def _update_stats(
     return p.normalizer.update(stats, batch.obs, batch.desired_goal, weight)
 
 
-def _grad_steps(p: _Parts, state: TrainState, key: jax.Array):
-    """``grad_steps_per_cycle`` sampler batches and DDPG updates (``lax.scan``)."""
+def _targets_per_cycle(p: _Parts) -> bool:
+    """Whether the targets update once at the end of every cycle (the reference's pace)."""
+    return p.derived.target_update_every == p.cfg.train.grad_steps_per_cycle
 
-    def step(carry, k):
+
+def _grad_steps(p: _Parts, state: TrainState, key: jax.Array):
+    """``grad_steps_per_cycle`` sampler batches and DDPG updates (``lax.scan``).
+
+    With ``train.target_update_every = K`` other than the cycle's step count, the targets
+    are updated after every gradient step whose run-wide count is a multiple of K; at the
+    reference's pace (once per cycle) :func:`_cycle` updates them after the scan instead.
+    """
+    every = p.derived.target_update_every
+    in_scan = not _targets_per_cycle(p)
+
+    def step(carry, xs):
         learner, sampler_state = carry
+        k, i = xs
         batch = p.sampler.sample(k, state.buffer, sampler_state, p.cfg.train.batch_size)
         learner, info = p.ddpg.update(learner, state.stats, batch)
+        if in_scan:
+            due = (state.grad_steps + i + 1) % every == 0
+            updated = p.ddpg.update_targets(learner)
+            learner = jax.tree.map(lambda new, old: jnp.where(due, new, old), updated, learner)
         sampler_state = p.sampler.update(sampler_state, batch, info.td_error)
         return (learner, sampler_state), (info.critic_loss, info.actor_loss, info.q_mean)
 
-    keys = jax.random.split(key, p.cfg.train.grad_steps_per_cycle)
-    (learner, sampler_state), losses = jax.lax.scan(step, (state.learner, state.sampler), keys)
+    n = p.cfg.train.grad_steps_per_cycle
+    xs = (jax.random.split(key, n), jnp.arange(n, dtype=jnp.int32))
+    (learner, sampler_state), losses = jax.lax.scan(step, (state.learner, state.sampler), xs)
     return learner, sampler_state, losses
 
 
@@ -326,7 +345,7 @@ def _cycle(p: _Parts, state: TrainState, key: jax.Array) -> tuple[TrainState, _C
     )
     learner, sampler_state, (c_loss, a_loss, q) = _grad_steps(p, state, k_train)
     state = state._replace(
-        learner=p.ddpg.update_targets(learner),
+        learner=p.ddpg.update_targets(learner) if _targets_per_cycle(p) else learner,
         sampler=sampler_state,
         episodes=state.episodes + t.num_envs * p.shards,
         grad_steps=state.grad_steps + t.grad_steps_per_cycle,

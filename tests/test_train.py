@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import functools
 
 import jax
 import jax.numpy as jnp
@@ -208,6 +209,15 @@ def test_with_overrides_returns_a_validated_copy():
         ),
         ({"train.env_batching": "pmap"}, r"train.env_batching is 'pmap'; allowed: auto, vmap, map"),
         ({"replay.replay_k": -1}, r"replay.replay_k must be in \[0, inf\]"),
+        (
+            {"train.target_update_every": 0},
+            r"train.target_update_every must be a positive int \(gradient steps\) or None "
+            r"\(once per cycle\), got 0",
+        ),
+        (
+            {"train.target_update_every": 2.5},
+            r"train.target_update_every must be of type int or None \(JSON null\), got 2.5",
+        ),
     ],
 )
 def test_invalid_overrides_are_rejected(overrides, message):
@@ -375,3 +385,53 @@ def test_cycle_pieces_are_the_cycle_taken_apart():
     }
     with pytest.raises(ValueError, match=r"needs train\.shards = 1, got 2"):
         train_mod.make_cycle_pieces(with_overrides(cfg, {"train.shards": 2}), TINY_ENV)
+
+
+def test_target_update_every_defaults_to_once_per_cycle():
+    env = envs.make("PointReach", episode_length=50)
+    assert derive(Config(), env).target_update_every == 40
+    every = with_overrides(Config(), {"train.target_update_every": 7})
+    assert derive(every, env).target_update_every == 7
+    back = with_overrides(every, {"train.target_update_every": None})
+    assert back.train.target_update_every is None
+
+
+def test_target_update_every_cycle_length_is_the_reference_program():
+    def final(overrides):
+        trainer = make_train(with_overrides(Config(), {**TINY, **overrides}), TINY_ENV)
+        return _epochs(jax.jit(trainer.init), jax.jit(trainer.run_epoch), jax.random.key(5), 2)
+
+    (ref, m_ref), (same, m_same) = final({}), final({"train.target_update_every": 3})
+    jax.tree.map(np.testing.assert_array_equal, (ref, m_ref), (same, m_same))
+    (other, _) = final({"train.target_update_every": 2})
+    differs = jax.tree.map(
+        lambda a, b: bool(np.any(a != b)), ref.learner.target_critic, other.learner.target_critic
+    )
+    assert any(jax.tree.leaves(differs))
+
+
+@pytest.mark.parametrize("start", [0, 1])
+def test_targets_update_after_every_kth_gradient_step_of_the_run(start):
+    """Brute force: the scan of gradient steps against a Python loop of the same steps,
+    updating the targets where the run-wide step count is a multiple of K = 2."""
+    cfg = with_overrides(Config(), {**TINY, "train.target_update_every": 2})
+    trainer = make_train(cfg, TINY_ENV)
+    state, _ = _epochs(jax.jit(trainer.init), jax.jit(trainer.run_epoch), jax.random.key(6), 1)
+    state = state._replace(grad_steps=jnp.asarray(start, jnp.int32))
+    p = train_mod._build(cfg, TINY_ENV)
+    key = jax.random.key(7)
+    learner, _, _ = jax.jit(functools.partial(train_mod._grad_steps, p))(state, key)
+
+    sample, update = jax.jit(p.sampler.sample, static_argnums=3), jax.jit(p.ddpg.update)
+    manual, sampler_state, updated_at = state.learner, state.sampler, []
+    for i, k in enumerate(jax.random.split(key, TINY["train.grad_steps_per_cycle"])):
+        batch = sample(k, state.buffer, sampler_state, TINY["train.batch_size"])
+        manual, info = update(manual, state.stats, batch)
+        if (start + i + 1) % 2 == 0:
+            manual = p.ddpg.update_targets(manual)
+            updated_at.append(i)
+        sampler_state = p.sampler.update(sampler_state, batch, info.td_error)
+    assert updated_at == ([1] if start == 0 else [0, 2])
+    jax.tree.map(
+        lambda a, b: np.testing.assert_allclose(a, b, rtol=1e-5, atol=1e-6), learner, manual
+    )
