@@ -10,6 +10,8 @@
 #
 # Stages, in the order they are worth running:
 #   reach        FetchReach, her, fast physics: time to 0.95 test success (target: 1 min)
+#   reach-side   FetchReach, her, 3 seeds, the push stage's sizes (2 cycles an epoch), side by
+#                side with 3 SB3 processes (SB3 reaches 1.0 in ~10 s of CPU training there)
 #   push         FetchPush, her, 3 vmapped seeds, fast physics: time to 0.95 median (5 min),
 #                side by side with 3 SB3 DDPG + HER processes on the same machine's CPU cores
 #                (benchmarks/side_by_side.py; carry the SB3 / gymnasium wheels too)
@@ -17,11 +19,19 @@
 #   envs-hand    HandManipulateBlockRotateXYZ throughput, reference and fast, N = 4k / 16k
 #   dpp          benchmarks/dpp.py (stages of the DTGSH selection, Jacobi eigh on GPU)
 #   samplers     benchmarks/samplers.py
-#   pnp          FetchPickAndPlace, her and dtgsh, 3 seeds each (curves against DTGSH's table)
-#   hand-train   HandManipulateBlockRotateXYZ, her and dtgsh, 3 seeds each
+#   pnp-her      FetchPickAndPlace, her, 3 seeds, the push stage's sizes (curve against
+#   pnp-dtgsh    DTGSH's table); dtgsh the same, in its own call (two compiles of ~4 min
+#                do not fit one call)
+#   hand-her     HandManipulateBlockRotateXYZ, her / dtgsh, 3 seeds each, the same sizes
+#   hand-dtgsh
 set -euo pipefail
 stage=${1:?usage: campaign.sh STAGE [OUT]}
 out=${2:-${OUT:-benchmarks/results}}
+stages="reach reach-side push envs-fetch envs-hand dpp samplers pnp-her pnp-dtgsh hand-her hand-dtgsh"
+if [[ " $stages " != *" $stage "* ]]; then  # before any install or compile
+  echo "unknown stage '$stage'; stages: $stages" >&2
+  exit 2
+fi
 cd "$(dirname "$0")/.."
 if [ -d .whl ] && ! python3 -c "import mujoco.mjx" 2>/dev/null; then
   python3 -m pip install -q --no-index --no-deps --no-compile --no-cache-dir --upgrade \
@@ -32,26 +42,30 @@ export PYTHONPATH=$PWD${PYTHONPATH:+:$PYTHONPATH} PYTHONUNBUFFERED=1
 train_args="--no-pieces --target 0.95"
 train="python3 benchmarks/train.py --out $out $train_args"
 envs="python3 benchmarks/envs.py --out $out --append --budget 1.0"
+# 512 envs a seed: the env step's latency, not the batch, bounds the reference's 38 (each
+# cycle is 50 sequential steps), so a cycle takes 13x the reference's episodes and
+# 539 = 40 x 512 / 38 gradient steps of its batch: the same replay ratio, with the targets
+# updated every 40 steps as in the reference's cycle (without it, 2026-12-14: no learning in
+# 1.2M FetchPush env steps a seed, the targets moving once per 539 steps).
+big="--tag n512 --set train.num_envs=512 --set train.cycles_per_epoch=4 --set train.grad_steps_per_cycle=539
+  --set train.target_update_every=40"
 case $stage in
   reach) $train --env FetchReach --env-option physics=fast --epochs 5 ;;
-  # 512 envs a seed: the env step's latency, not the batch, bounds the reference's 38 (each
-  # cycle is 50 sequential steps), so a cycle takes 13x the reference's episodes and
-  # 539 = 40 x 512 / 38 gradient steps of its batch: the same replay ratio (102.4), with the
-  # targets updated every 40 steps as in the reference's cycle (without it, 2026-12-14: no
-  # learning in 1.2M env steps a seed, the targets moving once per 539 steps).
+  reach-side) python3 benchmarks/side_by_side.py --out "$out" --sb3-out "$out/sb3" \
+          --sb3-env FetchReach-v4 --sb3-seeds 3 --sb3-threads 4 --sb3-budget 60 \
+          --sb3-eval-every 5 --sb3-eval-episodes 20 -- \
+          $train_args --env FetchReach --env-option physics=fast --seeds 3 \
+          --epochs 40 --time-budget 60 $big --set train.cycles_per_epoch=2 ;;
   push) python3 benchmarks/side_by_side.py --out "$out" --sb3-out "$out/sb3" --sb3-env FetchPush-v4 \
           --sb3-seeds 3 --sb3-threads 4 --sb3-budget 330 -- \
           $train_args --env FetchPush --env-option physics=fast --seeds 3 \
-          --epochs 60 --time-budget 300 --set train.num_envs=512 --set train.cycles_per_epoch=4 \
-          --set train.grad_steps_per_cycle=539 --set train.target_update_every=40 ;;
+          --epochs 60 --time-budget 300 $big ;;
   envs-fetch) $envs --tasks FetchPush --physics fast --sizes 1536 16384 ;;
   envs-hand) $envs --tasks HandManipulateBlockRotateXYZ --physics reference fast --sizes 4096 16384 ;;
   dpp) python3 benchmarks/dpp.py --out "$out" ;;
   samplers) python3 benchmarks/samplers.py --out "$out" ;;
-  pnp) $train --env FetchPickAndPlace --env-option physics=fast --sampler her,dtgsh --seeds 3 \
-         --epochs 50 --time-budget 240 ;;
-  hand-train) $train --env HandManipulateBlockRotateXYZ --env-option physics=fast \
-                --sampler her,dtgsh --seeds 3 --epochs 50 --time-budget 240 ;;
-  *) echo "unknown stage '$stage'; stages: reach push envs-fetch envs-hand dpp samplers pnp hand-train" >&2
-     exit 2 ;;
+  pnp-her|pnp-dtgsh) $train --env FetchPickAndPlace --env-option physics=fast --seeds 3 \
+         --sampler "${stage#pnp-}" --epochs 60 --time-budget 240 $big ;;
+  hand-her|hand-dtgsh) $train --env HandManipulateBlockRotateXYZ --env-option physics=fast \
+         --seeds 3 --sampler "${stage#hand-}" --epochs 60 --time-budget 240 $big ;;
 esac

@@ -9,7 +9,9 @@ process on ``jax.devices()[0]``:
   - env steps/s of ``jit(vmap(env.step))`` (one env step = ``n_substeps`` physics steps,
     the action / mocap logic and the observation) and the physics steps/s it implies;
   - the raw baseline: ``jit(vmap(fori_loop(n_substeps, mjx.step)))`` on the same model,
-    batch and substep count, i.e. the physics of one env step without the env's logic;
+    batch and substep count, i.e. the physics of one env step without the env's logic,
+    stepped from four states the env visited under random actions (rows before
+    2026-12-14 stepped it from the resting reset state, where the solver stops earlier);
     ``wrapper overhead`` = env step time / raw time - 1;
   (``lax.map`` instead of ``vmap`` on a CPU, see ``_batch``)
   - compile time (lower + compile) of the batched reset, env step and raw step;
@@ -79,19 +81,22 @@ def bench_task(name: str, n: int, budget_s: float, overrides: dict, mode: str) -
     raw, t_raw = _compile(_batch(raw_env_step, mode), state.pipeline_state)
 
     # Chain states so that every timed call starts from where the previous one ended.
-    holder = {"s": state, "d": state.pipeline_state, "i": 0}
+    holder = {"s": state, "i": 0, "visited": []}
 
     def env_call():
         holder["i"] += 1
         holder["s"] = step(holder["s"], actions[holder["i"] % 4])
+        if len(holder["visited"]) < 4:
+            holder["visited"].append(holder["s"].pipeline_state)
         return holder["s"].obs["observation"]
 
-    def raw_call():
-        holder["d"] = raw(holder["d"])
-        return holder["d"].qpos
-
     env_t = _common.time_call(env_call, [()], warmup=2, budget_s=budget_s)
-    raw_t = _common.time_call(raw_call, [()], warmup=2, budget_s=budget_s)
+    # The raw loop starts from states the env visited under random actions (each with the
+    # controls of its last action), not from the resting reset state: the solver's work,
+    # which stops on its tolerance before the iteration cap, depends on the state.
+    raw_t = _common.time_call(
+        lambda d: raw(d).qpos, [(d,) for d in holder["visited"]], warmup=2, budget_s=budget_s
+    )
     finite = bool(jnp.all(jnp.isfinite(holder["s"].obs["observation"])))
     env_sps = n / env_t["median_s"]
     raw_sps = n / raw_t["median_s"]
@@ -116,6 +121,7 @@ def bench_task(name: str, n: int, budget_s: float, overrides: dict, mode: str) -
         "wrapper_overhead": env_t["median_s"] / raw_t["median_s"] - 1.0,
         "env_step_time": env_t,
         "raw_step_time": raw_t,
+        "raw_from": "env-visited states",
         "compile_s": {"reset": t_reset, "step": t_step, "raw_step": t_raw},
         "finite": finite,
         "memory": _memory(),
@@ -142,7 +148,8 @@ def render(payload: dict) -> str:
     def overhead(r):
         if "raw_env_steps_per_s" not in r:  # rows of the older single-physics-step baseline
             return "-"
-        return f"{r['raw_env_steps_per_s']:,.0f} ({100 * r['wrapper_overhead']:+.0f}%)"
+        rest = "" if r.get("raw_from") else " (from rest)"
+        return f"{r['raw_env_steps_per_s']:,.0f} ({100 * r['wrapper_overhead']:+.0f}%){rest}"
 
     rows = [
         [
@@ -183,8 +190,11 @@ def render(payload: dict) -> str:
         f"is in `benchmarks/README.md`.\n\nCommand (latest run; each row's own is in the "
         f"JSON): "
         f"`{payload['command']}`\n\n{table}\n\n"
-        f"Raw = `vmap(fori_loop(n_substeps, mjx.step))` of the same model and batch (older "
-        f"rows without it measured one physics step per call). Compile column: batched "
+        f"Raw = `vmap(fori_loop(n_substeps, mjx.step))` of the same model and batch, stepped "
+        f"from states the env visited under random actions; '(from rest)': an earlier "
+        f"version stepped it from the resting reset state, where the solver can stop before "
+        f"its iteration cap (older rows without a raw column measured one physics step per "
+        f"call). Compile column: batched "
         f"reset / env step / raw step. Peak device memory: {payload['memory']}\n"
     )
     return md

@@ -48,6 +48,9 @@ def _args(argv=None):
     p.add_argument("--env-option", action="append", default=[], metavar="KEY=VALUE")
     p.add_argument("--out", default=str(_common.REPO_ROOT / "benchmarks" / "results"))
     p.add_argument(
+        "--tag", default="", help="suffix of the results file name, for runs with --set sizes"
+    )
+    p.add_argument(
         "--no-pieces",
         action="store_true",
         help="skip the standalone timings of the cycle's pieces (saves their compiles)",
@@ -303,7 +306,10 @@ def run(argv=None) -> tuple[dict, Path]:
     if not names:
         raise SystemExit(f"--sampler needs at least one name, got {args.sampler!r}")
     physics = parse_pairs(args.env_option, "--env-option").get("physics")
-    name = f"train-{args.env}-{'-'.join(names)}{'-' + physics if physics else ''}".lower()
+    name = f"train-{args.env}-{'-'.join(names)}{'-' + physics if physics else ''}"
+    name = (name + (f"-{args.tag}" if args.tag else "")).lower()
+    if not all(c.isalnum() or c in "-_." for c in name):
+        raise SystemExit(f"--tag {args.tag!r}: use letters, digits, '-', '_' or '.' only")
 
     def write(runs):
         payload = _common.metadata(
