@@ -17,7 +17,8 @@ process on ``jax.devices()[0]``:
   - compile time (lower + compile) of the batched reset, env step and raw step;
   - device memory in use after the case and the running peak, where the backend reports it.
 Writes ``<out>/envs-<device>.json`` and ``<out>/envs-<device>.md`` with device name, jax /
-mujoco / mjx versions and the command.
+mujoco / mjx versions and the command, and ``envs-<device>.png`` (env steps/s against N)
+where matplotlib is installed.
 """
 
 from __future__ import annotations
@@ -200,6 +201,35 @@ def render(payload: dict) -> str:
     return md
 
 
+def plot(payload: dict, path: pathlib.Path) -> bool:
+    """Env steps/s against N, one line per task and physics setting (False: no matplotlib)."""
+    try:
+        import matplotlib
+    except ImportError:
+        return False
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    lines: dict[str, list[tuple[int, float]]] = {}
+    for r in payload["results"]:
+        physics = ", ".join(f"{k}={v}" for k, v in r.get("overrides", {}).items()) or "default"
+        lines.setdefault(f"{r['task']} [{physics}]", []).append((r["n"], r["env_steps_per_s"]))
+    fig, ax = plt.subplots(figsize=(11, 4.5))
+    for label, points in sorted(lines.items()):
+        points = sorted(dict(points).items())  # the latest row of a repeated (task, N) wins
+        ax.plot(*zip(*points, strict=True), marker="o", label=label)
+    ax.set_xscale("log", base=2)
+    ax.set_yscale("log")
+    ax.set_xlabel("parallel envs N")
+    ax.set_ylabel("env steps / s")
+    ax.set_title(f"MJX env throughput on {payload['device']['device_kind']}")
+    ax.grid(alpha=0.3, which="both")
+    ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.01, 1.0))
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    return True
+
+
 def main(argv=None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--tasks", nargs="+", default=list(TASKS), choices=_mjx_tasks())
@@ -263,6 +293,7 @@ def main(argv=None) -> None:
     )
     md = render(payload)
     json_path, md_path = _common.write_results(args.out, "envs", payload, md)
+    plot(payload, json_path.with_suffix(".png"))
     print(f"wrote {json_path} and {md_path}")
 
 
