@@ -8,6 +8,10 @@
     jaxher eval runs/FetchPush-her-s0 --episodes 100
     jaxher list
 
+Compiled programs are kept in a persistent XLA cache (``--compile-cache DIR``; default
+``$JAXHER_COMPILE_CACHE`` or ``~/.cache/jaxher/xla``; ``none`` turns it off), so a rerun or a
+resume of the same configuration skips the minutes an MJX training epoch takes to compile.
+
 Every option is validated before anything is compiled. Ctrl-C finishes the epoch in
 flight, saves a checkpoint and exits; a second Ctrl-C aborts at once (the last committed
 checkpoint stays intact). A non-finite loss stops the run without saving the bad state.
@@ -25,10 +29,44 @@ import time
 from collections.abc import Sequence
 from typing import Any
 
-__all__ = ["backend_defaults", "main", "parse_pairs"]
+__all__ = ["backend_defaults", "compile_cache_dir", "main", "parse_pairs"]
 
 EXIT_NONFINITE = 3
 EXIT_INTERRUPTED = 130
+COMPILE_CACHE_ENV = "JAXHER_COMPILE_CACHE"
+
+
+def compile_cache_dir(flag: str | None, environ: Any = os.environ) -> str | None:
+    """The persistent compilation cache directory for ``--compile-cache flag``.
+
+    ``flag`` wins; else ``$JAXHER_COMPILE_CACHE``; else ``~/.cache/jaxher/xla``. ``"none"``
+    (from either) means no cache.
+    """
+    value = flag if flag is not None else environ.get(COMPILE_CACHE_ENV)
+    if value is None:
+        value = os.path.join(os.path.expanduser("~"), ".cache", "jaxher", "xla")
+    return None if value.lower() == "none" else value
+
+
+def _enable_compile_cache(directory: str | None) -> None:
+    """Points JAX's persistent cache at ``directory`` (created), before anything compiles."""
+    if directory is None:
+        return
+    import jax
+
+    try:
+        os.makedirs(directory, exist_ok=True)
+    except OSError as err:
+        raise SystemExit(
+            f"jaxher: --compile-cache {directory!r} cannot be created ({err.strerror}); give "
+            "a writable directory or 'none'"
+        ) from None
+    if not os.access(directory, os.W_OK):
+        raise SystemExit(
+            f"jaxher: --compile-cache {directory!r} is not writable; give a writable "
+            "directory or 'none'"
+        )
+    jax.config.update("jax_compilation_cache_dir", directory)
 
 
 def backend_defaults(backend: str, env_name: str, shards: int = 1) -> dict[str, Any]:
@@ -155,8 +193,15 @@ def _parser() -> argparse.ArgumentParser:
         "to their number and must be divisible by it (may change on --resume)",
     )
     t.add_argument("--no-progress", action="store_true", help="no progress bar")
-
     e = sub.add_parser("eval", help="success rate of a run's latest checkpoint")
+    for sp in (t, e):
+        sp.add_argument(
+            "--compile-cache",
+            default=None,
+            metavar="DIR|none",
+            help=f"persistent XLA compilation cache (default ${COMPILE_CACHE_ENV} or "
+            "~/.cache/jaxher/xla; 'none': off)",
+        )
     e.add_argument("run_dir")
     e.add_argument("--episodes", type=int, default=100)
     e.add_argument("--seed", type=int, default=12345)
@@ -319,6 +364,8 @@ def _train(args: argparse.Namespace) -> int:
 
     if args.checkpoint_every < 1:
         raise SystemExit(f"jaxher: --checkpoint-every must be >= 1, got {args.checkpoint_every}")
+    cache = compile_cache_dir(args.compile_cache)
+    _enable_compile_cache(cache)
     backend = jax.default_backend()
     devices = _num_devices(args.devices, jax.local_device_count())
     try:
@@ -339,6 +386,7 @@ def _train(args: argparse.Namespace) -> int:
         raise SystemExit(f"jaxher: {err}") from None
 
     print(_summary(cfg, trainer.derived, env_options, backend, run.path, devices), flush=True)
+    print(f"  compile cache {cache or 'off'}", flush=True)
     k_init, k_run = jax.random.split(jax.random.key(seed))
     store = CheckpointStore(run.checkpoint_dir)
     if args.resume:
@@ -464,6 +512,7 @@ def _eval(args: argparse.Namespace) -> int:
 
     if args.episodes < 1:
         raise SystemExit(f"jaxher: --episodes must be >= 1, got {args.episodes}")
+    _enable_compile_cache(compile_cache_dir(args.compile_cache))
     run = RunDir(args.run_dir)
     try:
         cfg, seed, env_options, _ = run.read_config()

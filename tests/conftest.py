@@ -16,6 +16,7 @@ import jax
 
 _CACHE = tempfile.mkdtemp(prefix="jaxher-xla-cache-")
 os.environ["JAX_COMPILATION_CACHE_DIR"] = _CACHE  # inherited by CLI subprocesses
+os.environ["JAXHER_COMPILE_CACHE"] = _CACHE  # the CLI's own default (else ~/.cache/jaxher)
 os.environ["JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS"] = "0"
 os.environ["JAX_PERSISTENT_CACHE_MIN_ENTRY_SIZE_BYTES"] = "0"
 jax.config.update("jax_compilation_cache_dir", _CACHE)

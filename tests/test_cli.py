@@ -155,6 +155,8 @@ def test_ctrl_c_saves_a_checkpoint_and_the_run_resumes(tmp_path):
         "1000",
         "--run-dir",
         str(run),
+        "--compile-cache",
+        str(tmp_path / "xla"),
     ]
     proc = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     deadline = time.time() + 240
@@ -164,6 +166,8 @@ def test_ctrl_c_saves_a_checkpoint_and_the_run_resumes(tmp_path):
     proc.send_signal(signal.SIGINT)
     out, _ = proc.communicate(timeout=120)
     assert proc.returncode == cli.EXIT_INTERRUPTED, out
+    assert f"compile cache {tmp_path / 'xla'}" in out
+    assert os.listdir(tmp_path / "xla")  # the compiled programs were cached there
     saved = [int(s) for s in os.listdir(run / "checkpoints") if s.isdigit()]
     assert len(saved) == 1 and 1 <= saved[0] < 400
     assert len(_rows(run)) == saved[0]
@@ -192,3 +196,21 @@ def test_every_sampler_trains_through_the_cli(tmp_path, sampler):
     assert cli.main([*argv, "--run-dir", str(run)]) == 0
     (row,) = _rows(run)
     assert int(row["grad_steps"]) == 4 and math.isfinite(float(row["critic_loss"]))
+
+
+def test_compile_cache_dir_resolution():
+    default = os.path.join(os.path.expanduser("~"), ".cache", "jaxher", "xla")
+    assert cli.compile_cache_dir(None, {}) == default
+    assert cli.compile_cache_dir(None, {"JAXHER_COMPILE_CACHE": "/x"}) == "/x"
+    assert cli.compile_cache_dir("/y", {"JAXHER_COMPILE_CACHE": "/x"}) == "/y"
+    assert cli.compile_cache_dir("none", {"JAXHER_COMPILE_CACHE": "/x"}) is None
+    assert cli.compile_cache_dir(None, {"JAXHER_COMPILE_CACHE": "None"}) is None
+
+
+def test_an_unusable_compile_cache_is_rejected_before_anything_runs(tmp_path):
+    blocker = tmp_path / "a-file"
+    blocker.write_text("")
+    with pytest.raises(SystemExit, match=r"--compile-cache '.*a-file/xla' cannot be created"):
+        cli.main(["train", *TINY, "--compile-cache", str(blocker / "xla"), "--run-dir",
+                  str(tmp_path / "run")])  # fmt: skip
+    assert not (tmp_path / "run").exists()
