@@ -56,10 +56,11 @@ case $stage in
           --sb3-eval-every 5 --sb3-eval-episodes 20 -- \
           $train_args --env FetchReach --env-option physics=fast --seeds 3 \
           --epochs 40 --time-budget 60 $big --set train.cycles_per_epoch=2 ;;
+  # The call limit is 600 s: wheels ~15 s + compile ~250 s + 280 s (+ the epoch in flight).
   push) python3 benchmarks/side_by_side.py --out "$out" --sb3-out "$out/sb3" --sb3-env FetchPush-v4 \
-          --sb3-seeds 3 --sb3-threads 4 --sb3-budget 330 -- \
+          --sb3-seeds 3 --sb3-threads 4 --sb3-budget 300 -- \
           $train_args --env FetchPush --env-option physics=fast --seeds 3 \
-          --epochs 60 --time-budget 300 $big ;;
+          --epochs 60 --time-budget 280 $big ;;
   envs-fetch) $envs --tasks FetchPush --physics fast --sizes 1536 16384 ;;
   envs-hand) $envs --tasks HandManipulateBlockRotateXYZ --physics reference fast --sizes 4096 16384 ;;
   dpp) python3 benchmarks/dpp.py --out "$out" ;;
