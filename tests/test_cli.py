@@ -160,11 +160,14 @@ def test_ctrl_c_saves_a_checkpoint_and_the_run_resumes(tmp_path):
     ]
     proc = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     deadline = time.time() + 240
+    head = []
     for line in proc.stdout:  # wait until training epochs are running
+        head.append(line)
         if line.startswith("epoch") or time.time() > deadline:
             break
     proc.send_signal(signal.SIGINT)
-    out, _ = proc.communicate(timeout=120)
+    rest, _ = proc.communicate(timeout=120)
+    out = "".join(head) + rest
     assert proc.returncode == cli.EXIT_INTERRUPTED, out
     assert f"compile cache {tmp_path / 'xla'}" in out
     assert os.listdir(tmp_path / "xla")  # the compiled programs were cached there
