@@ -61,7 +61,10 @@ def _args(argv=None):
         default=None,
         help="stop training after this many seconds of wall-clock",
     )
-    return p.parse_args(argv)
+    args = p.parse_args(argv)
+    if not all(c.isalnum() or c in "-_." for c in args.tag):
+        p.error(f"--tag {args.tag!r}: use letters, digits, '-', '_' or '.' only")
+    return args
 
 
 def _config(args, backend, sampler):
@@ -308,8 +311,6 @@ def run(argv=None) -> tuple[dict, Path]:
     physics = parse_pairs(args.env_option, "--env-option").get("physics")
     name = f"train-{args.env}-{'-'.join(names)}{'-' + physics if physics else ''}"
     name = (name + (f"-{args.tag}" if args.tag else "")).lower()
-    if not all(c.isalnum() or c in "-_." for c in name):
-        raise SystemExit(f"--tag {args.tag!r}: use letters, digits, '-', '_' or '.' only")
 
     def write(runs):
         payload = _common.metadata(

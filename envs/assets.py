@@ -193,28 +193,24 @@ def check_physics_options(config) -> None:
 
 
 def set_physics(
-    spec: mujoco.MjSpec,
-    *,
-    timestep: float,
-    iterations: int | None,
-    ls_iterations: int | None,
-    jacobian: str | None,
-    integrator: int = mujoco.mjtIntegrator.mjINT_IMPLICITFAST,
+    spec: mujoco.MjSpec, config, integrator: int = mujoco.mjtIntegrator.mjINT_IMPLICITFAST
 ) -> None:
-    """Solver settings; ``None`` keeps the XML's value.
+    """Sets a task config's solver settings (``timestep``, ``iterations``, ``ls_iterations``,
+    ``jacobian``, as :func:`check_physics_options` validates them); ``None`` keeps the XML's
+    value.
 
     The default integrator is implicitfast: MJX does not implement Euler's implicit joint
     damping ("eulerdamp"), and MJX Euler without it diverged on the Fetch arm (damping
     50-1000, armature 1-100) within two steps; implicitfast integrates damping implicitly.
     """
-    spec.option.timestep = timestep
+    spec.option.timestep = config.timestep
     spec.option.integrator = integrator
-    if iterations is not None:
-        spec.option.iterations = iterations
-    if ls_iterations is not None:
-        spec.option.ls_iterations = ls_iterations
-    if jacobian is not None:
-        spec.option.jacobian = JACOBIANS[jacobian]
+    if config.iterations is not None:
+        spec.option.iterations = config.iterations
+    if config.ls_iterations is not None:
+        spec.option.ls_iterations = config.ls_iterations
+    if config.jacobian is not None:
+        spec.option.jacobian = JACOBIANS[config.jacobian]
 
 
 def check_names(kind: str, names: Sequence[str], allowed: Sequence[str]) -> None:

@@ -31,6 +31,7 @@ import pathlib  # noqa: E402
 
 import jax  # noqa: E402
 import numpy as np  # noqa: E402
+from test_cli import TINY as CLI_TINY  # noqa: E402  (this script's folder is on sys.path)
 
 from envs.point import PointReach  # noqa: E402
 from jaxher import cli  # noqa: E402
@@ -39,26 +40,7 @@ from jaxher.config import Config, with_overrides  # noqa: E402
 from jaxher.testing import TraceCounter  # noqa: E402
 from jaxher.train import make_train  # noqa: E402
 
-# the CLI's TINY run of tests/test_cli.py, as a config (the same programs as the CLI's)
-CLI_TINY = [
-    "--env",
-    "PointReach",
-    "--num-envs",
-    "4",
-    "--cycles",
-    "2",
-    "--grad-steps",
-    "2",
-    "--batch-size",
-    "32",
-    "--set",
-    "ddpg.hidden_sizes=[16,16]",
-    "--set",
-    "train.n_test_episodes=4",
-    "--set",
-    "replay.capacity=2000",
-    "--no-progress",
-]
+# CLI_TINY as a config, sharded: the same programs as the CLI's runs
 CONFIG = {
     "ddpg.hidden_sizes": (16, 16),
     "replay.capacity": 2000,

@@ -261,13 +261,7 @@ def build_model(task: FetchTask, config: FetchConfig, settled: Settled) -> mujoc
         spec.add_mesh(name="object0_prism", uservert=verts.ravel())
         puck.type = mujoco.mjtGeom.mjGEOM_MESH
         puck.meshname = "object0_prism"
-    assets.set_physics(
-        spec,
-        timestep=config.timestep,
-        iterations=config.iterations,
-        ls_iterations=config.ls_iterations,
-        jacobian=config.jacobian,
-    )
+    assets.set_physics(spec, config)
     return spec.compile()
 
 

@@ -275,13 +275,7 @@ def build_model(task: HandTask, config: HandConfig) -> mujoco.MjModel:
         egg.type = mujoco.mjtGeom.mjGEOM_MESH
         egg.meshname = "object_hull"
     assets.zero_margins(spec)
-    assets.set_physics(
-        spec,
-        timestep=config.timestep,
-        iterations=config.iterations,
-        ls_iterations=config.ls_iterations,
-        jacobian=config.jacobian,
-    )
+    assets.set_physics(spec, config)
     return spec.compile()
 
 
