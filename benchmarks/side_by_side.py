@@ -12,8 +12,10 @@ done, the curves are put on one time axis: for each success level, the training 
 until the *median over seeds* first reaches it, and their ratio. Both sides' seconds are
 training time: ours excludes compilation, SB3's excludes its evaluation episodes.
 
-Writes ``<out>/side-by-side-<env>-<device>.json`` / ``.md`` (the SB3 curves inside) next to
-the files of ``benchmarks/train.py``; the per-seed SB3 JSON go to ``--sb3-out``.
+Writes ``<out>/side-by-side-<run>-<device>.json`` / ``.md`` (the SB3 curves inside; ``<run>``
+is ``benchmarks/train.py``'s run name, tag included) next to that script's files; the per-seed
+SB3 JSON go to ``--sb3-out``. ``--render JSON`` rewrites a stored file's comparison and table
+from the curves in it.
 """
 
 from __future__ import annotations
@@ -54,7 +56,15 @@ def _args(argv=None):
         help="folder for the per-seed SB3 JSON, rewritten after each evaluation (default: a "
         "temporary folder; their curves are in the side-by-side file anyway)",
     )
+    p.add_argument(
+        "--render",
+        metavar="JSON",
+        default=None,
+        help="recompute the comparison and Markdown of a stored side-by-side JSON; runs nothing",
+    )
     args = p.parse_args(mine)
+    if args.render and ours:
+        p.error("--render runs nothing: give no train.py arguments after '--'")
     if args.sb3_seeds < 1 or args.sb3_threads < 1:
         p.error(
             f"--sb3-seeds and --sb3-threads must be >= 1, got {args.sb3_seeds}, {args.sb3_threads}"
@@ -80,23 +90,45 @@ def median_curve(per_seed):
 
 
 def compare(ours, sb3, levels=LEVELS):
-    """Rows of (level, our seconds, SB3 seconds, SB3 / ours) for levels either side reached,
-    plus the highest level both reached."""
+    """Rows for the levels either side reached, plus the highest level both reached when it is
+    at least the lowest of ``levels`` (below that it is the untrained policy's noise: FetchPush
+    meets 5-7 % of its goals at reset).
+
+    Each row has the seconds to the level on each side (None: not reached) and, where one
+    side never reached it, a bound instead of a ratio: that side's last evaluation time,
+    so ``sb3_over_ours_at_least`` (or ``_at_most``) says how far apart they were at least.
+    """
     best_common = min(max((s for _, s in ours), default=0.0), max((s for _, s in sb3), default=0.0))
     best_common = math.floor(best_common * 1000) / 1000  # rounded down: both reach it
+    ours_end = ours[-1][0] if ours else None
+    sb3_end = sb3[-1][0] if sb3 else None
     rows = []
-    for level in sorted({*levels, best_common}):
+    extra = {best_common} if best_common >= min(levels) else set()
+    for level in sorted({*levels, *extra}):
         a, b = first_time(ours, level), first_time(sb3, level)
         if level > 0 and (a is not None or b is not None):
-            rows.append(
-                {
-                    "level": level,
-                    "ours_s": a,
-                    "sb3_s": b,
-                    "sb3_over_ours": b / a if a and b else None,
-                }
-            )
+            row = {
+                "level": level,
+                "ours_s": a,
+                "sb3_s": b,
+                "sb3_over_ours": b / a if a and b else None,
+            }
+            if a and b is None and sb3_end:
+                row["sb3_over_ours_at_least"] = sb3_end / a  # SB3 ran sb3_end s without it
+            if b and a is None and ours_end:
+                row["sb3_over_ours_at_most"] = b / ours_end
+            rows.append(row)
     return rows
+
+
+def _ratio(row) -> str:
+    if row["sb3_over_ours"] is not None:
+        return f"{row['sb3_over_ours']:.2g}x"
+    if row.get("sb3_over_ours_at_least") is not None:
+        return f"> {row['sb3_over_ours_at_least']:.2g}x"
+    if row.get("sb3_over_ours_at_most") is not None:
+        return f"< {row['sb3_over_ours_at_most']:.2g}x"
+    return "-"
 
 
 def _markdown(payload) -> str:
@@ -105,12 +137,14 @@ def _markdown(payload) -> str:
     def fmt(v, spec="{:.0f} s", missing="not reached"):
         return missing if v is None else spec.format(v)
 
+    sb3_end = sb3["median_curve"][-1][0] if sb3["median_curve"] else None
+
     rows = [
         [
             f"{r['level']:.2f}",
             fmt(r["ours_s"]),
-            fmt(r["sb3_s"]),
-            fmt(r["sb3_over_ours"], "{:.2g}x", "-"),
+            fmt(r["sb3_s"], missing=f"not in {sb3_end:.0f} s" if sb3_end else "not reached"),
+            _ratio(r),
         ]
         for r in payload["comparison"]
     ]
@@ -147,7 +181,9 @@ def _markdown(payload) -> str:
             "",
             "Seconds are training time on each side (ours: epochs after compile; SB3: training "
             "with its evaluation episodes excluded), to the first evaluation at or above the "
-            "level, so each is an upper bound within one evaluation interval. A level that an "
+            "level, so each is an upper bound within one evaluation interval. 'Not in T s': "
+            "that side's last evaluation, at T s, had not reached the level, so the ratio is a "
+            "bound ('> ', '< '), not a measurement. A level that an "
             "untrained policy already reaches (FetchPush: the ~5-7% of goals met at reset) "
             "says nothing about learning.",
             *(["", payload["note"]] if payload.get("note") else []),
@@ -157,6 +193,8 @@ def _markdown(payload) -> str:
 
 def main(argv=None) -> int:
     args, train_argv = _args(argv)
+    if args.render:
+        return render(args.render)
     from benchmarks import train
 
     tmp = Path(args.sb3_out or tempfile.mkdtemp(prefix="sb3-"))
@@ -208,27 +246,35 @@ def main(argv=None) -> int:
             log = Path(tempfile.gettempdir()) / f"sb3-seed{seed}.log"
             print(f"SB3 seed {seed} left no results; its log ends:", file=sys.stderr)
             print(log.read_text()[-3000:], file=sys.stderr)
-    run = payload["runs"][0]
+    out = assemble(payload, json_path.name, sb3_runs, args.sb3_env)
+    out["versions"].update(_common.versions(("mujoco-mjx",)))
+    return _write(args.out, out, json_path.stem)
+
+
+def assemble(train_payload, train_file: str, sb3_runs, sb3_env: str) -> dict:
+    """The side-by-side payload from a ``benchmarks/train.py`` payload (its first run) and
+    the per-seed payloads of ``benchmarks/sb3_her.py``."""
+    run = train_payload["runs"][0]
     ours_curve = [(c["wall_s"], c["test_success_median"]) for c in run["curve"]]
     sb3_curves = [[(c["train_s"], c["test_success"]) for c in r["curve"]] for r in sb3_runs]
     sb3_median = median_curve(sb3_curves) if sb3_curves and all(sb3_curves) else []
     out = _common.metadata(
         benchmark="side_by_side",
         ours={
-            "env": payload["env"],
-            "device": payload["device"]["device_kind"],
-            "seeds": payload["seeds"],
+            "env": train_payload["env"],
+            "device": train_payload["device"]["device_kind"],
+            "seeds": train_payload["seeds"],
             "sampler": run["sampler"],
             "compile_s": run["compile_s"],
             "env_steps_per_s": run["throughput"]["env_steps_per_s_in_training"],
             "curve": ours_curve,
-            "file": json_path.name,
+            "file": train_file,
         },
         sb3={
-            "env": args.sb3_env,
+            "env": sb3_env,
             "seeds": len(sb3_runs),
-            "threads": args.sb3_threads,
-            "eval_episodes": args.sb3_eval_episodes,
+            "threads": sb3_runs[0]["threads"] if sb3_runs else None,
+            "eval_episodes": sb3_runs[0]["eval_episodes"] if sb3_runs else None,
             "env_steps_per_s": statistics.median(
                 r["curve"][-1]["env_steps_per_s"] for r in sb3_runs if r["curve"]
             )
@@ -239,13 +285,34 @@ def main(argv=None) -> int:
         },
         comparison=compare(ours_curve, sb3_median),
     )
-    out["versions"].update(_common.versions(("mujoco-mjx",)))
     if sb3_runs:
         out["sb3"]["versions"] = sb3_runs[0]["versions"]
+    return out
+
+
+def _write(out_dir, out: dict, train_stem: str) -> int:
+    # train-<env>-<sampler>[-physics][-tag]-<device>: the same run name, so a tagged run's
+    # side by side does not overwrite another's.
+    slug = out["device"]["slug"]
+    name = train_stem.removeprefix("train-").removesuffix(f"-{slug}")
     md = _markdown(out)
-    path, _ = _common.write_results(args.out, f"side-by-side-{payload['env']}".lower(), out, md)
+    path, _ = _common.write_results(out_dir, f"side-by-side-{name}", out, md)
     print(md)
     print(f"wrote {path}")
+    return 0
+
+
+def render(path: str) -> int:
+    """Recomputes the comparison and the Markdown of a stored side-by-side JSON from the
+    curves inside it (after a change to ``compare`` or the table), keeping its metadata."""
+    path = Path(path)
+    out = json.loads(path.read_text())
+    ours_curve = [tuple(p) for p in out["ours"]["curve"]]
+    sb3_median = [tuple(p) for p in out["sb3"]["median_curve"]]
+    out["comparison"] = compare(ours_curve, sb3_median)
+    path.write_text(json.dumps(out, indent=2, sort_keys=False) + "\n")
+    path.with_suffix(".md").write_text(_markdown(out).rstrip() + "\n")
+    print(f"rewrote {path} and its .md")
     return 0
 
 

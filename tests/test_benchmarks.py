@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import json
+
 import pytest
 
 from benchmarks import side_by_side as sbs
@@ -32,6 +34,63 @@ def test_compare_reports_levels_either_side_reached_and_the_best_common_one():
     assert rows[0.2] == {"level": 0.2, "ours_s": 5.0, "sb3_s": 200.0, "sb3_over_ours": 40.0}
     assert rows[0.555]["sb3_s"] == 200.0 and rows[0.555]["ours_s"] == 10.0
     assert rows[0.95]["sb3_s"] is None and rows[0.95]["sb3_over_ours"] is None
+    # SB3's last evaluation was at 200 s without 0.95: it is at least 200 / 10 = 20x slower.
+    assert rows[0.95]["sb3_over_ours_at_least"] == 20.0
+    assert "sb3_over_ours_at_most" not in rows[0.2]
+
+
+def test_compare_bounds_the_ratio_when_ours_never_reached_a_level():
+    ours = [(50.0, 0.1), (100.0, 0.3)]
+    sb3 = [(20.0, 0.6)]
+    rows = {r["level"]: r for r in sbs.compare(ours, sb3, levels=(0.2, 0.5))}
+    assert rows[0.5]["ours_s"] is None and rows[0.5]["sb3_over_ours_at_most"] == 0.2
+    assert rows[0.3]["sb3_over_ours"] == 20.0 / 100.0  # the best common level
+
+
+def test_compare_leaves_out_a_best_common_level_below_the_lowest_level():
+    rows = sbs.compare([(10.0, 0.96)], [(300.0, 0.1)], levels=(0.2, 0.95))
+    assert [r["level"] for r in rows] == [0.2, 0.95]
+    assert all(r["sb3_s"] is None for r in rows)
+    assert [sbs._ratio(r) for r in rows] == ["> 30x", "> 30x"]
+
+
+def test_render_recomputes_a_stored_side_by_side_from_its_curves(tmp_path):
+    ours = {
+        "env": "FetchPush",
+        "device": "GPU",
+        "seeds": 3,
+        "sampler": "her",
+        "compile_s": 1.0,
+        "env_steps_per_s": 10.0,
+        "curve": [[10.0, 0.5], [20.0, 0.96]],
+        "file": "t.json",
+    }
+    sb3 = {
+        "env": "FetchPush-v4",
+        "seeds": 3,
+        "threads": 4,
+        "eval_episodes": 50,
+        "env_steps_per_s": 100.0,
+        "median_curve": [[30.0, 0.6]],
+        "runs": [],
+    }
+    stored = {
+        "command": "c",
+        "versions": {},
+        "date": "d",
+        "device": {"host_cpu": "x86_64", "host_cpu_count": 2},
+        "ours": ours,
+        "sb3": sb3,
+        "comparison": [],
+    }
+    path = tmp_path / "side-by-side-x.json"
+    path.write_text(json.dumps(stored))
+    assert sbs.main(["--render", str(path)]) == 0
+    rows = {r["level"]: r for r in json.loads(path.read_text())["comparison"]}
+    assert rows[0.5]["sb3_over_ours"] == 3.0 and rows[0.95]["sb3_over_ours_at_least"] == 1.5
+    assert "| 0.95 | 20 s | not in 30 s | > 1.5x |" in path.with_suffix(".md").read_text()
+    with pytest.raises(SystemExit):
+        sbs._args(["--render", str(path), "--", "--env", "X"])
 
 
 def test_the_side_by_side_cli_splits_its_arguments_from_train_py_s():
