@@ -19,6 +19,8 @@
 #   envs-hand    HandManipulateBlockRotateXYZ throughput, reference and fast, N = 4k / 16k
 #   dpp          benchmarks/dpp.py (stages of the DTGSH selection, Jacobi eigh on GPU)
 #   samplers     benchmarks/samplers.py
+#   compile      FetchPush epoch program at the push stage's sizes, test episodes in a
+#                separate vs a shared rollout (benchmarks/compile.py; two compiles)
 #   pnp-her      FetchPickAndPlace, her, 3 seeds, the push stage's sizes (curve against
 #   pnp-dtgsh    DTGSH's table); dtgsh the same, in its own call (two compiles of ~4 min
 #                do not fit one call)
@@ -27,7 +29,7 @@
 set -euo pipefail
 stage=${1:?usage: campaign.sh STAGE [OUT]}
 out=${2:-${OUT:-benchmarks/results}}
-stages="reach reach-side push envs-fetch envs-hand dpp samplers pnp-her pnp-dtgsh hand-her hand-dtgsh"
+stages="reach reach-side push envs-fetch envs-hand dpp samplers compile pnp-her pnp-dtgsh hand-her hand-dtgsh"
 if [[ " $stages " != *" $stage "* ]]; then  # before any install or compile
   echo "unknown stage '$stage'; stages: $stages" >&2
   exit 2
@@ -65,6 +67,8 @@ case $stage in
   envs-hand) $envs --tasks HandManipulateBlockRotateXYZ --physics reference fast --sizes 4096 16384 ;;
   dpp) python3 benchmarks/dpp.py --out "$out" ;;
   samplers) python3 benchmarks/samplers.py --out "$out" ;;
+  compile) python3 benchmarks/compile.py --out "$out" --env FetchPush --env-option physics=fast \
+         --seeds 3 $big ;;
   pnp-her|pnp-dtgsh) $train --env FetchPickAndPlace --env-option physics=fast --seeds 3 \
          --sampler "${stage#pnp-}" --epochs 60 --time-budget 240 $big ;;
   hand-her|hand-dtgsh) $train --env HandManipulateBlockRotateXYZ --env-option physics=fast \

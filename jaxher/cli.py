@@ -300,8 +300,8 @@ def _summary(cfg, derived, env_options, backend: str, run_path: str, devices: in
         f"{t.batch_size} (replay ratio {derived.replay_ratio:.1f})",
         f"  buffer {r.capacity} transitions ({derived.capacity_episodes} episodes, "
         f"{r.replacement}), relabel {r.strategy} (k={r.replay_k}), "
-        f"networks {cfg.ddpg.hidden_sizes}, {t.n_test_episodes} test episodes per epoch, "
-        f"envs batched by {derived.batching}",
+        f"networks {cfg.ddpg.hidden_sizes}, {t.n_test_episodes} test episodes per epoch "
+        f"({derived.test_rollout} rollout), envs batched by {derived.batching}",
         f"  run directory {run_path}",
     ]
     if t.shards > 1:
@@ -526,8 +526,16 @@ def _eval(args: argparse.Namespace) -> int:
     except FileNotFoundError as err:
         raise SystemExit(f"jaxher: {err}") from None
     # evaluation reads only the (replicated) policy and statistics: run it unsharded, so that
-    # any --episodes fits a sharded run's state
-    one = with_overrides(cfg, {"train.n_test_episodes": args.episodes, "train.shards": 1})
+    # any --episodes fits a sharded run's state; alone, a shared rollout would only step
+    # num_envs envs for --episodes of them
+    one = with_overrides(
+        cfg,
+        {
+            "train.n_test_episodes": args.episodes,
+            "train.shards": 1,
+            "train.test_rollout": "separate",
+        },
+    )
     trainer = make_train(one, env)
     metrics = jax.device_get(jax.jit(trainer.evaluate)(state, jax.random.key(args.seed)))
     result = {

@@ -43,7 +43,11 @@ from envs.base import BATCHING
 from jaxher import her
 from jaxher.replay import REPLACEMENTS
 
+TEST_ROLLOUTS = ("separate", "shared")
+"""How an epoch runs its test episodes (``TrainConfig.test_rollout``, besides ``"auto"``)."""
+
 __all__ = [
+    "TEST_ROLLOUTS",
     "Config",
     "DDPGConfig",
     "Derived",
@@ -192,6 +196,17 @@ class TrainConfig:
         ``grad_steps_per_cycle`` up for many parallel envs without this slows the target
         (and the propagation of values through it) by the same factor. Set it to the
         reference's 40 to keep its pace in any cycle size.
+      test_rollout: how the epoch program runs the test episodes. ``"separate"``: in a
+        rollout of their own, so the env step is compiled twice in the epoch program (once
+        for the cycles, once for the tests). ``"shared"``: the cycles and the test episodes
+        go through one compiled rollout of ``max(num_envs, n_test_episodes)`` envs, with a
+        traced switch between the exploration and the deterministic policy; the cycles keep
+        their first ``num_envs`` episodes and the tests score their first
+        ``n_test_episodes``. One copy of the env step instead of two cuts the epoch
+        program's compile (FetchReach on a CPU: 104 s to 63 s, ``benchmarks/compile.py``)
+        at the price of stepping the extra envs; the results are the same. ``"auto"``
+        (default): ``"shared"`` when ``n_test_episodes <= num_envs`` (nothing is stepped in
+        vain but the test phase's surplus envs), else ``"separate"``.
       shards: data-parallel shards S (:mod:`jaxher.train`): each shard runs
         ``num_envs / S`` envs, keeps ``1 / S`` of the buffer and samples ``batch_size / S``
         of every minibatch; gradients and normaliser statistics are combined over shards.
@@ -210,6 +225,7 @@ class TrainConfig:
     epochs: int = 50
     env_batching: str = "auto"
     target_update_every: int | None = None
+    test_rollout: str = "auto"
     shards: int = 1
 
     def __post_init__(self):
@@ -237,6 +253,7 @@ class TrainConfig:
         ):
             _check_positive_int("train", name, getattr(self, name))
         _check_choice("train", "env_batching", self.env_batching, ("auto", *BATCHING))
+        _check_choice("train", "test_rollout", self.test_rollout, ("auto", *TEST_ROLLOUTS))
         if self.target_update_every is not None:
             if not _is_int(self.target_update_every) or self.target_update_every < 1:
                 raise ValueError(
@@ -284,6 +301,8 @@ class Derived(NamedTuple):
     replay_ratio: float  # grad_steps_per_cycle * batch_size / transitions_per_cycle
     target_update_every: int  # train.target_update_every, None resolved: grad_steps_per_cycle
     batching: str  # "vmap" or "map": train.env_batching with "auto" resolved
+    test_rollout: str  # "separate" or "shared": train.test_rollout with "auto" resolved
+    rollout_envs: int  # envs of the cycles' rollout: num_envs, or max(num_envs, n_test) shared
 
 
 def derive(cfg: Config, env: Any) -> Derived:
@@ -327,6 +346,11 @@ def derive(cfg: Config, env: Any) -> Derived:
         from envs.base import default_batching  # deferred: asks the backend, at build time
 
         batching = default_batching(env)
+    t = cfg.train
+    test_rollout = t.test_rollout
+    if test_rollout == "auto":
+        test_rollout = "shared" if t.n_test_episodes <= t.num_envs else "separate"
+    rollout_envs = max(t.num_envs, t.n_test_episodes) if test_rollout == "shared" else t.num_envs
     return Derived(
         episode_length=T,
         gamma=gamma,
@@ -340,6 +364,8 @@ def derive(cfg: Config, env: Any) -> Derived:
         replay_ratio=cfg.train.grad_steps_per_cycle * cfg.train.batch_size / transitions,
         target_update_every=cfg.train.target_update_every or cfg.train.grad_steps_per_cycle,
         batching=batching,
+        test_rollout=test_rollout,
+        rollout_envs=rollout_envs,
     )
 
 

@@ -19,6 +19,16 @@ then ``n_test_episodes`` deterministic test episodes, all inside one function. T
 functions returned by :func:`make_train` are pure and not jitted: jit them (donating the
 state) or vmap them over seeds, e.g. ``jax.jit(jax.vmap(trainer.train))(keys)``.
 
+The env step dominates the epoch program's compile, and each rollout in the program is a
+copy of it. With ``train.test_rollout = "shared"`` (``"auto"`` picks it when
+``n_test_episodes <= num_envs``) the epoch is one ``lax.scan`` over ``cycles_per_epoch + 1``
+phases sharing one rollout: the policy switches between exploration and deterministic on a
+traced flag, and a ``lax.cond`` either learns from the episodes (a cycle) or scores them (the
+test phase). The keys are those of separate rollouts, and JAX's (default) partitionable
+threefry draws the first ``m`` of ``n`` keys or rows as it draws ``m``, so both modes give
+the same result (tested) and only the compile differs (``benchmarks/compile.py``); the
+surplus envs of a phase are stepped and ignored.
+
 Data parallelism (``train.shards = S > 1``). A run is split into ``S`` shards, each with its
 own envs, replay buffer and sampler state; parameters, optimiser states, normaliser
 statistics and counters are replicated. The sizes of the config stay global::
@@ -266,15 +276,22 @@ def _policy(p: _Parts, state: TrainState, obs: jax.Array, goal: jax.Array) -> ja
     return p.ddpg.policy(state.learner.actor, state.stats, obs, goal)
 
 
-def _explore(p: _Parts, state: TrainState, key: jax.Array, obs: jax.Array, goal: jax.Array):
+def _act(p: _Parts, state: TrainState, explore: bool | jax.Array) -> acting.ActFn:
+    """The rollouts' policy: exploration (``explore``) or deterministic, as ``act(key, obs,
+    goal)``. ``explore`` may be a traced bool, so that one compiled rollout serves the cycles
+    and the test episodes (``train.test_rollout = "shared"``)."""
     c = p.cfg.ddpg
-    return acting.exploration_action(
-        key,
-        _policy(p, state, obs, goal),
-        noise_eps=c.noise_eps,
-        random_eps=c.random_eps,
-        max_u=c.max_u,
-    )
+
+    def act(key, obs, goal):
+        pi = _policy(p, state, obs, goal)
+        if explore is False:
+            return pi
+        noisy = acting.exploration_action(
+            key, pi, noise_eps=c.noise_eps, random_eps=c.random_eps, max_u=c.max_u
+        )
+        return noisy if explore is True else jnp.where(explore, noisy, pi)
+
+    return act
 
 
 def _update_stats(
@@ -335,8 +352,21 @@ def _grad_steps(p: _Parts, state: TrainState, key: jax.Array):
 def _cycle(p: _Parts, state: TrainState, key: jax.Array) -> tuple[TrainState, _CycleMetrics]:
     """Collect, store, update the normaliser, train, update the targets."""
     k_roll, k_add, k_norm, k_train = jax.random.split(key, 4)
-    t = p.cfg.train
     episodes, info = _rollout(p, state, k_roll)
+    return _learn(p, state, episodes, info, (k_add, k_norm, k_train))
+
+
+def _learn(
+    p: _Parts, state: TrainState, episodes: Episode, info: acting.RolloutInfo, keys
+) -> tuple[TrainState, _CycleMetrics]:
+    """The cycle after its rollout: store, update the normaliser, train, update the targets.
+
+    Keeps the first ``num_envs`` episodes (a shared rollout has ``rollout_envs``).
+    """
+    k_add, k_norm, k_train = keys
+    t = p.cfg.train
+    if p.derived.rollout_envs != t.num_envs:
+        episodes, info = jax.tree.map(lambda x: x[: t.num_envs], (episodes, info))
     buffer, slots = p.buffer.add(state.buffer, episodes, k_add, info.valid)
     state = state._replace(
         buffer=buffer,
@@ -361,21 +391,68 @@ def _cycle(p: _Parts, state: TrainState, key: jax.Array) -> tuple[TrainState, _C
     return state, metrics
 
 
-def _evaluate(p: _Parts, state: TrainState, key: jax.Array) -> dict[str, jax.Array]:
-    """``n_test_episodes`` deterministic episodes, one per env, in parallel."""
+def _test_metrics(p: _Parts, info: acting.RolloutInfo) -> dict[str, jax.Array]:
+    """The ``test_*`` metrics of the first ``n_test_episodes`` episodes of a rollout."""
     n = p.cfg.train.n_test_episodes
-    act = lambda k, obs, goal: _policy(p, state, obs, goal)
-    _, info = acting.rollout(p.env, act, key, n, p.derived.episode_length, p.derived.batching)
+    success, valid = info.success[:n], info.valid[:n]
     return {
-        "test_success_rate": _pmean(p, info.success.mean()),  # equal shares: the global mean
-        "test_nonfinite_resets": n * p.shards - _psum(p, info.valid.sum(dtype=jnp.int32)),
+        "test_success_rate": _pmean(p, success.mean()),  # equal shares: the global mean
+        "test_nonfinite_resets": n * p.shards - _psum(p, valid.sum(dtype=jnp.int32)),
     }
+
+
+def _phase(p: _Parts, state: TrainState, xs):
+    """Phase ``i`` of a shared-rollout epoch: a cycle for ``i < cycles_per_epoch``, then the
+    test episodes; both through the same rollout, so the env step is compiled once.
+
+    The cycles use the keys of :func:`_cycle` and the tests those of :func:`_evaluate`: the
+    result is that of separate rollouts of the same sizes.
+    """
+    k_roll, k_rest, i = xs
+    is_cycle = i < p.cfg.train.cycles_per_epoch
+    episodes, info = _rollout(p, state, k_roll, explore=is_cycle)
+
+    f32, i32 = jnp.zeros((), jnp.float32), jnp.zeros((), jnp.int32)
+
+    def cycle(state):
+        state, m = _learn(p, state, episodes, info, tuple(k_rest))
+        return state, m, {"test_success_rate": f32, "test_nonfinite_resets": i32}
+
+    def test(state):
+        no_cycle = _CycleMetrics(f32, i32, f32, f32, f32, jnp.zeros((), bool))
+        return state, no_cycle, _test_metrics(p, info)
+
+    state, m, test_m = jax.lax.cond(is_cycle, cycle, test, state)
+    return state, (m, test_m)
+
+
+def _evaluate(p: _Parts, state: TrainState, key: jax.Array) -> dict[str, jax.Array]:
+    """``n_test_episodes`` deterministic episodes, one per env, in parallel (in a shared
+    rollout of ``rollout_envs`` envs, the first ``n_test_episodes`` of them)."""
+    if p.derived.test_rollout == "shared":
+        return _test_metrics(p, _rollout(p, state, key, explore=False)[1])
+    n = p.cfg.train.n_test_episodes
+    act = _act(p, state, explore=False)
+    _, info = acting.rollout(p.env, act, key, n, p.derived.episode_length, p.derived.batching)
+    return _test_metrics(p, info)
 
 
 def _run_epoch(p: _Parts, state: TrainState, key: jax.Array):
     k_cycles, k_test = jax.random.split(key)
-    keys = jax.random.split(k_cycles, p.cfg.train.cycles_per_epoch)
-    state, m = jax.lax.scan(functools.partial(_cycle, p), state, keys)
+    cycles = p.cfg.train.cycles_per_epoch
+    keys = jax.random.split(k_cycles, cycles)
+    if p.derived.test_rollout == "shared":
+        split = jax.vmap(lambda k: jax.random.split(k, 4))(keys)  # (cycles, 4): as _cycle's
+        xs = (
+            jnp.concatenate([split[:, 0], k_test[None]]),
+            jnp.concatenate([split[:, 1:], split[:1, 1:]]),  # the test phase ignores its row
+            jnp.arange(cycles + 1),
+        )
+        state, (m, test) = jax.lax.scan(functools.partial(_phase, p), state, xs)
+        m, test = jax.tree.map(lambda x: x[:cycles], m), jax.tree.map(lambda x: x[-1], test)
+    else:
+        state, m = jax.lax.scan(functools.partial(_cycle, p), state, keys)
+        test = _evaluate(p, state, k_test)
     state = state._replace(epoch=state.epoch + 1)
     n_train = p.cfg.train.cycles_per_epoch * p.cfg.train.num_envs * p.shards
     valid = m.valid.sum()
@@ -391,7 +468,7 @@ def _run_epoch(p: _Parts, state: TrainState, key: jax.Array):
         "buffer_size": _psum(p, state.buffer.size),
         "nonfinite_resets": n_train - valid,
         "nonfinite_loss": m.nonfinite_loss.any(),
-        **_evaluate(p, state, k_test),
+        **test,
     }
     return state, {k: metrics[k] for k in METRICS}
 
@@ -524,10 +601,11 @@ class CyclePieces(NamedTuple):
     evaluate: Callable[[TrainState, jax.Array], dict[str, jax.Array]]
 
 
-def _rollout(p: _Parts, state: TrainState, key: jax.Array):
-    t = p.cfg.train
-    act = functools.partial(_explore, p, state)
-    return acting.rollout(p.env, act, key, t.num_envs, p.derived.episode_length, p.derived.batching)
+def _rollout(p: _Parts, state: TrainState, key: jax.Array, explore: bool | jax.Array = True):
+    """The cycles' rollout: ``rollout_envs`` envs (``num_envs`` unless shared with the tests)."""
+    d = p.derived
+    act = _act(p, state, explore)
+    return acting.rollout(p.env, act, key, d.rollout_envs, d.episode_length, d.batching)
 
 
 def make_cycle_pieces(cfg: Config, env: Any) -> CyclePieces:

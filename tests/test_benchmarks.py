@@ -100,3 +100,20 @@ def test_the_side_by_side_cli_splits_its_arguments_from_train_py_s():
         sbs._args(["--", "--env", "X", "--out", "/tmp/o"])
     with pytest.raises(SystemExit):
         sbs._args(["--sb3-seeds", "0"])
+
+
+def test_compile_benchmark_measures_both_modes_and_writes_its_files(tmp_path):
+    from benchmarks import compile as compile_bench
+
+    argv = ["--env", "PointReach", "--out", str(tmp_path), "--tag", "t"]
+    for k, v in (("train.num_envs", 4), ("train.n_test_episodes", 4), ("train.batch_size", 8)):
+        argv += ["--set", f"{k}={v}"]
+    argv += ["--set", "train.grad_steps_per_cycle=1", "--set", "ddpg.hidden_sizes=[8]"]
+    assert compile_bench.main(argv) == 0
+    (path,) = tmp_path.glob("compile-pointreach-t-*.json")
+    payload = json.loads(path.read_text())
+    assert [m["test_rollout"] for m in payload["modes"]] == ["separate", "shared"]
+    assert all(m["epoch"]["compile_s"] > 0 and m["rollout"] is None for m in payload["modes"])
+    assert "| shared | 4 |" in path.with_suffix(".md").read_text()
+    with pytest.raises(SystemExit):
+        compile_bench._args(["--seeds", "0"])

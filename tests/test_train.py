@@ -40,6 +40,7 @@ TINY = {
     "train.epochs": 2,
 }
 TINY_ENV = PointReach(PointReach.Config(episode_length=5))
+TEST_MODES = ("separate", "shared")  # train.test_rollout, "auto" resolved
 
 
 class NaNPointReach(PointReach):
@@ -213,6 +214,10 @@ def test_with_overrides_returns_a_validated_copy():
             {"train.target_update_every": 0},
             r"train.target_update_every must be a positive int \(gradient steps\) or None "
             r"\(once per cycle\), got 0",
+        ),
+        (
+            {"train.test_rollout": "both"},
+            r"train.test_rollout is 'both'; allowed: auto, separate, shared",
         ),
         (
             {"train.target_update_every": 2.5},
@@ -435,3 +440,98 @@ def test_targets_update_after_every_kth_gradient_step_of_the_run(start):
     jax.tree.map(
         lambda a, b: np.testing.assert_allclose(a, b, rtol=1e-5, atol=1e-6), learner, manual
     )
+
+
+# --- test episodes: a separate or a shared rollout -----------------------------------------
+class StepTraces(PointReach):
+    """PointReach that counts how often its ``step`` is traced (copies in a program)."""
+
+    traces = 0
+
+    def step(self, state, action):
+        type(self).traces += 1
+        return super().step(state, action)
+
+
+# a success radius that random policies often meet: the test success is informative
+EASY_ENV = PointReach(PointReach.Config(episode_length=5, distance_threshold=0.6))
+
+
+def test_test_rollout_auto_shares_when_the_tests_fit_the_cycles_envs():
+    def derived(overrides):
+        d = derive(with_overrides(Config(), {**TINY, **overrides}), TINY_ENV)
+        return d.test_rollout, d.rollout_envs
+
+    assert derived({}) == ("shared", 4)  # 4 test episodes, 4 envs
+    assert derived({"train.n_test_episodes": 2}) == ("shared", 4)
+    assert derived({"train.n_test_episodes": 8}) == ("separate", 4)
+    assert derived({"train.n_test_episodes": 8, "train.test_rollout": "shared"}) == ("shared", 8)
+    assert derived({"train.test_rollout": "separate"}) == ("separate", 4)
+
+
+@pytest.mark.parametrize(("mode", "copies"), [("separate", 2), ("shared", 1)])
+def test_the_epoch_program_holds_one_env_step_per_rollout(mode, copies):
+    env = StepTraces(TINY_ENV.config)
+    trainer = make_train(with_overrides(Config(), {**TINY, "train.test_rollout": mode}), env)
+    state = jax.eval_shape(trainer.init, jax.random.key(0))
+    before = StepTraces.traces
+    jax.jit(trainer.run_epoch).lower(state, jax.random.key(1))
+    assert StepTraces.traces - before == copies
+
+
+@pytest.mark.parametrize("n_test", [2, 4, 6])
+def test_a_shared_rollout_gives_the_separate_rollouts_result(n_test):
+    """Same keys, same sizes: the cycles and the test episodes come out as with separate
+    rollouts, whichever of num_envs (4) and n_test_episodes is larger (the surplus envs of a
+    phase are stepped, not used: JAX's partitionable threefry draws prefixes alike)."""
+    runs = {}
+    for mode in TEST_MODES:
+        cfg = with_overrides(
+            Config(), {**TINY, "train.n_test_episodes": n_test, "train.test_rollout": mode}
+        )
+        trainer = make_train(cfg, EASY_ENV)
+        counter = TraceCounter(trainer.run_epoch)
+        state, metrics = _epochs(jax.jit(trainer.init), jax.jit(counter), jax.random.key(9), 3)
+        assert counter.count == 1
+        runs[mode] = (state, metrics, jax.jit(trainer.evaluate)(state, jax.random.key(10)))
+    (sep_state, sep_m, sep_eval), (sh_state, sh_m, sh_eval) = runs["separate"], runs["shared"]
+    jax.tree.map(np.testing.assert_array_equal, sep_state.buffer, sh_state.buffer)
+    jax.tree.map(
+        lambda a, b: np.testing.assert_allclose(a, b, rtol=1e-6, atol=1e-7),
+        (sep_state.learner, sep_m),
+        (sh_state.learner, sh_m),
+    )
+    jax.tree.map(np.testing.assert_array_equal, sep_eval, sh_eval)
+    rates = [float(m["test_success_rate"]) for m in sep_m] + [float(sep_eval["test_success_rate"])]
+    assert 0 < max(rates) and min(rates) < 1, rates  # informative: neither all 0 nor all 1
+
+
+def test_a_shared_rollout_larger_than_the_cycles_stores_num_envs_episodes():
+    """n_test_episodes > num_envs, shared: every phase steps n_test envs; the cycles keep
+    their first num_envs episodes and the tests are the standalone evaluate's."""
+    cfg = with_overrides(
+        Config(), {**TINY, "train.n_test_episodes": 6, "train.test_rollout": "shared"}
+    )
+    trainer = make_train(cfg, EASY_ENV)
+    k_init, k_run = jax.random.split(jax.random.key(11))
+    state = jax.jit(trainer.init)(k_init)
+    after, m = jax.jit(trainer.run_epoch)(state, k_run)
+    assert int(after.buffer.size) == int(m["episodes"]) == 2 * 4
+    _, k_test = jax.random.split(k_run)
+    alone = jax.jit(trainer.evaluate)(after, k_test)  # the test phase ran on this learner
+    for k in ("test_success_rate", "test_nonfinite_resets"):
+        np.testing.assert_array_equal(m[k], alone[k])
+
+
+def test_shared_rollout_shards_agree_with_one_shard():
+    cfg = {**TINY, "train.num_envs": 4, "train.n_test_episodes": 4, "train.batch_size": 32}
+    runs = []
+    for shards in (1, 2):
+        over = {**cfg, "train.shards": shards, "train.test_rollout": "shared"}
+        trainer = make_train(with_overrides(Config(), over), EASY_ENV)
+        assert trainer.derived.test_rollout == "shared"
+        runs.append(jax.jit(trainer.train)(jax.random.key(12))[1])
+    for k in ("episodes", "grad_steps", "buffer_size", "test_nonfinite_resets"):
+        np.testing.assert_array_equal(runs[0][k], runs[1][k])
+    assert np.all(np.isfinite(runs[1]["critic_loss"]))
+    assert runs[1]["test_success_rate"].shape == (TINY["train.epochs"],)
