@@ -19,13 +19,13 @@
 #   envs-hand    HandManipulateBlockRotateXYZ throughput, reference and fast, N = 4k / 16k
 #   dpp          benchmarks/dpp.py (stages of the DTGSH selection, Jacobi eigh on GPU)
 #   samplers     benchmarks/samplers.py
-#   compile      FetchPush epoch program at the push stage's sizes, test episodes in a
-#                separate vs a shared rollout (benchmarks/compile.py; two compiles)
+#   compile      FetchPush epoch program at the push stage's sizes (one seed), test episodes
+#                in a separate vs a shared rollout (benchmarks/compile.py; two compiles)
 #   pnp-her      FetchPickAndPlace, her, 3 seeds, the push stage's sizes (curve against
 #   pnp-dtgsh    DTGSH's table); dtgsh the same, in its own call (two compiles of ~4 min
 #                do not fit one call)
 #   hand-her     HandManipulateBlockRotateXYZ, her / dtgsh, 3 seeds each, the same sizes
-#   hand-dtgsh
+#   hand-dtgsh   (these four resume: call a stage again on the warm machine to extend its run)
 set -euo pipefail
 stage=${1:?usage: campaign.sh STAGE [OUT]}
 out=${2:-${OUT:-benchmarks/results}}
@@ -51,6 +51,7 @@ envs="python3 benchmarks/envs.py --out $out --append --budget 1.0"
 # 1.2M FetchPush env steps a seed, the targets moving once per 539 steps).
 big="--tag n512 --set train.num_envs=512 --set train.cycles_per_epoch=4 --set train.grad_steps_per_cycle=539
   --set train.target_update_every=40"
+long="--resume runs/campaign/$stage --compile-cache runs/xla"
 case $stage in
   reach) $train --env FetchReach --env-option physics=fast --epochs 5 ;;
   reach-side) python3 benchmarks/side_by_side.py --out "$out" --sb3-out "$out/sb3" \
@@ -68,9 +69,11 @@ case $stage in
   dpp) python3 benchmarks/dpp.py --out "$out" ;;
   samplers) python3 benchmarks/samplers.py --out "$out" ;;
   compile) python3 benchmarks/compile.py --out "$out" --env FetchPush --env-option physics=fast \
-         --seeds 3 $big ;;
+         $big ;;
+  # Repeated calls on one warm machine continue the run (runs/ is git-ignored, so it stays
+  # there between calls); a fresh machine starts it again (see "invocations" in the JSON).
   pnp-her|pnp-dtgsh) $train --env FetchPickAndPlace --env-option physics=fast --seeds 3 \
-         --sampler "${stage#pnp-}" --epochs 60 --time-budget 240 $big ;;
+         --sampler "${stage#pnp-}" --epochs 60 --time-budget 240 $big $long ;;
   hand-her|hand-dtgsh) $train --env HandManipulateBlockRotateXYZ --env-option physics=fast \
-         --seeds 3 --sampler "${stage#hand-}" --epochs 60 --time-budget 240 $big ;;
+         --seeds 3 --sampler "${stage#hand-}" --epochs 60 --time-budget 240 $big $long ;;
 esac

@@ -16,7 +16,12 @@ One run on the default JAX device:
    composing them inside one jitted epoch.
 
 ``--sampler her,dtgsh`` trains each sampler in turn in the same process, with the same
-seeds, and puts them side by side. Writes
+seeds, and puts them side by side. ``--resume DIR`` lets one run span several invocations
+(a run longer than one 10-minute call of the device tool): each invocation continues the
+run saved in ``DIR/<sampler>`` (the vmapped state as an orbax checkpoint, the curve so far)
+and saves it again when its ``--time-budget`` is spent; the curve's seconds are training
+seconds summed over the invocations, and every invocation's compile is listed apart
+(``--compile-cache DIR`` turns the later ones into cache loads). Writes
 ``benchmarks/results/train-<env>-<samplers>-<device>.json`` / ``.md`` and a plot ``.png``
 (success vs env steps and vs seconds) when matplotlib is available.
 """
@@ -59,7 +64,21 @@ def _args(argv=None):
         "--time-budget",
         type=float,
         default=None,
-        help="stop training after this many seconds of wall-clock",
+        help="stop training after this many seconds of wall-clock (of this invocation's epochs)",
+    )
+    p.add_argument(
+        "--resume",
+        metavar="DIR",
+        default=None,
+        help="continue the run saved in DIR/<sampler> (if any) and save it there at the end, "
+        "so that one run spans several invocations (calls of the device tool on one machine)",
+    )
+    p.add_argument(
+        "--compile-cache",
+        metavar="DIR",
+        default=None,
+        help="persistent XLA cache (default: none, so compile times are true compiles); with "
+        "--resume, a later invocation then loads the epoch program instead of compiling it",
     )
     args = p.parse_args(argv)
     if not all(c.isalnum() or c in "-_." for c in args.tag):
@@ -106,6 +125,49 @@ def _throughput(curve, t_cfg, episode_length, n):
     }
 
 
+def _save(directory: Path, state, record) -> None:
+    """The vmapped state as an orbax checkpoint and the record so far, for ``--resume``."""
+    import json
+
+    from jaxher.checkpoint import CheckpointStore
+
+    store = CheckpointStore(directory / "state", max_to_keep=1)
+    store.save(len(record["curve"]), state)
+    store.close()
+    (directory / "record.json").write_text(json.dumps(record, indent=1, default=str))
+
+
+def _restore(directory: Path, state, record, seeds: int):
+    """``(state, record)`` of the run saved in ``directory`` if there is one, else the
+    fresh ones; a saved run of another configuration is an error, not a silent restart."""
+    import json
+
+    import jax
+
+    from jaxher.checkpoint import CheckpointStore
+
+    path = directory / "record.json"
+    if not path.exists():
+        return state, record
+    saved = json.loads(path.read_text())
+    fresh = json.loads(json.dumps(record, default=str))
+    for r in (saved, fresh):  # more epochs may extend a run
+        r["config"]["train"].pop("epochs", None)
+    for key in ("config", "env_options"):
+        if saved[key] != fresh[key]:
+            raise SystemExit(
+                f"--resume {directory.parent}: the saved {saved['sampler']} run has another "
+                f"{key} than this one ({saved[key]} vs {fresh[key]}); give another directory"
+            )
+    if len(saved["curve"][-1]["test_success_per_seed"]) != seeds:
+        raise SystemExit(f"--resume {directory.parent}: the saved run has other --seeds")
+    store = CheckpointStore(directory / "state", max_to_keep=1)
+    state = store.restore(jax.eval_shape(lambda: state))
+    store.close()
+    print(f"  resumed at epoch {len(saved['curve'])} from {directory}", flush=True)
+    return state, {**saved, "config": record["config"], "complete": False, "pieces": None}
+
+
 def _run_one(args, backend, sampler, on_epoch=lambda record: None):
     """Trains one sampler (``--seeds`` vmapped) and times its pieces; returns a record.
 
@@ -138,7 +200,6 @@ def _run_one(args, backend, sampler, on_epoch=lambda record: None):
     compile_s = time.perf_counter() - t0
     print(f"{t_cfg.env}/{sampler} on {backend}: {n} seed(s), compile {compile_s:.1f} s", flush=True)
 
-    curve, wall, reached = [], 0.0, None
     record = {
         "sampler": sampler,
         "env_options": env_options,
@@ -146,16 +207,25 @@ def _run_one(args, backend, sampler, on_epoch=lambda record: None):
         "episode_length": d.episode_length,
         "compile_s": compile_s,
         "reached_target": None,
-        "curve": curve,
+        "curve": [],
         "pieces": None,
         "complete": False,
+        "invocations": [],
     }
-    for e in range(t_cfg.epochs):
+    saved = Path(args.resume) / sampler if args.resume else None
+    if saved is not None:
+        state, record = _restore(saved, state, record, n)
+    record["invocations"].append({"start_epoch": len(record["curve"]), "compile_s": compile_s})
+    curve, reached = record["curve"], record["reached_target"]
+    wall = curve[-1]["wall_s"] if curve else 0.0
+    this_call = 0.0
+    for e in range(len(curve), t_cfg.epochs):
         t0 = time.perf_counter()
         state, m = compiled(state, epoch_keys(e))
         m = jax.device_get(m)
         dt = time.perf_counter() - t0
         wall += dt
+        this_call += dt
         success = np.asarray(m["test_success_rate"], dtype=float)
         row = {
             "epoch": e + 1,
@@ -182,8 +252,10 @@ def _run_one(args, backend, sampler, on_epoch=lambda record: None):
             reached_target=reached, throughput=_throughput(curve, t_cfg, d.episode_length, n)
         )
         on_epoch(record)
-        if args.time_budget is not None and wall > args.time_budget:
+        if args.time_budget is not None and this_call > args.time_budget:
             break
+    if saved is not None:
+        _save(saved, state, record)
 
     throughput = _throughput(curve, t_cfg, d.episode_length, n)
     epoch_s = throughput["epoch_s_median"]
@@ -304,6 +376,13 @@ def run(argv=None) -> tuple[dict, Path]:
     from jaxher.cli import parse_pairs
 
     args = _args(argv)
+    if args.resume:
+        try:  # before any compile: a run that cannot be saved should not start
+            import orbax.checkpoint  # noqa: F401
+        except ImportError as err:
+            raise SystemExit(f"--resume needs orbax-checkpoint ({err}); install it") from None
+    if args.compile_cache:
+        jax.config.update("jax_compilation_cache_dir", args.compile_cache)
     backend = jax.default_backend()
     names = [s.strip() for s in args.sampler.split(",") if s.strip()]
     if not names:

@@ -117,3 +117,35 @@ def test_compile_benchmark_measures_both_modes_and_writes_its_files(tmp_path):
     assert "| shared | 4 |" in path.with_suffix(".md").read_text()
     with pytest.raises(SystemExit):
         compile_bench._args(["--seeds", "0"])
+
+
+TRAIN_TINY = [
+    "--env",
+    "PointReach",
+    "--no-pieces",
+    "--seeds",
+    "2",
+    *("--set", "train.num_envs=4", "--set", "train.n_test_episodes=4"),
+    *("--set", "train.cycles_per_epoch=2", "--set", "train.grad_steps_per_cycle=2"),
+    *("--set", "train.batch_size=16", "--set", "ddpg.hidden_sizes=[8]"),
+    *("--set", "replay.capacity=2000"),
+]
+
+
+def test_train_benchmark_resumed_over_two_invocations_is_the_uninterrupted_run(tmp_path):
+    from benchmarks import train as train_bench
+
+    straight, _ = train_bench.run([*TRAIN_TINY, "--epochs", "3", "--out", str(tmp_path / "a")])
+    resume = ["--resume", str(tmp_path / "saved"), "--out", str(tmp_path / "b")]
+    first, _ = train_bench.run([*TRAIN_TINY, "--epochs", "3", "--time-budget", "1e-9", *resume])
+    assert len(first["runs"][0]["curve"]) == 1  # the budget stops it after one epoch
+    second, _ = train_bench.run([*TRAIN_TINY, "--epochs", "3", *resume])
+    run, ref = second["runs"][0], straight["runs"][0]
+    assert [c["epoch"] for c in run["curve"]] == [1, 2, 3]
+    for key in ("test_success_per_seed", "critic_loss_median", "env_steps_per_seed"):
+        assert [c[key] for c in run["curve"]] == [c[key] for c in ref["curve"]], key
+    assert [i["start_epoch"] for i in run["invocations"]] == [0, 1]
+    walls = [c["wall_s"] for c in run["curve"]]
+    assert walls == sorted(walls)  # training seconds add up over the invocations
+    with pytest.raises(SystemExit, match="another config"):
+        train_bench.run([*TRAIN_TINY, "--epochs", "4", "--set", "train.batch_size=8", *resume])
