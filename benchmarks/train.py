@@ -159,7 +159,7 @@ def _restore(directory: Path, state, record, seeds: int):
                 f"--resume {directory.parent}: the saved {saved['sampler']} run has another "
                 f"{key} than this one ({saved[key]} vs {fresh[key]}); give another directory"
             )
-    if len(saved["curve"][-1]["test_success_per_seed"]) != seeds:
+    if saved["curve"] and len(saved["curve"][-1]["test_success_per_seed"]) != seeds:
         raise SystemExit(f"--resume {directory.parent}: the saved run has other --seeds")
     store = CheckpointStore(directory / "state", max_to_keep=1)
     state = store.restore(jax.eval_shape(lambda: state))
