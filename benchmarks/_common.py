@@ -30,6 +30,24 @@ def slugify(name: str) -> str:
     return re.sub(r"[^a-z0-9]+", "-", name.lower()).strip("-")
 
 
+def add_tag_argument(parser) -> None:
+    """``--tag``: a suffix of the results file name (validated by :func:`check_tag`)."""
+    parser.add_argument(
+        "--tag", default="", help="suffix of the results file name, for runs with --set sizes"
+    )
+
+
+def check_tag(parser, tag: str) -> None:
+    """Rejects a ``--tag`` that would not make a plain file name."""
+    if not all(c.isalnum() or c in "-_." for c in tag):
+        parser.error(f"--tag {tag!r}: use letters, digits, '-', '_' or '.' only")
+
+
+def run_name(*parts: str | None, tag: str = "") -> str:
+    """The results file name of a run: its non-empty parts and ``tag``, '-'-joined, lowercase."""
+    return "-".join(p for p in (*parts, tag) if p).lower()
+
+
 def device_info() -> dict[str, Any]:
     """The default JAX device: platform, kind (e.g. 'cpu', 'NVIDIA H100 80GB HBM3'), slug."""
     import jax

@@ -36,7 +36,7 @@ def _args(argv=None):
     p.add_argument("--env-option", action="append", default=[], metavar="KEY=VALUE")
     p.add_argument("--set", action="append", default=[], dest="overrides", metavar="KEY=VALUE")
     p.add_argument("--seeds", type=int, default=1, help="seeds vmapped in the epoch program")
-    p.add_argument("--tag", default="", help="suffix of the results file name")
+    _common.add_tag_argument(p)
     p.add_argument(
         "--rollout",
         action="store_true",
@@ -46,8 +46,7 @@ def _args(argv=None):
     args = p.parse_args(argv)
     if args.seeds < 1:
         p.error(f"--seeds must be >= 1, got {args.seeds}")
-    if not all(c.isalnum() or c in "-_." for c in args.tag):
-        p.error(f"--tag {args.tag!r}: use letters, digits, '-', '_' or '.' only")
+    _common.check_tag(p, args.tag)
     return args
 
 
@@ -193,9 +192,7 @@ def _run(args) -> int:
         modes=modes,
     )
     payload["versions"].update(_common.versions(("mujoco-mjx",)))
-    physics = env_options.get("physics")
-    name = f"compile-{args.env}{'-' + physics if physics else ''}"
-    name = (name + (f"-{args.tag}" if args.tag else "")).lower()
+    name = _common.run_name("compile", args.env, env_options.get("physics"), tag=args.tag)
     md = _markdown(payload)
     path, _ = _common.write_results(args.out, name, payload, md)
     print(md)

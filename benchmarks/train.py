@@ -52,9 +52,7 @@ def _args(argv=None):
     p.add_argument("--set", action="append", default=[], dest="overrides", metavar="KEY=VALUE")
     p.add_argument("--env-option", action="append", default=[], metavar="KEY=VALUE")
     p.add_argument("--out", default=str(_common.REPO_ROOT / "benchmarks" / "results"))
-    p.add_argument(
-        "--tag", default="", help="suffix of the results file name, for runs with --set sizes"
-    )
+    _common.add_tag_argument(p)
     p.add_argument(
         "--no-pieces",
         action="store_true",
@@ -81,8 +79,7 @@ def _args(argv=None):
         "--resume, a later invocation then loads the epoch program instead of compiling it",
     )
     args = p.parse_args(argv)
-    if not all(c.isalnum() or c in "-_." for c in args.tag):
-        p.error(f"--tag {args.tag!r}: use letters, digits, '-', '_' or '.' only")
+    _common.check_tag(p, args.tag)
     return args
 
 
@@ -388,8 +385,7 @@ def run(argv=None) -> tuple[dict, Path]:
     if not names:
         raise SystemExit(f"--sampler needs at least one name, got {args.sampler!r}")
     physics = parse_pairs(args.env_option, "--env-option").get("physics")
-    name = f"train-{args.env}-{'-'.join(names)}{'-' + physics if physics else ''}"
-    name = (name + (f"-{args.tag}" if args.tag else "")).lower()
+    name = _common.run_name("train", args.env, "-".join(names), physics, tag=args.tag)
 
     def write(runs):
         payload = _common.metadata(

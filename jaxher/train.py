@@ -429,12 +429,9 @@ def _phase(p: _Parts, state: TrainState, xs):
 def _evaluate(p: _Parts, state: TrainState, key: jax.Array) -> dict[str, jax.Array]:
     """``n_test_episodes`` deterministic episodes, one per env, in parallel (in a shared
     rollout of ``rollout_envs`` envs, the first ``n_test_episodes`` of them)."""
-    if p.derived.test_rollout == "shared":
-        return _test_metrics(p, _rollout(p, state, key, explore=False)[1])
-    n = p.cfg.train.n_test_episodes
-    act = _act(p, state, explore=False)
-    _, info = acting.rollout(p.env, act, key, n, p.derived.episode_length, p.derived.batching)
-    return _test_metrics(p, info)
+    shared = p.derived.test_rollout == "shared"
+    n = p.derived.rollout_envs if shared else p.cfg.train.n_test_episodes
+    return _test_metrics(p, _rollout(p, state, key, explore=False, num_envs=n)[1])
 
 
 def _run_epoch(p: _Parts, state: TrainState, key: jax.Array):
@@ -601,11 +598,18 @@ class CyclePieces(NamedTuple):
     evaluate: Callable[[TrainState, jax.Array], dict[str, jax.Array]]
 
 
-def _rollout(p: _Parts, state: TrainState, key: jax.Array, explore: bool | jax.Array = True):
-    """The cycles' rollout: ``rollout_envs`` envs (``num_envs`` unless shared with the tests)."""
+def _rollout(
+    p: _Parts,
+    state: TrainState,
+    key: jax.Array,
+    explore: bool | jax.Array = True,
+    num_envs: int | None = None,
+):
+    """``num_envs`` episodes of :func:`_act`'s policy; by default the cycles' rollout of
+    ``rollout_envs`` envs (``num_envs`` unless shared with the tests)."""
     d = p.derived
-    act = _act(p, state, explore)
-    return acting.rollout(p.env, act, key, d.rollout_envs, d.episode_length, d.batching)
+    n = d.rollout_envs if num_envs is None else num_envs
+    return acting.rollout(p.env, _act(p, state, explore), key, n, d.episode_length, d.batching)
 
 
 def make_cycle_pieces(cfg: Config, env: Any) -> CyclePieces:
