@@ -17,7 +17,11 @@ Measures, in one run on ``jax.devices()[0]``:
       trajectory diversity with np.linalg.det per window), and the speed-ups;
   (e) the dual sampler on random Fourier features (``sample_kdpp_dual`` of
       ``rbf_random_features``) next to the exact one, and its total-variation distance to
-      the exact RBF k-DPP on ground sets small enough to enumerate.
+      the exact RBF k-DPP on ground sets small enough to enumerate;
+  (f) the low-rank sampler (``sample_kdpp_lowrank``: pivoted Cholesky of rank r, no m x m
+      ``eigh``) for one DTGSH minibatch, per call and amortised, as a ratio to the DDPG
+      step, with its certificate trace(E) / floor per goal type (<= 1: the draw is as
+      exact as ``sample_kdpp``'s; above: a Nystrom approximation).
 Writes ``<out>/dpp-<device>.json`` (raw numbers and metadata) and ``<out>/dpp-<device>.md``.
 """
 
@@ -224,6 +228,23 @@ def kdpp_fn(sigma: float):
         return dpp.sample_kdpp(key, dpp.rbf_kernel(goals, sigma), NUM_SELECTED)
 
     return jax.jit(jax.vmap(one))
+
+
+def lowrank_fn(sigma: float, rank: int):
+    def one(key, goals):
+        return dpp.sample_kdpp_lowrank(key, dpp.rbf_kernel(goals, sigma), NUM_SELECTED, rank=rank)
+
+    return jax.vmap(one)
+
+
+def lowrank_certificate(goals: np.ndarray, sigma: float, rank: int) -> list[float]:
+    """trace(E) / floor per candidate set: E = L - G G^T of the rank-r pivoted Cholesky,
+    floor = rtol * lambda_max (float32 eigh, the exact sampler's floor)."""
+    L = dpp.rbf_kernel(jnp.asarray(goals), sigma)
+    resid = jax.vmap(lambda x: dpp.pivoted_cholesky(x, rank)[1])(L)
+    lam_max = np.asarray(jnp.linalg.eigvalsh(L))[:, -1]
+    rtol = dpp.DEFAULT_RTOL_EPS * float(np.finfo(np.float32).eps)
+    return [float(v) for v in np.sum(np.asarray(resid), axis=1) / (rtol * lam_max)]
 
 
 def dual_fn(sigma: float, num_features: int):
@@ -521,6 +542,47 @@ def main(argv=None) -> None:
         for kind in GOALS
         for m, k in ((8, 3),) + (() if quick else ((10, 5),))
     ]
+
+    # (f) the low-rank sampler for one minibatch, against the same DDPG step.
+    results["lowrank"] = []
+    for kind, (_, sigma) in GOALS.items():
+        for rank in (16,) if quick else (16, 24, 32):
+            one = lowrank_fn(sigma, rank)
+            call = _common.time_call(
+                jax.jit(one), candidate_inputs(rng, kind, DRAWS_PER_MINIBATCH, 3), budget_s=budget
+            )
+            scan_inputs = [
+                (
+                    jax.random.split(jax.random.key(6), (inner, DRAWS_PER_MINIBATCH)),
+                    jnp.asarray(
+                        make_goals(rng, kind, (inner, DRAWS_PER_MINIBATCH, NUM_CANDIDATES))
+                    ),
+                )
+            ]
+            amortised = (
+                _common.time_call(scanned(one), scan_inputs, budget_s=budget, min_repeats=3)[
+                    "median_s"
+                ]
+                / inner
+            )
+            cert = lowrank_certificate(make_goals(rng, kind, (8, NUM_CANDIDATES)), sigma, rank)
+            results["lowrank"].append(
+                {
+                    "goals": kind,
+                    "rank": rank,
+                    "selection_call": call,
+                    "selection_amortised_s": amortised,
+                    "ratio_call": call["median_s"] / ddpg_call["median_s"],
+                    "ratio_amortised": amortised / minibatch["ddpg_step_amortised_s"],
+                    "speedup_vs_exact_amortised": minibatch[kind]["selection_amortised_s"]
+                    / amortised,
+                    "trace_error_over_floor": cert,
+                }
+            )
+            print(
+                f"  low-rank {kind} r={rank}: {amortised / minibatch['ddpg_step_amortised_s']:.2f}x"
+                f" a DDPG step amortised; trace(E)/floor max {max(cert):.2g}"
+            )
     results["total_runtime_s"] = time.perf_counter() - t_start
     payload = _common.metadata(benchmark="dpp", quick=quick, results=results)
     json_path, md_path = _common.write_results(args.out, "dpp", payload, to_markdown(payload))
@@ -680,8 +742,41 @@ def to_markdown(payload: dict) -> str:
             rows,
         ),
         "",
-        f"Total benchmark runtime {res['total_runtime_s']:.0f} s.",
     ]
+    if "lowrank" in res:
+        lines += [
+            "## (f) Low-rank sampler: pivoted Cholesky of rank r (one DTGSH minibatch)",
+            "",
+            "trace(E) / floor over 8 candidate sets, E = L - G G^T: at most 1 means the draw"
+            " is as exact as the exact sampler's (its kernel within [-trace(E), floor] of L);"
+            " above 1 it is a Nystrom approximation of the RBF k-DPP.",
+            "",
+            _common.markdown_table(
+                [
+                    "goals",
+                    "rank r",
+                    "per call",
+                    "amortised",
+                    "ratio to DDPG (amortised)",
+                    "vs exact (amortised)",
+                    "trace(E) / floor (max)",
+                ],
+                [
+                    [
+                        r["goals"],
+                        r["rank"],
+                        ft(r["selection_call"]["median_s"]),
+                        ft(r["selection_amortised_s"]),
+                        f"{r['ratio_amortised']:.2f}",
+                        f"{r['speedup_vs_exact_amortised']:.2f}x",
+                        f"{max(r['trace_error_over_floor']):.2g}",
+                    ]
+                    for r in res["lowrank"]
+                ],
+            ),
+            "",
+        ]
+    lines.append(f"Total benchmark runtime {res['total_runtime_s']:.0f} s.")
     return "\n".join(lines)
 
 

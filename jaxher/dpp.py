@@ -66,11 +66,13 @@ __all__ = [
     "kdpp_log_prob",
     "logdet_psd",
     "pairwise_sq_dists",
+    "pivoted_cholesky",
     "rbf_kernel",
     "rbf_random_features",
     "sample_dpp",
     "sample_kdpp",
     "sample_kdpp_dual",
+    "sample_kdpp_lowrank",
     "trajectory_diversity",
 ]
 
@@ -534,7 +536,9 @@ def _eigh_floored(L: jax.Array, rtol: float):
     return lam, jnp.maximum(lam, floor), vecs
 
 
-def _select_eigenvectors(u: jax.Array, log_lam: jax.Array, table: jax.Array, k: int):
+def _select_eigenvectors(
+    u: jax.Array, log_lam: jax.Array, table: jax.Array, k: int, count: jax.Array | None = None
+):
     """Eigenvector selection of [KT, Alg. 8], walking n = N..1 with a fixed trip count.
 
     Item n (of the prefix table's columns) is kept with probability
@@ -542,7 +546,8 @@ def _select_eigenvectors(u: jax.Array, log_lam: jax.Array, table: jax.Array, k: 
     of nonzero items left, e_r^{n-1} = -inf and the log-probability is exactly 0, so the
     walk never ends with fewer than it can pick. Returns the (N,) keep mask and the count
     r left for the items behind the table's initial column (0 when that column is empty).
-    ``u`` holds (N,) U(0, 1) draws.
+    ``u`` holds (N,) U(0, 1) draws; ``table`` has k + 1 rows (orders 0..k); the walk
+    picks ``count`` items (traced, <= k; None: k).
     """
     log_u = jnp.log(u)
     prev = table[:, :-1].T  # (N, k + 1): prefix without item n
@@ -554,23 +559,25 @@ def _select_eigenvectors(u: jax.Array, log_lam: jax.Array, table: jax.Array, k: 
         take = (r > 0) & (log_u_n < log_p)
         return r - take.astype(r.dtype), take
 
+    count = jnp.asarray(k if count is None else count, jnp.int32)
     xs = (log_lam[::-1], prev[::-1], cur[::-1], log_u)
     r_left, take = _by_platform(
         xs,
-        cpu=lambda xs: _scan(step, jnp.asarray(k, jnp.int32), xs),
-        default=lambda xs: _walk_assoc(xs, k),
+        count,
+        cpu=lambda xs, count: _scan(step, count, xs),
+        default=lambda xs, count: _walk_assoc(xs, k, count),
     )
     return take[::-1], r_left
 
 
-def _walk_assoc(xs, k: int):
+def _walk_assoc(xs, k: int, count: jax.Array | None = None):
     """The eigenvector walk of :func:`_select_eigenvectors` in O(log N) parallel rounds.
 
     Step n maps the count still to pick, r in {0..k}, to r - take_n(r), and take_n(r)
     depends only on r and step n's inputs, so each step is a function on {0..k} (a
     (k + 1,) int table); composing tables is associative (``lax.associative_scan``), and
-    the prefix compositions applied to the initial r = k give every step's count exactly
-    as the sequential walk does (same comparisons, same inputs).
+    the prefix compositions applied to the initial r = count (default k) give every
+    step's count exactly as the sequential walk does (same comparisons, same inputs).
     """
     log_lam, prev, cur, log_u = xs  # (N,), (N, k + 1), (N, k + 1), (N,) in walk order
     r = jnp.arange(k + 1, dtype=jnp.int32)
@@ -581,8 +588,10 @@ def _walk_assoc(xs, k: int):
     def compose(first, then):  # apply `first`, then `then`
         return jnp.take_along_axis(then, first, axis=-1)
 
-    after = lax.associative_scan(compose, tables)[:, k]  # (N,) r after each step
-    before = jnp.concatenate([jnp.full((1,), k, jnp.int32), after[:-1]])
+    count = jnp.asarray(k if count is None else count, jnp.int32)
+    prefix = lax.associative_scan(compose, tables)  # (N, k + 1)
+    after = jnp.take(prefix, count, axis=1)  # (N,) r after each step
+    before = jnp.concatenate([count[None], after[:-1]])
     return after[-1], before > after
 
 
@@ -771,6 +780,90 @@ def sample_kdpp_dual(
     return _chain_rule(u[1 : k + 1, :m], basis)
 
 
+def sample_kdpp_lowrank(
+    key: jax.Array, L: jax.Array, k: int, *, rank: int, rtol: float | None = None
+) -> jax.Array:
+    """k-DPP sample through a rank-``rank`` pivoted Cholesky of L, with no m x m ``eigh``.
+
+    For kernels of low numerical rank (RBF kernels on clustered goals: 100 Fetch goals at
+    sigma 0.5 keep 11 to 13 eigenvalues above the floor) the exact sampler spends its time
+    on the m x m ``eigh`` and a k-step chain rule. This one works in ``rank`` dimensions:
+
+    1. L = G G^T + E by :func:`pivoted_cholesky` (E PSD, ||E|| <= trace(E)); the small
+       dual G^T G = W diag(mu) W^T by an r x r ``eigh``; floor = rtol * mu_max, and the
+       dual eigenvalues at or below it are dropped (as :func:`sample_kdpp_dual` does).
+    2. The draw is from the k-DPP of L~ = floor * I + A, A = sum over kept i of
+       mu_i v_i v_i^T (v_i = G w_i / sqrt(mu_i)). Since
+       det(floor I + A_S) = sum_{T subset S} floor^(k - |T|) det(A_T), a k-DPP of L~ is the
+       mixture: draw j with probability proportional to
+       floor^(k - j) C(m - j, k - j) e_j(mu); draw T from the j-DPP of A
+       ([KT, Alg. 8] over the r dual eigenvalues, then the chain rule over at most r
+       steps); add k - j items uniformly from the rest. Summing the joint probability over
+       T gives P(S) = det(L~_S) / Z exactly.
+
+    L~ - L = floor * I - E - D, where D (the dropped dual directions) has norm <= floor,
+    so every eigenvalue of L~ - L lies in [-trace(E), floor]: when L's numerical rank is
+    at most ``rank`` (trace(E) at the floor's level, which ``pivoted_cholesky`` reports)
+    the sample is as exact as :func:`sample_kdpp`'s (whose L' - L lies in [0, floor]).
+    When it is not, L~ is the Nystrom approximation of L on the pivots, off by trace(E):
+    an approximate RBF k-DPP, like ``kernel="rff"``. Sequential depth: ``rank`` pivot
+    steps and at most ``rank`` chain-rule steps, against k chain-rule steps plus the
+    m x m ``eigh`` of :func:`sample_kdpp`.
+
+    Args:
+      key: PRNG key; the same key and kernel give the same sample.
+      L: (m, m) symmetric PSD floating kernel (batch with jax.vmap).
+      k: static int in [1, m].
+      rank: static int in [1, m], columns of the pivoted Cholesky (the numerical rank it
+        resolves).
+      rtol: static relative floor in (0, 1); None -> 100 * finfo(dtype).eps.
+
+    Returns:
+      (k,) int32 distinct item indices: the j-DPP part (ascending), then the uniform
+      completion (in random order).
+    """
+    L = _as_kernel(L)
+    m = L.shape[0]
+    dtype = L.dtype
+    k = _check_int("k", k, 1, m)
+    rank = _check_int("rank", rank, 1, m)
+    rtol = _resolve_rtol(rtol, dtype)
+    num_orders = min(k, rank)  # |T| <= k, and A has rank <= rank
+
+    g, _, _ = _pivoted_cholesky(L, rank, _pivot_tol(L, rtol))
+    dual = g.T @ g
+    mu, w = jnp.linalg.eigh(0.5 * (dual + dual.T))  # ascending
+    floor = _spectral_floor(mu[-1], rtol)
+    resolved = mu > floor
+    log_mu = jnp.where(resolved, jnp.log(jnp.where(resolved, mu, 1.0)), -jnp.inf)
+    table = _esp_table(log_mu, _esp_init(num_orders, dtype))  # (num_orders + 1, rank + 1)
+
+    u = _uniform(key, (rank + 3, max(m, num_orders + 1)), dtype)
+    orders = jnp.arange(num_orders + 1)
+    log_binom = (
+        lax.lgamma(m - orders + 1.0) - lax.lgamma(k - orders + 1.0) - lax.lgamma(m - k + 1.0)
+    ).astype(dtype)
+    log_weight = (k - orders) * jnp.log(floor) + log_binom + table[:, rank]
+    size = jnp.argmax(log_weight + _gumbel(u[0, : num_orders + 1])).astype(jnp.int32)
+    keep, _ = _select_eigenvectors(u[1, :rank], log_mu, table, num_orders, size)
+
+    scale = jnp.where(keep, lax.rsqrt(jnp.where(resolved, mu, 1.0)), 0.0)
+    v = (g @ w) * scale  # (m, rank): A's kept eigenvectors, zero columns elsewhere
+    # Cholesky QR: forming G^T G loses orthogonality of order eps * mu_max / mu (up to
+    # eps / rtol) in the columns near the floor; v is that close to orthonormal, so the
+    # rank x rank Cholesky of its Gram matrix is well conditioned and restores it.
+    both = keep[:, None] & keep[None, :]
+    gram = jnp.where(both, v.T @ v, jnp.eye(rank, dtype=dtype))
+    chol = jnp.linalg.cholesky(gram)
+    basis = jax.scipy.linalg.solve_triangular(chol, v.T, lower=True).T
+    picked, valid = _chain_rule(u[2 : rank + 2, :m], basis, size)
+
+    # Uniform completion: T's items outrank every U(0, 1) priority, so top_k returns T and
+    # k - j of the others, uniformly.
+    priority = u[rank + 2, :m].at[picked].max(jnp.where(valid, 2.0, 0.0))
+    return lax.top_k(priority, k)[1].astype(jnp.int32)
+
+
 def sample_dpp(key: jax.Array, L: jax.Array) -> jax.Array:
     """Exact sample of the (variable-size) DPP with L-ensemble kernel L [KT, Alg. 1].
 
@@ -883,8 +976,21 @@ def greedy_map_dpp(L: jax.Array, k: int, *, rtol: float | None = None) -> jax.Ar
     m = L.shape[0]
     k = _check_int("k", k, 1, m)
     rtol = _resolve_rtol(rtol, L.dtype)
-    diag = jnp.diagonal(L)
-    tol = rtol * jnp.maximum(jnp.max(diag), jnp.finfo(L.dtype).tiny)
+    return _pivoted_cholesky(L, k, _pivot_tol(L, rtol))[2]
+
+
+def _pivot_tol(L: jax.Array, rtol: float) -> jax.Array:
+    return rtol * jnp.maximum(jnp.max(jnp.diagonal(L)), jnp.finfo(L.dtype).tiny)
+
+
+def _pivoted_cholesky(L: jax.Array, rank: int, tol: jax.Array):
+    """Greedy-pivoted partial Cholesky; returns (factor (m, rank), residual (m,), pivots).
+
+    Step s pivots on the unchosen item with the largest residual diagonal and appends one
+    column; once no residual exceeds ``tol`` the column is zero and the pivot is the
+    lowest-index unchosen item. The same recursion is Chen et al.'s greedy MAP.
+    """
+    m = L.shape[0]
     items = jnp.arange(m)
 
     def step(carry, s):
@@ -898,6 +1004,34 @@ def greedy_map_dpp(L: jax.Array, k: int, *, rtol: float | None = None) -> jax.Ar
         coeffs = coeffs.at[:, s].set(col)
         return (coeffs, resid - col * col, avail & (items != j)), j
 
-    init = (jnp.zeros((m, k), L.dtype), diag, jnp.ones((m,), bool))
-    _, idx = _scan(step, init, jnp.arange(k))
-    return idx
+    init = (jnp.zeros((m, rank), L.dtype), jnp.diagonal(L), jnp.ones((m,), bool))
+    (coeffs, resid, _), idx = _scan(step, init, jnp.arange(rank))
+    return coeffs, resid, idx
+
+
+def pivoted_cholesky(
+    L: jax.Array, rank: int, *, rtol: float | None = None
+) -> tuple[jax.Array, jax.Array, jax.Array]:
+    """Greedy-pivoted partial Cholesky factorisation L ~ G G^T of rank ``rank``.
+
+    Step s pivots on the item with the largest residual diagonal and appends the
+    corresponding column of the Cholesky factor (the recursion of [Chen, Alg. 1], which is
+    also the Nystrom approximation on the pivot columns). E = L - G G^T is the Schur
+    complement of the pivots, PSD for PSD L, so ``trace(E) = sum(residual)`` bounds its
+    spectral norm: the factorisation certifies its own error. Pivots stop adding columns
+    (zero columns, lowest-index unchosen pivots) once no residual exceeds
+    ``rtol * max_i L_ii``.
+
+    Args:
+      L: (m, m) symmetric PSD floating kernel (batch with jax.vmap).
+      rank: static int in [1, m], the number of columns.
+      rtol: static relative residual tolerance in (0, 1); None -> 100 * finfo(dtype).eps.
+
+    Returns:
+      ``(G, residual, pivots)``: (m, rank) factor, (m,) residual diagonal of E (zero on
+      the pivots), (rank,) int32 pivots in order.
+    """
+    L = _as_kernel(L)
+    rank = _check_int("rank", rank, 1, L.shape[0])
+    rtol = _resolve_rtol(rtol, L.dtype)
+    return _pivoted_cholesky(L, rank, _pivot_tol(L, rtol))

@@ -134,6 +134,12 @@ COUNTERS = {
     "sample_kdpp_dual": TraceCounter(
         lambda ks, B, k: jax.vmap(lambda key: dpp.sample_kdpp_dual(key, B, k))(ks)
     ),
+    "sample_kdpp_lowrank": TraceCounter(
+        lambda ks, L, k, rank: jax.vmap(lambda key: dpp.sample_kdpp_lowrank(key, L, k, rank=rank))(
+            ks
+        )
+    ),
+    "pivoted_cholesky": TraceCounter(dpp.pivoted_cholesky),
     "sample_dpp": TraceCounter(lambda ks, L: jax.vmap(lambda key: dpp.sample_dpp(key, L))(ks)),
     "kdpp_log_prob": TraceCounter(jax.vmap(dpp.kdpp_log_prob, in_axes=(None, 0))),
     "dpp_log_prob": TraceCounter(jax.vmap(dpp.dpp_log_prob, in_axes=(None, 0))),
@@ -145,6 +151,8 @@ COUNTERS = {
 }
 sample_kdpp_many = jax.jit(COUNTERS["sample_kdpp"], static_argnums=2)
 sample_dual_many = jax.jit(COUNTERS["sample_kdpp_dual"], static_argnums=2)
+sample_lowrank_many = jax.jit(COUNTERS["sample_kdpp_lowrank"], static_argnums=(2, 3))
+pivoted = jax.jit(COUNTERS["pivoted_cholesky"], static_argnums=1)
 sample_dpp_many = jax.jit(COUNTERS["sample_dpp"])
 kdpp_log_prob_all = jax.jit(COUNTERS["kdpp_log_prob"])
 dpp_log_prob_all = jax.jit(COUNTERS["dpp_log_prob"])
@@ -253,6 +261,111 @@ def test_sample_kdpp_dual_exact_distribution(name, rank, k):
     b = np.random.default_rng(6).normal(size=(6, rank))
     samples = sample_dual_many(keys(11), jnp.asarray(b, jnp.float32), k)
     assert_kdpp_matches(samples, b @ b.T, k)
+
+
+def lowrank_kernel(L: np.ndarray, rank: int, rtol: float = RTOL32) -> np.ndarray:
+    """float64 L~ = floor I + A that sample_kdpp_lowrank draws from (its docstring).
+
+    Built from the float32 factor that :func:`jaxher.dpp.pivoted_cholesky` returns (the
+    pivots are discrete, so the same factor the sampler uses), with the dual eigenvalues
+    at or below the floor dropped.
+    """
+    g = np.asarray(pivoted(jnp.asarray(L, jnp.float32), rank)[0], np.float64)
+    mu, w = np.linalg.eigh(g.T @ g)
+    floor = rtol * (mu[-1] if mu[-1] > 0 else 1.0)
+    v = g @ w[:, mu > floor] / np.sqrt(mu[mu > floor])
+    return floor * np.eye(L.shape[0]) + (v * mu[mu > floor]) @ v.T
+
+
+# Full-rank factors (rank = m, or the kernel's rank): the target is the k-DPP of L itself.
+LOWRANK_EXACT_CASES = {
+    "random_psd_a": ("random_psd_a", 6),
+    "random_psd_m7_k4": ("random_psd_m7_k4", 7),
+    "near_singular_rbf_k_above_rank": ("near_singular_rbf_k_above_rank", 6),
+    "duplicate_item": ("duplicate_item", 6),
+    "rank2_k3_rank2": ("rank2_k3", 2),
+    "all_ones_rank1": ("all_ones_uniform", 1),
+    "zero_uniform": ("zero_uniform", 3),
+}
+
+
+@pytest.mark.parametrize("name", list(LOWRANK_EXACT_CASES))
+def test_sample_kdpp_lowrank_exact_distribution(name):
+    case, rank = LOWRANK_EXACT_CASES[name]
+    L, k = KDPP_CASES[case]
+    samples = sample_lowrank_many(keys(12), jnp.asarray(L, jnp.float32), k, rank)
+    assert_kdpp_matches(samples, L, k)
+
+
+@pytest.mark.parametrize("case,rank", [("random_psd_a", 3), ("near_singular_rbf", 3)])
+def test_sample_kdpp_lowrank_below_rank_is_the_nystrom_kdpp(case, rank):
+    # rank below L's numerical rank: the draw is exact for L~ (pivoted Nystrom + floor),
+    # and measurably not for L.
+    L, k = KDPP_CASES[case]
+    samples = sample_lowrank_many(keys(13), jnp.asarray(L, jnp.float32), k, rank)
+    assert_kdpp_matches(samples, lowrank_kernel(L, rank), k)
+    codes, probs = kdpp_exact(L, k)
+    assert g_test_pvalue(subset_codes(np.asarray(samples)), codes, probs) < ALPHA
+
+
+def test_sample_kdpp_lowrank_parallel_formulation(parallel_formulation):
+    # The walk from a traced count through the log-depth formulation (off-CPU branch).
+    L, k = KDPP_CASES["random_psd_m7_k4"]
+    many = jax.jit(jax.vmap(lambda key, L: dpp.sample_kdpp_lowrank(key, L, k, rank=7), (0, None)))
+    assert_kdpp_matches(many(keys(14), jnp.asarray(L, jnp.float32)), L, k)
+
+
+def test_walk_from_traced_count_matches_sequential():
+    # _select_eigenvectors(count=c) picks exactly c, and both formulations agree.
+    lam = jnp.asarray(np.random.default_rng(1).uniform(0.1, 2.0, 9), jnp.float32)
+    table = dpp.elementary_symmetric_log(jnp.log(lam), 5)
+    u = jax.random.uniform(jax.random.key(3), (64, 9), minval=1e-30)
+    xs = (jnp.log(lam)[::-1], table[:, :-1].T[::-1], table[:, 1:].T[::-1])
+    seq = jax.vmap(lambda uu, c: dpp._select_eigenvectors(uu, jnp.log(lam), table, 5, c), (0, None))
+    par = jax.vmap(lambda uu, c: dpp._walk_assoc((*xs, jnp.log(uu)), 5, c), (0, None))
+    for count in range(6):
+        take, left = seq(u, jnp.int32(count))
+        np.testing.assert_array_equal(np.asarray(take).sum(axis=1), count)
+        np.testing.assert_array_equal(left, 0)
+        par_left, par_take = par(u, jnp.int32(count))
+        np.testing.assert_array_equal(np.asarray(par_take)[:, ::-1], take)
+        np.testing.assert_array_equal(par_left, left)
+
+
+def pivoted_cholesky_np(L: np.ndarray, rank: int, tol: float):
+    """float64 greedy-pivoted partial Cholesky, the textbook loop."""
+    m = L.shape[0]
+    g = np.zeros((m, rank))
+    resid = np.diag(L).astype(np.float64).copy()
+    pivots, avail = [], np.ones(m, bool)
+    for s in range(rank):
+        gain = np.where(avail & (resid > tol), resid, 0.0)
+        j = int(np.argmax(np.where(avail, gain, -np.inf)))
+        if resid[j] > tol:
+            g[:, s] = (L[j] - g @ g[j]) / np.sqrt(resid[j])
+        resid = resid - g[:, s] ** 2
+        avail[j] = False
+        pivots.append(j)
+    return g, resid, pivots
+
+
+@pytest.mark.parametrize("rank", [2, 4, 6])
+def test_pivoted_cholesky_matches_numpy_and_certifies_its_error(rank):
+    L = random_psd(60, 6, rank=4)
+    g, resid, pivots = pivoted(jnp.asarray(L, jnp.float32), rank)
+    tol = RTOL32 * np.max(np.diag(L))
+    g_np, resid_np, pivots_np = pivoted_cholesky_np(L, rank, tol)
+    assert np.asarray(pivots).tolist() == pivots_np and pivots.dtype == jnp.int32
+    np.testing.assert_allclose(g, g_np, atol=1e-5)
+    np.testing.assert_allclose(resid, resid_np, atol=1e-5)
+    error = L - np.asarray(g, np.float64) @ np.asarray(g, np.float64).T
+    np.testing.assert_allclose(np.diag(error), resid, atol=1e-5)
+    # E is the Schur complement: PSD, so trace(E) bounds its norm.
+    assert np.linalg.eigvalsh(error).min() > -1e-5
+    assert np.linalg.norm(error, 2) <= np.sum(np.asarray(resid, np.float64)) + 1e-5
+    if rank >= 4:  # L's rank is 4: the factor is exact, later columns are zero
+        assert np.abs(error).max() < 1e-5
+        np.testing.assert_array_equal(np.asarray(g)[:, 4:], 0.0)
 
 
 def test_gtest_rejects_wrong_samplers():
@@ -402,7 +515,8 @@ def test_rank_deficient_kernels_give_distinct_indices(name):
     b = FEATURES[name]
     L = jnp.asarray(b @ b.T, jnp.float32)
     B = jnp.asarray(b, jnp.float32)
-    for sampler, arg in ((sample_kdpp_many, L), (sample_dual_many, B)):
+    lowrank = lambda ks, L, k: sample_lowrank_many(ks, L, k, 3)
+    for sampler, arg in ((sample_kdpp_many, L), (sample_dual_many, B), (lowrank, L)):
         out = np.asarray(sampler(keys(20), arg, 3))
         assert out.min() >= 0 and out.max() < 6
         assert np.all(np.diff(np.sort(out, axis=1), axis=1) > 0)
@@ -471,7 +585,15 @@ def test_realistic_dtgsh_shapes():
     dual = np.asarray(
         jax.jit(jax.vmap(lambda key, B: dpp.sample_kdpp_dual(key, B, 64)))(ks, features)
     )
-    for out in (exact, dual):
+    lowrank = np.asarray(
+        jax.jit(jax.vmap(lambda key, L: dpp.sample_kdpp_lowrank(key, L, 64, rank=32)))(ks, kernels)
+    )
+    # The certificate: rank 32 resolves these kernels to below the floor (L~ within
+    # [-trace(E), floor] of L).
+    resid = jax.vmap(lambda L: dpp.pivoted_cholesky(L, 32)[1])(kernels)
+    floor = RTOL32 * np.linalg.eigvalsh(np.asarray(kernels, np.float64))[:, -1]
+    assert np.all(np.sum(np.asarray(resid), axis=1) < floor)
+    for out in (exact, dual, lowrank):
         assert out.shape == (4, 64)
         assert np.all(np.diff(np.sort(out, axis=1), axis=1) > 0)
         assert out.min() >= 0 and out.max() < 100
@@ -505,6 +627,8 @@ def test_jit_no_retrace():
     shared = [
         ("sample_kdpp", lambda L, seed: sample_kdpp_many(keys(seed), L, 3), la, lb),
         ("sample_kdpp_dual", lambda B, seed: sample_dual_many(keys(seed), B, 3), ba, bb),
+        ("sample_kdpp_lowrank", lambda L, s: sample_lowrank_many(keys(s), L, 3, 3), la, lb),
+        ("pivoted_cholesky", lambda L, seed: pivoted(L + seed, 4), la, lb),
         ("sample_dpp", lambda L, seed: sample_dpp_many(keys(seed), L[:5, :5]), la, lb),
         ("greedy_map_dpp", lambda L, seed: greedy(L + seed, 6), la, lb),
         ("kdpp_log_prob", lambda L, seed: kdpp_log_prob_all(L, subsets), la, lb),
@@ -685,6 +809,10 @@ BAD_INPUTS = {
     "rtol_one": (lambda: dpp.sample_kdpp(KEY, L6, 2, rtol=1.0), "rtol.*1.0"),
     "dual_one_d": (lambda: dpp.sample_kdpp_dual(KEY, jnp.ones(6), 2), r"\(6,\)"),
     "dual_k_above_m": (lambda: dpp.sample_kdpp_dual(KEY, jnp.ones((6, 2)), 7), "got 7"),
+    "lowrank_rank_zero": (lambda: dpp.sample_kdpp_lowrank(KEY, L6, 2, rank=0), "rank.*got 0"),
+    "lowrank_rank_above_m": (lambda: dpp.sample_kdpp_lowrank(KEY, L6, 2, rank=7), "got 7"),
+    "lowrank_k_above_m": (lambda: dpp.sample_kdpp_lowrank(KEY, L6, 7, rank=2), "got 7"),
+    "pivoted_rank_float": (lambda: dpp.pivoted_cholesky(L6, 2.5), "2.5"),
     "dpp_non_square": (lambda: dpp.sample_dpp(KEY, jnp.ones((3, 4))), r"\(3, 4\)"),
     "greedy_k_above_m": (lambda: dpp.greedy_map_dpp(L6, 9), "got 9"),
     "greedy_k_zero": (lambda: dpp.greedy_map_dpp(L6, 0), "got 0"),

@@ -233,6 +233,13 @@ def test_dtgsh_batch_is_groups_of_k_dpp_selected_candidates():
     )
     b = jax.jit(rff.sample, static_argnums=3)(jax.random.key(0), state, s_state, 8)
     assert b.obs.shape == (8, 2) and np.isfinite(np.asarray(b.reward)).all()
+    lowrank = samplers.make(
+        "dtgsh", compute_reward=ENV.compute_reward, num_candidates=8, k=4, kernel="lowrank", rank=3
+    )
+    b = jax.jit(lowrank.sample, static_argnums=3)(jax.random.key(0), state, s_state, 8)
+    e, t, gt = np.asarray(b.episode_idx), np.asarray(b.goal_t_idx), np.asarray(b.t_idx)
+    for group in np.split(np.stack([e, gt, t, np.asarray(b.relabelled)], 1), 2):
+        assert len({tuple(r) for r in group}) == 4, "a k-DPP never repeats a candidate"
 
 
 def test_dtgsh_relabel_probability_option():
@@ -260,7 +267,9 @@ def test_dtgsh_config_validation_and_task_table():
         ({"k": 101}, r"dtgsh.k must be <= num_candidates \(100\), got 101"),
         ({"sigma": 0.0}, r"dtgsh.sigma must be a number in \(0, inf\]"),
         ({"clip": -1.0}, r"dtgsh.clip must be .* or None, got -1.0"),
-        ({"kernel": "nystrom"}, r"dtgsh.kernel must be one of 'exact', 'rff'"),
+        ({"kernel": "nystrom"}, r"dtgsh.kernel must be one of 'exact', 'lowrank', 'rff'"),
+        ({"kernel": "lowrank", "rank": 101}, r"dtgsh.rank must be <= num_candidates \(100\)"),
+        ({"rank": 0}, r"dtgsh.rank must be .*got 0"),
         ({"relabel_p": 1.5}, r"dtgsh.relabel_p must be a number in \[0, 1\]"),
     ]:
         with pytest.raises(ValueError, match=msg):

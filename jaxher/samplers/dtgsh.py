@@ -18,6 +18,11 @@ Differences from the reference, on purpose:
   computes 0 / 0 = NaN probabilities);
 - the k-DPP is the exact, log-space sampler of :func:`jaxher.dpp.sample_kdpp` (the
   reference's linear-space one underflows and pads with uniform picks);
+- ``kernel="lowrank"`` draws through a rank-``rank`` pivoted Cholesky of the kernel
+  (:func:`jaxher.dpp.sample_kdpp_lowrank`): as exact as ``"exact"`` where the kernel's
+  numerical rank is at most ``rank`` (Fetch goals at sigma 0.5: 11 to 13 of 100), with
+  no m x m ``eigh`` and ``rank`` instead of k sequential chain-rule steps; a Nystrom
+  approximation otherwise;
 - ``kernel="rff"`` offers a cheaper approximate RBF k-DPP through random Fourier features
   and the dual sampler :func:`jaxher.dpp.sample_kdpp_dual`.
 """
@@ -50,7 +55,7 @@ __all__ = [
 ]
 
 GOAL_TYPES = ("full", "rotation")
-KERNELS = ("exact", "rff")
+KERNELS = ("exact", "lowrank", "rff")
 
 # Per-task options of the reference runs (div-hindsight README / arguments): Hand rotation
 # tasks use only the quaternion part of the goal, sigma 0.1 and no diversity clip.
@@ -78,10 +83,13 @@ class DTGSHConfig:
       sigma: RBF kernel width (0.5 Fetch, 0.1 Hand).
       relabel_p: probability of a hindsight goal for a candidate (reference 0.872, its
         ``future_p`` setting); None: ``1 - 1 / (1 + replay_k)`` as the ``her`` sampler.
-      kernel: ``"exact"`` (:func:`jaxher.dpp.sample_kdpp` on the m x m RBF kernel) or
-        ``"rff"`` (random Fourier features + :func:`jaxher.dpp.sample_kdpp_dual`,
-        an approximation of the RBF k-DPP).
+      kernel: ``"exact"`` (:func:`jaxher.dpp.sample_kdpp` on the m x m RBF kernel),
+        ``"lowrank"`` (:func:`jaxher.dpp.sample_kdpp_lowrank`, rank ``rank``: exact up to
+        the eigenvalue floor for kernels of numerical rank <= ``rank``) or ``"rff"``
+        (random Fourier features + :func:`jaxher.dpp.sample_kdpp_dual`, an
+        approximation of the RBF k-DPP).
       num_features: random features for ``kernel="rff"`` (even).
+      rank: pivoted-Cholesky columns for ``kernel="lowrank"`` (<= num_candidates there).
     """
 
     window: int = 2
@@ -93,6 +101,7 @@ class DTGSHConfig:
     relabel_p: float | None = 0.872
     kernel: str = "exact"
     num_features: int = 64
+    rank: int = 32
 
     def __post_init__(self):
         o = "dtgsh"
@@ -111,6 +120,11 @@ class DTGSHConfig:
         _common.check_int(o, "num_features", self.num_features, lo=2)
         if self.num_features % 2:
             raise ValueError(f"dtgsh.num_features must be even, got {self.num_features}")
+        _common.check_int(o, "rank", self.rank, lo=1)
+        if self.kernel == "lowrank" and self.rank > self.num_candidates:
+            raise ValueError(
+                f"dtgsh.rank must be <= num_candidates ({self.num_candidates}), got {self.rank}"
+            )
 
 
 def options_for(env_name: str) -> dict[str, object]:
@@ -137,7 +151,8 @@ def select_goals(key: jax.Array, goals: jax.Array, config: DTGSHConfig) -> jax.A
     Args:
       key: PRNG key.
       goals: (m, goal_size) relabelled goals of the candidates.
-      config: the sampler's config (``k``, ``sigma``, ``kernel``, ``num_features``).
+      config: the sampler's config (``k``, ``sigma``, ``kernel``, ``num_features``,
+        ``rank``).
 
     Returns:
       (k,) int32 distinct indices into ``goals``; P(S) = det(L_S) / e_k(L) with
@@ -145,6 +160,9 @@ def select_goals(key: jax.Array, goals: jax.Array, config: DTGSHConfig) -> jax.A
     """
     if config.kernel == "exact":
         return dpp.sample_kdpp(key, dpp.rbf_kernel(goals, config.sigma), config.k)
+    if config.kernel == "lowrank":
+        kernel = dpp.rbf_kernel(goals, config.sigma)
+        return dpp.sample_kdpp_lowrank(key, kernel, config.k, rank=config.rank)
     k_feat, k_dpp = jax.random.split(key)
     features = dpp.rbf_random_features(k_feat, goals, config.sigma, config.num_features)
     return dpp.sample_kdpp_dual(k_dpp, features, config.k)
@@ -164,6 +182,7 @@ def make_dtgsh_sampler(
     relabel_p: float | None = DTGSHConfig.relabel_p,
     kernel: str = DTGSHConfig.kernel,
     num_features: int = DTGSHConfig.num_features,
+    rank: int = DTGSHConfig.rank,
 ) -> Sampler:
     """DTGSH sampler (see the module docstring); options are :class:`DTGSHConfig`'s fields.
 
@@ -185,6 +204,7 @@ def make_dtgsh_sampler(
         relabel_p=relabel_p,
         kernel=kernel,
         num_features=num_features,
+        rank=rank,
     )
     default_p = her.relabel_probability(strategy, replay_k)
     p_relabel = default_p if cfg.relabel_p is None or strategy == "none" else cfg.relabel_p
