@@ -47,6 +47,7 @@ from jaxher import dpp
 NUM_CANDIDATES = 100  # m: candidate transitions per DTGSH draw
 NUM_SELECTED = 64  # k: goals kept per draw
 DRAWS_PER_MINIBATCH = 4  # batch 256 = 4 independent k-DPP(64 of 100)
+LOWRANK_STAGES_RANK = 24  # the rank whose pieces the stage breakdown times
 GOALS = {  # name: (goal_dim, sigma)
     "fetch": (3, 0.5),
     "hand": (4, 0.1),
@@ -278,9 +279,10 @@ def candidate_inputs(rng, kind, batch, count):
 def stage_breakdown(rng, inner: int, budget: float) -> dict:
     """Amortised cost of each stage of one DTGSH minibatch's 4 x k-DPP (fetch goals).
 
-    The stages are the private pieces :func:`jaxher.dpp.sample_kdpp` composes, each timed
-    alone on the outputs of the previous ones, vmapped over the 4 kernels and scanned
-    ``inner`` times in one jitted call.
+    The stages are the private pieces :func:`jaxher.dpp.sample_kdpp` (and, prefixed
+    ``lowrank:``, :func:`jaxher.dpp.sample_kdpp_lowrank`) compose, each timed alone on the
+    outputs of the previous ones, vmapped over the 4 kernels and scanned ``inner`` times
+    in one jitted call.
     """
     sigma = GOALS["fetch"][1]
     rtol = dpp._resolve_rtol(None, jnp.float32)
@@ -295,6 +297,11 @@ def stage_breakdown(rng, inner: int, budget: float) -> dict:
     u = jax.vmap(jax.vmap(lambda key: dpp._uniform(key, (k + 1, NUM_CANDIDATES), jnp.float32)))(
         keys
     )
+    r = LOWRANK_STAGES_RANK
+    factor = jax.vmap(jax.vmap(lambda x: dpp._pivoted_cholesky(x, r, dpp._pivot_tol(x, rtol))[0]))(
+        L
+    )
+    dual = jnp.einsum("...mi,...mj->...ij", factor, factor)
 
     stages = {
         "rbf_kernel": (lambda g: dpp.rbf_kernel(g, sigma), (goals,)),
@@ -317,6 +324,17 @@ def stage_breakdown(rng, inner: int, budget: float) -> dict:
             (u, log_lam, table),
         ),
         "chain_rule": (lambda uu, v: dpp._chain_rule(uu[1:], v[:, :k]), (u, vecs)),
+        # The pieces of sample_kdpp_lowrank at rank r (its r x r eigh on a dual of the size
+        # it sees, its chain rule over r steps).
+        f"lowrank: pivoted_cholesky (r = {r})": (
+            lambda x: dpp._pivoted_cholesky(x, r, dpp._pivot_tol(x, rtol))[0],
+            (L,),
+        ),
+        f"lowrank: eigh ({r} x {r})": (lambda d: jnp.linalg.eigh(d), (dual,)),
+        f"lowrank: chain_rule ({r} steps)": (
+            lambda uu, v: dpp._chain_rule(uu[1 : r + 1], v[:, -r:]),
+            (u, vecs),
+        ),
     }
     out = {}
     for name, (fn, args) in stages.items():

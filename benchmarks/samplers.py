@@ -2,7 +2,8 @@
 
     PYTHONPATH=. python benchmarks/samplers.py [--out benchmarks/results] [--quick]
 
-For each sampler of :func:`jaxher.samplers.registered` (default options, Fetch-like
+For each sampler of :func:`jaxher.samplers.registered` (default options, plus the
+``VARIANTS`` below, e.g. DTGSH with its low-rank k-DPP; Fetch-like
 sizes: T = 50, obs 25, goal 3, action 4) on a full buffer of random-walk episodes, times
 one jitted ``sample`` call, and ``sample`` + ``update`` per step of a jitted ``lax.scan``
 of 10 steps carrying the sampler state (the per-gradient-step cost in the learner, where
@@ -40,6 +41,8 @@ from jaxher.types import Episode
 T, OBS, GOAL, ACT = 50, 25, 3, 4
 BATCHES = (256, 19 * 256)
 SCAN_STEPS = 10  # sample + update steps per timed call
+# Non-default options worth timing beside the defaults: label -> (sampler, options).
+VARIANTS = {"dtgsh-lowrank": ("dtgsh", {"kernel": "lowrank", "rank": 24})}
 
 
 def compute_reward(achieved_goal, desired_goal):
@@ -105,13 +108,14 @@ def main(argv=None) -> int:
     capacity = 2_000 if args.quick else 20_000
     budget = 0.5 if args.quick else 2.0
     rng = np.random.default_rng(0)
-    names = samplers.registered()
+    names = [*samplers.registered(), *VARIANTS]
     learner, step = ddpg_step()
     results: dict[str, dict] = {}
     ddpg_times: dict[int, dict] = {}
     keys = [jax.random.key(i) for i in range(8)]
     for name in names:
-        sampler = samplers.make(name, compute_reward=compute_reward)
+        base, options = VARIANTS.get(name, (name, {}))
+        sampler = samplers.make(base, compute_reward=compute_reward, **options)
         state, s_state = filled(sampler, capacity, rng)
         results[name] = {}
         for batch_size in BATCHES:
@@ -176,7 +180,9 @@ def main(argv=None) -> int:
             "",
             f"Command: `{meta['command']}`  ",
             f"Date: {meta['date']}; jax {meta['versions']['jax']}; buffer {capacity} episodes of "
-            f"T = {T} (obs {OBS}, goal {GOAL}, action {ACT}); default sampler options.",
+            f"T = {T} (obs {OBS}, goal {GOAL}, action {ACT}); default sampler options, and "
+            + ", ".join(f"{k} = {b} with {o}" for k, (b, o) in VARIANTS.items())
+            + ".",
             "",
             "`sample`: median wall time of one jitted call. `sample + update`: per step of a",
             f"jitted lax.scan of {SCAN_STEPS} steps carrying the sampler state (what the learner",

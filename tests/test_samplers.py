@@ -631,7 +631,10 @@ LEARN = {
     "train.cycles_per_epoch": 10,
     "train.batch_size": 128,
 }
-LEARN_OPTIONS = {"dtgsh": (("num_candidates", 24), ("k", 16))}
+LEARN_OPTIONS = {
+    "dtgsh": (("num_candidates", 24), ("k", 16)),
+    "dtgsh-lowrank": (("num_candidates", 24), ("k", 16), ("kernel", "lowrank"), ("rank", 8)),
+}
 
 
 def _final_success(sampler, strategy="future"):
@@ -643,7 +646,7 @@ def _final_success(sampler, strategy="future"):
         {
             **LEARN,
             "replay.strategy": strategy,
-            "train.sampler": sampler,
+            "train.sampler": sampler.split("-")[0],
             "train.sampler_options": LEARN_OPTIONS.get(sampler, ()),
         },
     )
@@ -657,7 +660,7 @@ def no_her_success():
     return _final_success("her", strategy="none")
 
 
-@pytest.mark.parametrize("sampler", ["her", "dtgsh", "hebp", "per", "hgr", "cher"])
+@pytest.mark.parametrize("sampler", ["her", "dtgsh", "dtgsh-lowrank", "hebp", "per", "hgr", "cher"])
 def test_every_sampler_learns_point_reach_better_than_no_her(sampler, no_her_success):
     final = _final_success(sampler)
     assert final.min() >= no_her_success.max(), (final, no_her_success)
