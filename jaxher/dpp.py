@@ -536,6 +536,27 @@ def _eigh_floored(L: jax.Array, rtol: float):
     return lam, jnp.maximum(lam, floor), vecs
 
 
+def _dual_spectrum(B: jax.Array, rtol: float):
+    """Floored spectrum of L = B B^T through its dual B^T B (r x r) [KT, Sec. 3.3].
+
+    Returns the ascending dual eigenvalues and eigenvectors, floor = rtol * lambda_max,
+    the mask of eigenvalues above it (at most m: rank B <= m, so only the top m count) and
+    their logs (-inf elsewhere).
+    """
+    m, r = B.shape
+    dual = B.T @ B
+    lam, w = jnp.linalg.eigh(0.5 * (dual + dual.T))
+    floor = _spectral_floor(lam[-1], rtol)
+    resolved = (lam > floor) & (jnp.arange(r) >= r - m)
+    log_lam = jnp.where(resolved, jnp.log(jnp.where(resolved, lam, 1.0)), -jnp.inf)
+    return lam, w, floor, resolved, log_lam
+
+
+def _log_binom(n, r) -> jax.Array:
+    """log C(n, r) for 0 <= r <= n (arrays broadcast)."""
+    return lax.lgamma(n + 1.0) - lax.lgamma(r + 1.0) - lax.lgamma(n - r + 1.0)
+
+
 def _select_eigenvectors(
     u: jax.Array, log_lam: jax.Array, table: jax.Array, k: int, count: jax.Array | None = None
 ):
@@ -748,18 +769,11 @@ def sample_kdpp_dual(
     rtol = _resolve_rtol(rtol, B.dtype)
     dtype = B.dtype
 
-    dual = B.T @ B
-    lam, w = jnp.linalg.eigh(0.5 * (dual + dual.T))  # ascending
-    floor = _spectral_floor(lam[-1], rtol)
-    # At most m dual eigenvalues can be nonzero (rank B <= m); keep the top ones only.
-    resolved = (lam > floor) & (jnp.arange(r) >= r - m)
+    lam, w, floor, resolved, log_lam = _dual_spectrum(B, rtol)
     n_c = m - jnp.sum(resolved)
-    log_lam = jnp.where(resolved, jnp.log(jnp.where(resolved, lam, 1.0)), -jnp.inf)
 
     orders = jnp.arange(k + 1)
-    log_binom = (
-        lax.lgamma(n_c + 1.0) - lax.lgamma(orders + 1.0) - lax.lgamma(n_c - orders + 1.0)
-    ).astype(dtype)
+    log_binom = _log_binom(n_c, orders).astype(dtype)
     log_init = jnp.where(orders <= n_c, log_binom + orders * jnp.log(floor), -jnp.inf)
     log_init = log_init.at[0].set(0.0)
     table = _esp_table(log_lam, log_init)
@@ -831,18 +845,12 @@ def sample_kdpp_lowrank(
     num_orders = min(k, rank)  # |T| <= k, and A has rank <= rank
 
     g, _, _ = _pivoted_cholesky(L, rank, _pivot_tol(L, rtol))
-    dual = g.T @ g
-    mu, w = jnp.linalg.eigh(0.5 * (dual + dual.T))  # ascending
-    floor = _spectral_floor(mu[-1], rtol)
-    resolved = mu > floor
-    log_mu = jnp.where(resolved, jnp.log(jnp.where(resolved, mu, 1.0)), -jnp.inf)
+    mu, w, floor, resolved, log_mu = _dual_spectrum(g, rtol)
     table = _esp_table(log_mu, _esp_init(num_orders, dtype))  # (num_orders + 1, rank + 1)
 
     u = _uniform(key, (rank + 3, max(m, num_orders + 1)), dtype)
     orders = jnp.arange(num_orders + 1)
-    log_binom = (
-        lax.lgamma(m - orders + 1.0) - lax.lgamma(k - orders + 1.0) - lax.lgamma(m - k + 1.0)
-    ).astype(dtype)
+    log_binom = _log_binom(m - orders, k - orders).astype(dtype)
     log_weight = (k - orders) * jnp.log(floor) + log_binom + table[:, rank]
     size = jnp.argmax(log_weight + _gumbel(u[0, : num_orders + 1])).astype(jnp.int32)
     keep, _ = _select_eigenvectors(u[1, :rank], log_mu, table, num_orders, size)
