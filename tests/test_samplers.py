@@ -194,6 +194,21 @@ def test_dtgsh_goal_subsets_follow_the_rbf_k_dpp():
     assert gtest(counts, wide) < ALPHA  # power check: a kernel twice as wide
 
 
+def assert_no_repeated_candidate(batch, groups: int, k: int) -> None:
+    """Each group of k transitions holds k distinct candidates (a k-DPP never repeats one)."""
+    candidates = np.stack(
+        [
+            np.asarray(batch.episode_idx),
+            np.asarray(batch.t_idx),
+            np.asarray(batch.goal_t_idx),
+            np.asarray(batch.relabelled),
+        ],
+        1,
+    )
+    for group in np.split(candidates, groups):
+        assert len({tuple(r) for r in group}) == k, "a k-DPP never repeats a candidate"
+
+
 def test_dtgsh_batch_is_groups_of_k_dpp_selected_candidates():
     sampler = samplers.make(
         "dtgsh", compute_reward=ENV.compute_reward, num_candidates=8, k=4, clip=None
@@ -219,8 +234,7 @@ def test_dtgsh_batch_is_groups_of_k_dpp_selected_candidates():
     )
     np.testing.assert_array_equal(batch.desired_goal, want)
     np.testing.assert_array_equal(batch.weight, 1.0)
-    for group in np.split(np.stack([e, t, batch.goal_t_idx, relab], 1), 2):
-        assert len({tuple(r) for r in group}) == 4, "a k-DPP never repeats a candidate"
+    assert_no_repeated_candidate(batch, groups=2, k=4)
     with pytest.raises(ValueError, match=r"batch_size must be a multiple of k = 4.*got 6"):
         sampler.sample(jax.random.key(0), state, s_state, 6)
     rff = samplers.make(
@@ -237,9 +251,7 @@ def test_dtgsh_batch_is_groups_of_k_dpp_selected_candidates():
         "dtgsh", compute_reward=ENV.compute_reward, num_candidates=8, k=4, kernel="lowrank", rank=3
     )
     b = jax.jit(lowrank.sample, static_argnums=3)(jax.random.key(0), state, s_state, 8)
-    e, t, gt = np.asarray(b.episode_idx), np.asarray(b.goal_t_idx), np.asarray(b.t_idx)
-    for group in np.split(np.stack([e, gt, t, np.asarray(b.relabelled)], 1), 2):
-        assert len({tuple(r) for r in group}) == 4, "a k-DPP never repeats a candidate"
+    assert_no_repeated_candidate(b, groups=2, k=4)
 
 
 def test_dtgsh_relabel_probability_option():
