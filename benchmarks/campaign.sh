@@ -25,13 +25,21 @@
 #   pnp-dtgsh    DTGSH's table); dtgsh the same, in its own call (two compiles of ~4 min
 #                do not fit one call)
 #   hand-her     HandManipulateBlockRotateXYZ, her / dtgsh, 3 seeds each, the same sizes
-#   hand-dtgsh   (these four resume: call a stage again on the warm machine to extend its run)
+#   hand-dtgsh   (these four resume: call a stage again on the warm machine to extend its run;
+#                BUDGET=SECONDS sets their training time per call, default 240)
 set -euo pipefail
 stage=${1:?usage: campaign.sh STAGE [OUT]}
 out=${2:-${OUT:-benchmarks/results}}
 stages="reach reach-side push envs-fetch envs-hand dpp samplers compile pnp-her pnp-dtgsh hand-her hand-dtgsh"
 if [[ " $stages " != *" $stage "* ]]; then  # before any install or compile
   echo "unknown stage '$stage'; stages: $stages" >&2
+  exit 2
+fi
+# Training seconds per call of the resumable stages: shorter calls lose less when a machine
+# is taken back mid-call (nothing comes back then), at one more compile-cache load each.
+budget=${BUDGET:-240}
+if ! [[ $budget =~ ^[1-9][0-9]*$ ]]; then
+  echo "BUDGET must be a whole number of seconds > 0, got '$budget'" >&2
   exit 2
 fi
 cd "$(dirname "$0")/.."
@@ -73,7 +81,7 @@ case $stage in
   # Repeated calls on one warm machine continue the run (runs/ is git-ignored, so it stays
   # there between calls); a fresh machine starts it again (see "invocations" in the JSON).
   pnp-her|pnp-dtgsh) $train --env FetchPickAndPlace --env-option physics=fast --seeds 3 \
-         --sampler "${stage#pnp-}" --epochs 60 --time-budget 240 $big $long ;;
+         --sampler "${stage#pnp-}" --epochs 60 --time-budget "$budget" $big $long ;;
   hand-her|hand-dtgsh) $train --env HandManipulateBlockRotateXYZ --env-option physics=fast \
-         --seeds 3 --sampler "${stage#hand-}" --epochs 60 --time-budget 240 $big $long ;;
+         --seeds 3 --sampler "${stage#hand-}" --epochs 60 --time-budget "$budget" $big $long ;;
 esac
