@@ -239,13 +239,11 @@ def lowrank_fn(sigma: float, rank: int):
 
 
 def lowrank_certificate(goals: np.ndarray, sigma: float, rank: int) -> list[float]:
-    """trace(E) / floor per candidate set: E = L - G G^T of the rank-r pivoted Cholesky,
-    floor = rtol * lambda_max (float32 eigh, the exact sampler's floor)."""
+    """:func:`jaxher.dpp.lowrank_certificate` (trace(E) / the low-rank sampler's floor) of
+    each candidate set's RBF kernel."""
     L = dpp.rbf_kernel(jnp.asarray(goals), sigma)
-    resid = jax.vmap(lambda x: dpp.pivoted_cholesky(x, rank)[1])(L)
-    lam_max = np.asarray(jnp.linalg.eigvalsh(L))[:, -1]
-    rtol = dpp.DEFAULT_RTOL_EPS * float(np.finfo(np.float32).eps)
-    return [float(v) for v in np.sum(np.asarray(resid), axis=1) / (rtol * lam_max)]
+    ratio = jax.vmap(lambda x: dpp.lowrank_certificate(x, rank))(L)
+    return [float(v) for v in np.asarray(ratio)]
 
 
 def dual_fn(sigma: float, num_features: int):
@@ -765,9 +763,11 @@ def to_markdown(payload: dict) -> str:
         lines += [
             "## (f) Low-rank sampler: pivoted Cholesky of rank r (one DTGSH minibatch)",
             "",
-            "trace(E) / floor over 8 candidate sets, E = L - G G^T: at most 1 means the draw"
-            " is as exact as the exact sampler's (its kernel within [-trace(E), floor] of L);"
-            " above 1 it is a Nystrom approximation of the RBF k-DPP.",
+            "trace(E) / floor over 8 candidate sets (`dpp.lowrank_certificate`), E = L - G G^T"
+            " and floor = rtol x the largest eigenvalue of G^T G, the sampler's own floor"
+            " (results before 2026-12-16 took L's largest eigenvalue): at most 1 means the"
+            " draw is as exact as the exact sampler's (its kernel within [-trace(E), floor]"
+            " of L); above 1 it is a Nystrom approximation of the RBF k-DPP.",
             "",
             _common.markdown_table(
                 [

@@ -65,6 +65,7 @@ __all__ = [
     "greedy_map_dpp",
     "kdpp_log_prob",
     "logdet_psd",
+    "lowrank_certificate",
     "pairwise_sq_dists",
     "pivoted_cholesky",
     "rbf_kernel",
@@ -1043,3 +1044,32 @@ def pivoted_cholesky(
     rank = _check_int("rank", rank, 1, L.shape[0])
     rtol = _resolve_rtol(rtol, L.dtype)
     return _pivoted_cholesky(L, rank, _pivot_tol(L, rtol))
+
+
+def lowrank_certificate(L: jax.Array, rank: int, *, rtol: float | None = None) -> jax.Array:
+    """trace(E) / floor of :func:`sample_kdpp_lowrank` on L: <= 1 certifies its draw.
+
+    With L = G G^T + E the rank-``rank`` :func:`pivoted_cholesky` and
+    floor = rtol * mu_max (mu_max the largest eigenvalue of G^T G, the floor the low-rank
+    sampler uses), the kernel L~ it samples exactly differs from L by eigenvalues in
+    [-trace(E), floor] (see :func:`sample_kdpp_lowrank`). A ratio <= 1 puts them in
+    [-floor, floor]: the draw is as exact as :func:`sample_kdpp`'s, whose difference lies
+    in [0, floor]. A larger ratio says how far the Nystrom approximation is off, in
+    floors. Costs one pivoted Cholesky and one r x r ``eigh``: cheap enough to check
+    candidate goals of a run, e.g. ``jax.vmap`` over DTGSH's groups.
+
+    Args:
+      L: (m, m) symmetric PSD floating kernel (batch with jax.vmap).
+      rank: static int in [1, m], as passed to :func:`sample_kdpp_lowrank`.
+      rtol: static relative floor in (0, 1), as passed there; None -> 100 * finfo(dtype).eps.
+
+    Returns:
+      Scalar trace(E) / floor >= 0 (rounding-sized, well below 1, when L's rank is at most
+      ``rank``).
+    """
+    L = _as_kernel(L)
+    rank = _check_int("rank", rank, 1, L.shape[0])
+    rtol = _resolve_rtol(rtol, L.dtype)
+    g, residual, _ = _pivoted_cholesky(L, rank, _pivot_tol(L, rtol))
+    # A residual diagonal is >= 0 in exact arithmetic; rounding leaves -eps-sized ones.
+    return jnp.sum(jnp.maximum(residual, 0.0)) / _dual_spectrum(g, rtol)[2]

@@ -140,6 +140,7 @@ COUNTERS = {
         )
     ),
     "pivoted_cholesky": TraceCounter(dpp.pivoted_cholesky),
+    "lowrank_certificate": TraceCounter(dpp.lowrank_certificate),
     "sample_dpp": TraceCounter(lambda ks, L: jax.vmap(lambda key: dpp.sample_dpp(key, L))(ks)),
     "kdpp_log_prob": TraceCounter(jax.vmap(dpp.kdpp_log_prob, in_axes=(None, 0))),
     "dpp_log_prob": TraceCounter(jax.vmap(dpp.dpp_log_prob, in_axes=(None, 0))),
@@ -153,6 +154,7 @@ sample_kdpp_many = jax.jit(COUNTERS["sample_kdpp"], static_argnums=2)
 sample_dual_many = jax.jit(COUNTERS["sample_kdpp_dual"], static_argnums=2)
 sample_lowrank_many = jax.jit(COUNTERS["sample_kdpp_lowrank"], static_argnums=(2, 3))
 pivoted = jax.jit(COUNTERS["pivoted_cholesky"], static_argnums=1)
+certificate = jax.jit(COUNTERS["lowrank_certificate"], static_argnums=1)
 sample_dpp_many = jax.jit(COUNTERS["sample_dpp"])
 kdpp_log_prob_all = jax.jit(COUNTERS["kdpp_log_prob"])
 dpp_log_prob_all = jax.jit(COUNTERS["dpp_log_prob"])
@@ -366,6 +368,31 @@ def test_pivoted_cholesky_matches_numpy_and_certifies_its_error(rank):
     if rank >= 4:  # L's rank is 4: the factor is exact, later columns are zero
         assert np.abs(error).max() < 1e-5
         np.testing.assert_array_equal(np.asarray(g)[:, 4:], 0.0)
+
+
+@pytest.mark.parametrize("rank", [2, 3, 4, 6])
+def test_lowrank_certificate_is_the_error_trace_over_the_samplers_floor(rank):
+    L = random_psd(60, 6, rank=4)
+    g_np, resid_np, _ = pivoted_cholesky_np(L, rank, RTOL32 * np.max(np.diag(L)))
+    floor = RTOL32 * np.linalg.eigvalsh(g_np.T @ g_np)[-1]
+    cert = float(certificate(jnp.asarray(L, jnp.float32), rank))
+    if rank < 4:  # below L's rank: many floors off
+        np.testing.assert_allclose(cert, np.sum(resid_np) / floor, rtol=1e-3)
+        assert cert > 1e3
+    else:  # float32 rounding of an exact factor, well under one floor
+        assert 0.0 <= cert < 0.1
+
+
+@pytest.mark.parametrize(
+    "case,rank,certified",
+    [(case, rank, True) for case, rank in LOWRANK_EXACT_CASES.values()]
+    + [("random_psd_a", 3, False), ("near_singular_rbf", 3, False)],
+)
+def test_lowrank_certificate_separates_the_exact_cases_from_the_nystrom_ones(case, rank, certified):
+    # The cases the G-tests above find exact for L (certified) and those they find drawn
+    # from the Nystrom kernel instead.
+    L = jnp.asarray(KDPP_CASES[case][0], jnp.float32)
+    assert (float(certificate(L, rank)) <= 1.0) == certified
 
 
 def test_gtest_rejects_wrong_samplers():
@@ -589,10 +616,8 @@ def test_realistic_dtgsh_shapes():
         jax.jit(jax.vmap(lambda key, L: dpp.sample_kdpp_lowrank(key, L, 64, rank=32)))(ks, kernels)
     )
     # The certificate: rank 32 resolves these kernels to below the floor (L~ within
-    # [-trace(E), floor] of L).
-    resid = jax.vmap(lambda L: dpp.pivoted_cholesky(L, 32)[1])(kernels)
-    floor = RTOL32 * np.linalg.eigvalsh(np.asarray(kernels, np.float64))[:, -1]
-    assert np.all(np.sum(np.asarray(resid), axis=1) < floor)
+    # [-floor, floor] of L).
+    assert np.all(np.asarray(jax.vmap(lambda L: dpp.lowrank_certificate(L, 32))(kernels)) <= 1)
     for out in (exact, dual, lowrank):
         assert out.shape == (4, 64)
         assert np.all(np.diff(np.sort(out, axis=1), axis=1) > 0)
@@ -629,6 +654,7 @@ def test_jit_no_retrace():
         ("sample_kdpp_dual", lambda B, seed: sample_dual_many(keys(seed), B, 3), ba, bb),
         ("sample_kdpp_lowrank", lambda L, s: sample_lowrank_many(keys(s), L, 3, 3), la, lb),
         ("pivoted_cholesky", lambda L, seed: pivoted(L + seed, 4), la, lb),
+        ("lowrank_certificate", lambda L, seed: certificate(L + seed, 4), la, lb),
         ("sample_dpp", lambda L, seed: sample_dpp_many(keys(seed), L[:5, :5]), la, lb),
         ("greedy_map_dpp", lambda L, seed: greedy(L + seed, 6), la, lb),
         ("kdpp_log_prob", lambda L, seed: kdpp_log_prob_all(L, subsets), la, lb),
@@ -813,6 +839,8 @@ BAD_INPUTS = {
     "lowrank_rank_above_m": (lambda: dpp.sample_kdpp_lowrank(KEY, L6, 2, rank=7), "got 7"),
     "lowrank_k_above_m": (lambda: dpp.sample_kdpp_lowrank(KEY, L6, 7, rank=2), "got 7"),
     "pivoted_rank_float": (lambda: dpp.pivoted_cholesky(L6, 2.5), "2.5"),
+    "certificate_rank_above_m": (lambda: dpp.lowrank_certificate(L6, 7), "got 7"),
+    "certificate_rtol_one": (lambda: dpp.lowrank_certificate(L6, 2, rtol=1.0), "rtol.*1.0"),
     "dpp_non_square": (lambda: dpp.sample_dpp(KEY, jnp.ones((3, 4))), r"\(3, 4\)"),
     "greedy_k_above_m": (lambda: dpp.greedy_map_dpp(L6, 9), "got 9"),
     "greedy_k_zero": (lambda: dpp.greedy_map_dpp(L6, 0), "got 0"),

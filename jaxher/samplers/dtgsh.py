@@ -91,9 +91,9 @@ class DTGSHConfig:
       num_features: random features for ``kernel="rff"`` (even).
       rank: pivoted-Cholesky columns for ``kernel="lowrank"`` (<= num_candidates there).
         Whether a rank suffices depends on the goals' spread: on a sample of candidate
-        goals, ``dpp.pivoted_cholesky(dpp.rbf_kernel(goals, sigma), rank)[1].sum()`` below
-        ``1.19e-5 * lambda_max`` means the draw is as exact as ``"exact"``'s
-        (``benchmarks/dpp.py`` reports it for Fetch- and Hand-like goals).
+        goals, ``dpp.lowrank_certificate(dpp.rbf_kernel(goals, sigma), rank) <= 1`` means
+        the draw is as exact as ``"exact"``'s (``benchmarks/dpp.py`` reports it for
+        Fetch- and Hand-like goals).
     """
 
     window: int = 2
