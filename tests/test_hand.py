@@ -636,42 +636,57 @@ def test_fast_physics_stays_close_to_reference_in_c(model):
             assert _object_qpos(env.mj_model, data)[2] > 0.04
 
 
-def _final_object_poses(env, ref, episodes: int, steps: int) -> np.ndarray:
-    """Object qpos after ``steps`` uniform random actions from reference resets 0..episodes-1,
-    in C MuJoCo: on the reference when ``env`` is None, else on ``env``'s ported model."""
+def _final_object_poses(env, ref, episodes: int, steps: int, gain: float = 0.0) -> np.ndarray:
+    """Object qpos after ``steps`` control steps from reference resets 0..episodes-1, in C
+    MuJoCo: on the reference when ``env`` is None, else on ``env``'s ported model.
+
+    The actions are uniform random (``gain=0``, open loop) or closed loop: half-amplitude
+    uniform noise plus a random linear feedback ``K z`` on the object's pose change z (its
+    position in cm and its quaternion since the reset), K ~ N(0, gain^2) per episode, so
+    that a difference in the physics changes the actions too, as under a policy."""
     out = []
     for seed in range(episodes):
         ref.reset(seed=seed)
-        actions = np.random.default_rng(seed).uniform(-1, 1, (steps, 20)).astype(np.float32)
+        rng = np.random.default_rng(seed)
+        noise = rng.uniform(-1, 1, (steps, 20)) * (0.5 if gain else 1.0)
+        feedback = rng.normal(0.0, gain, (20, 7))
         if env is None:
-            for action in actions:
-                ref.step(action)
-            out.append(_object_qpos(ref.model, ref.data).copy())  # a view of ref.data otherwise
+            model, data, step = ref.model, ref.data, ref.step
         else:
-            data = _c_data(env, ref)
-            for action in actions:
-                _c_step(env, data, action)
-            out.append(_object_qpos(env.mj_model, data).copy())
+            model, data = env.mj_model, _c_data(env, ref)
+            step = functools.partial(_c_step, env, data)
+        start = _object_qpos(model, data).copy()  # a view of data otherwise
+        for t in range(steps):
+            pose = _object_qpos(model, data)
+            z = np.r_[(pose[:3] - start[:3]) / 0.01, pose[3:] - start[3:]]
+            step(np.clip(noise[t] + feedback @ z, -1, 1).astype(np.float32))
+        out.append(_object_qpos(model, data).copy())
     return np.array(out)
 
 
-def test_fast_physics_keeps_the_long_horizon_statistics_in_c():
-    """Over 50 random actions (2 s) the trajectories of any two physics settings diverge, so
+@pytest.mark.parametrize("gain", [0.0, 0.5], ids=["open_loop", "closed_loop"])
+def test_fast_physics_keeps_the_long_horizon_statistics_in_c(gain):
+    """Over 50 control steps (2 s) the trajectories of any two physics settings diverge, so
     the check is on distributions: the block's final pose (7 coordinates) under the "fast"
     preset and under the reference, 100 resets each, by KS tests (Bonferroni over the 7 at
-    ALPHA). Power check: 2 / 4 iterations, which is known to drift (see PHYSICS), must be
-    rejected. Measured: fast min p 0.82; 2 / 4 min p 1.7e-9."""
+    ALPHA), with random actions and with a random state feedback (closed loop, see
+    ``_final_object_poses``). Power check: 2 / 4 iterations, which is known to drift (see
+    PHYSICS), must be rejected. Measured, open loop: fast min p 0.82, 2 / 4 min p 1.7e-9;
+    closed loop (the feedback term's mean |K z| ~1.9, larger than the noise): fast 0.99,
+    2 / 4 3.2e-5."""
     name = MODELS["block"]
     ref = _ref(name)
-    want = _final_object_poses(None, ref, 100, 50)
+    want = _final_object_poses(None, ref, 100, 50, gain)
 
     def min_p(overrides):
-        got = _final_object_poses(envs.make(name, **overrides), ref, 100, 50)
+        got = _final_object_poses(envs.make(name, **overrides), ref, 100, 50, gain)
         return min(stats.ks_2samp(got[:, i], want[:, i]).pvalue for i in range(7))
 
     fast = hand_base.PHYSICS["fast"]
-    assert min_p(fast) > ALPHA / 7
-    assert min_p({**fast, "iterations": 2, "ls_iterations": 4}) < ALPHA / 7
+    p_fast, p_drift = min_p(fast), min_p({**fast, "iterations": 2, "ls_iterations": 4})
+    print(f"gain {gain}: fast min p {p_fast:.2g}, 2 / 4 iterations min p {p_drift:.2g}")
+    assert p_fast > ALPHA / 7
+    assert p_drift < ALPHA / 7
 
 
 @pytest.mark.slow

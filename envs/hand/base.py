@@ -186,8 +186,10 @@ PHYSICS = {
     # fastest) is not faithful: in C the block drifts 1 cm in 7 steps and the pen falls off.
     # Over 2 s of random actions (C, 100 resets) the block's final pose distribution matches
     # the reference's by KS tests (min p 0.82) while 2 / 4 iterations is rejected (1.7e-9).
-    # Still provisional: on Fetch, short open-loop checks passed settings that a closed-loop
-    # (scripted-controller) test then rejected, and the hand has no closed-loop test yet.
+    # The same holds closed loop, under random linear feedback on the block's pose (min p
+    # 0.99; 2 / 4 rejected at 3.2e-5). Still provisional: on Fetch, checks without a task
+    # passed settings that a scripted-controller (task success) test then rejected, and the
+    # hand has no task-level closed-loop test yet (no scripted or trained policy).
     "fast": {
         "timestep": 0.004,
         "n_substeps": 10,
