@@ -31,12 +31,15 @@ class EnvSpec:
         (resolved lazily so that importing :mod:`envs` loads no simulator).
       defaults: config field values this name sets on top of ``Class.Config()``.
       description: one line for listings.
+      reference: the gymnasium id of the env this one ports (e.g. ``"FetchPush-v4"``), for
+        :mod:`envs.reference`; None for envs of our own.
     """
 
     name: str
     entry_point: Any
     defaults: Mapping[str, Any] = dataclasses.field(default_factory=dict)
     description: str = ""
+    reference: str | None = None
 
     def resolve(self) -> type[GoalEnv]:
         if isinstance(self.entry_point, str):
@@ -53,6 +56,7 @@ def register(
     entry_point: Any,
     *,
     description: str = "",
+    reference: str | None = None,
     overwrite: bool = False,
     **defaults: Any,
 ) -> EnvSpec:
@@ -62,6 +66,7 @@ def register(
       name: the registry name.
       entry_point: a ``GoalEnv`` subclass with a ``Config`` dataclass, or ``"module:Class"``.
       description: one line shown by listings.
+      reference: the gymnasium id of the env this one ports, if any (``EnvSpec.reference``).
       overwrite: replace an existing registration instead of raising.
       **defaults: config values for this name (checked against ``Class.Config`` at make time).
 
@@ -75,7 +80,7 @@ def register(
         raise ValueError(f"env name must be a non-empty string, got {name!r}")
     if name in _REGISTRY and not overwrite:
         raise ValueError(f"env {name!r} is already registered; pass overwrite=True to replace it")
-    entry = EnvSpec(name, entry_point, dict(defaults), description)
+    entry = EnvSpec(name, entry_point, dict(defaults), description, reference)
     _REGISTRY[name] = entry
     return entry
 

@@ -17,11 +17,13 @@ for _name, _what in _FETCH.items():
         _name,
         f"envs.fetch.tasks:{_name}",
         description=f"gymnasium-robotics {_name}-v4 on MJX: {_what} (sparse reward)",
+        reference=f"{_name}-v4",
     )
     register(
         f"{_name}Dense",
         f"envs.fetch.tasks:{_name}",
         description=f"gymnasium-robotics {_name}Dense-v4 on MJX: {_what} (dense reward)",
+        reference=f"{_name}Dense-v4",
         dense=True,
     )
 register(
@@ -60,10 +62,12 @@ for _name, (_cls, _what) in _HAND.items():
         _name,
         f"envs.hand.tasks:{_cls}",
         description=f"gymnasium-robotics {_name}-{_version} on MJX: {_what} (sparse reward)",
+        reference=f"{_name}-{_version}",
     )
     register(
         f"{_name}Dense",
         f"envs.hand.tasks:{_cls}",
         description=f"gymnasium-robotics {_name}Dense-{_version} on MJX: {_what} (dense reward)",
+        reference=f"{_name}Dense-{_version}",
         dense=True,
     )

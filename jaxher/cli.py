@@ -6,6 +6,7 @@
     jaxher train --resume runs/FetchPush-her-s0     # continue where it stopped
     jaxher train --env FetchPush --devices all       # data-parallel over all local devices
     jaxher eval runs/FetchPush-her-s0 --episodes 100
+    jaxher eval runs/FetchPush-her-s0 --gymnasium          # in gymnasium-robotics' own env
     jaxher list
 
 Compiled programs are kept in a persistent XLA cache (``--compile-cache DIR``; default
@@ -205,6 +206,19 @@ def _parser() -> argparse.ArgumentParser:
     e.add_argument("run_dir")
     e.add_argument("--episodes", type=int, default=100)
     e.add_argument("--seed", type=int, default=12345)
+    e.add_argument(
+        "--gymnasium",
+        action="store_true",
+        help="evaluate in gymnasium-robotics' own env of the task (C MuJoCo on the CPU) "
+        "instead of the run's MJX env",
+    )
+    e.add_argument(
+        "--physics",
+        default=None,
+        metavar="PRESET",
+        help="with --gymnasium: a physics preset of the port (e.g. fast) applied to the "
+        "reference model (default: its own physics)",
+    )
 
     sub.add_parser("list", help="registered envs and samplers")
     return p
@@ -512,12 +526,22 @@ def _eval(args: argparse.Namespace) -> int:
 
     if args.episodes < 1:
         raise SystemExit(f"jaxher: --episodes must be >= 1, got {args.episodes}")
+    if args.physics is not None and not args.gymnasium:
+        raise SystemExit("jaxher: --physics applies to --gymnasium evaluations only")
     _enable_compile_cache(compile_cache_dir(args.compile_cache))
     run = RunDir(args.run_dir)
     try:
         cfg, seed, env_options, _ = run.read_config()
     except FileNotFoundError as err:
         raise SystemExit(f"jaxher: {err}") from None
+    if args.gymnasium:
+        from envs import reference
+
+        physics = args.physics or "reference"
+        try:  # before anything is restored or compiled
+            reference.check(cfg.train.env, physics)
+        except ValueError as err:
+            raise SystemExit(f"jaxher: {err}") from None
     env = envs.make(cfg.train.env, **env_options)
     k_init, _ = jax.random.split(jax.random.key(seed))
     store = CheckpointStore(run.checkpoint_dir)
@@ -537,6 +561,8 @@ def _eval(args: argparse.Namespace) -> int:
         },
     )
     trainer = make_train(one, env)
+    if args.gymnasium:
+        return _eval_gymnasium(args, run, cfg, env_options, trainer, state, store, physics)
     metrics = jax.device_get(jax.jit(trainer.evaluate)(state, jax.random.key(args.seed)))
     result = {
         "epoch": int(state.epoch),
@@ -550,6 +576,36 @@ def _eval(args: argparse.Namespace) -> int:
     print(
         f"{cfg.train.env}: success rate {result['success_rate']:.3f} over {args.episodes} "
         f"episodes (checkpoint of epoch {result['epoch']})"
+    )
+    store.close()
+    return 0
+
+
+def _eval_gymnasium(args, run, cfg, env_options, trainer, state, store, physics: str) -> int:
+    """The run's deterministic policy in gymnasium-robotics' env (``envs.reference``)."""
+    import jax
+    import numpy as np
+
+    from envs import reference
+
+    # One env at a time is a host round trip per step on any device: act on the CPU, with
+    # only what the policy reads (actor and normaliser) moved there.
+    state = jax.device_put(state._replace(buffer=None, sampler=None), jax.devices("cpu")[0])
+    act = jax.jit(lambda s, o, g: trainer.policy(s, o[None], g[None])[0])
+    result = reference.evaluate_policy(
+        lambda obs, goal: np.asarray(act(state, obs, goal)),
+        cfg.train.env,
+        episodes=args.episodes,
+        seed=args.seed,
+        physics=physics,
+    )
+    result = {"epoch": int(state.epoch), "run_env_options": env_options, **result}
+    with open(os.path.join(run.path, f"eval-gymnasium-{physics}.json"), "w") as f:
+        json.dump(result, f, indent=2)
+    print(
+        f"{result['reference']} (gymnasium-robotics, {physics} physics): success rate "
+        f"{result['success_rate']:.3f} over {args.episodes} episodes (checkpoint of epoch "
+        f"{result['epoch']})"
     )
     store.close()
     return 0

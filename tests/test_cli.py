@@ -69,6 +69,12 @@ def test_train_writes_run_directory_and_resume_matches_uninterrupted(tmp_path):
     assert result["epoch"] == 3 and result["episodes"] == 8
     assert 0.0 <= result["success_rate"] <= 1.0
 
+    # PointReach is ours: no gymnasium-robotics env to evaluate in (rejected before restoring).
+    with pytest.raises(SystemExit, match="ports no gymnasium-robotics env; ported envs: Fetch"):
+        cli.main(["eval", str(straight), "--gymnasium"])
+    with pytest.raises(SystemExit, match="--physics applies to --gymnasium"):
+        cli.main(["eval", str(straight), "--physics", "fast"])
+
 
 def test_same_seed_same_metrics(tmp_path):
     a, b = tmp_path / "a", tmp_path / "b"
@@ -190,6 +196,16 @@ def test_train_runs_end_to_end_on_the_mjx_fetch_reach(tmp_path):
     assert int(row["grad_steps"]) == 8 and int(row["nonfinite_resets"]) == 0
     assert math.isfinite(float(row["critic_loss"]))
     assert "1" in os.listdir(run / "checkpoints")
+
+    # The same policy in gymnasium-robotics' FetchReach-v4, with its own and the fast physics.
+    with pytest.raises(SystemExit, match=r"physics must be one of 'fast', 'reference'.*'warp'"):
+        cli.main(["eval", str(run), "--gymnasium", "--physics", "warp"])
+    for physics in ("reference", "fast"):
+        assert cli.main(["eval", str(run), "--gymnasium", "--episodes", "2",
+                         "--physics", physics]) == 0  # fmt: skip
+        result = json.loads((run / f"eval-gymnasium-{physics}.json").read_text())
+        assert result["reference"] == "FetchReach-v4" and result["physics"] == physics
+        assert result["epoch"] == 1 and len(result["successes"]) == 2
 
 
 @pytest.mark.parametrize("sampler", ["her", "dtgsh", "hebp", "per", "hgr", "cher"])

@@ -1,0 +1,131 @@
+"""gymnasium-robotics' own env of a ported task (C MuJoCo, CPU), and policies evaluated in it.
+
+The parity tests compare the MJX ports with these envs step by step; this module runs a whole
+policy in them, so that a policy trained on a port can be checked where the published results
+were obtained: ``jaxher eval RUN --gymnasium`` (the CLI) or :func:`evaluate_policy`.
+
+A physics preset of the port (``"fast"``, ...) can be applied to the reference model itself
+(:func:`set_physics`): the same policy's success under the reference physics and under the
+preset, both in C MuJoCo on gymnasium-robotics' model, is a task-level check of the preset
+(the kind that separated the Fetch presets, ``benchmarks/README.md``).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import Any
+
+import numpy as np
+
+import envs
+
+__all__ = ["check", "evaluate_policy", "make_reference", "reference_id", "set_physics"]
+
+PolicyFn = Callable[[np.ndarray, np.ndarray], np.ndarray]  # (obs, goal) -> action, one env
+
+
+def reference_id(name: str) -> str:
+    """The gymnasium id that the registered env ``name`` ports, e.g. ``"FetchPush-v4"``.
+
+    Raises:
+      ValueError: for an unknown name or an env of our own (no reference), naming the ones
+        that have one.
+    """
+    ref = envs.spec(name).reference
+    if ref is None:
+        ported = ", ".join(n for n in envs.registered() if envs.spec(n).reference)
+        raise ValueError(f"env {name!r} ports no gymnasium-robotics env; ported envs: {ported}")
+    return ref
+
+
+def check(name: str, physics: str = "reference") -> dict[str, Any] | None:
+    """Checks that ``name`` ports a gymnasium-robotics env and defines the preset
+    ``physics``; returns the preset's values (None for ``"reference"``). Builds nothing.
+
+    Raises:
+      ValueError: naming the bad value and the allowed ones.
+    """
+    reference_id(name)
+    presets = getattr(envs.spec(name).resolve(), "PHYSICS", {})
+    if physics not in presets:
+        allowed = ", ".join(map(repr, sorted(presets)))
+        raise ValueError(f"physics must be one of {allowed} for env {name!r}, got {physics!r}")
+    return None if physics == "reference" else dict(presets[physics])
+
+
+def set_physics(env: Any, values: dict[str, Any]) -> None:
+    """Applies physics ``values`` (a preset of ``envs``: timestep, n_substeps, iterations,
+    ls_iterations, jacobian; None keeps the XML's) to an unwrapped gymnasium-robotics env."""
+    from envs.assets import JACOBIANS
+
+    env.model.opt.timestep = values["timestep"]
+    env.n_substeps = values["n_substeps"]
+    if values.get("iterations") is not None:
+        env.model.opt.iterations = values["iterations"]
+    if values.get("ls_iterations") is not None:
+        env.model.opt.ls_iterations = values["ls_iterations"]
+    env.model.opt.jacobian = JACOBIANS[values.get("jacobian", "auto")]
+
+
+def make_reference(name: str, physics: str = "reference") -> Any:
+    """gymnasium-robotics' env for ``name`` (``gymnasium.make``: time limit included) with the
+    port's physics preset ``physics`` applied to its model (``"reference"``: unchanged).
+
+    Raises:
+      ValueError: for an env without a reference, or a preset ``name`` does not define.
+    """
+    values = check(name, physics)
+    import gymnasium
+    import gymnasium_robotics
+
+    gymnasium.register_envs(gymnasium_robotics)
+    env = gymnasium.make(reference_id(name))
+    if values is not None:
+        set_physics(env.unwrapped, values)
+    return env
+
+
+def evaluate_policy(
+    policy: PolicyFn, name: str, *, episodes: int, seed: int = 0, physics: str = "reference"
+) -> dict[str, Any]:
+    """Success rate of a deterministic ``policy`` in gymnasium-robotics' env of ``name``.
+
+    Episode ``i`` starts from ``reset(seed=seed + i)`` and runs to the time limit;
+    its success is ``info["is_success"]`` after the last step, as the learner's test
+    episodes count it.
+
+    Args:
+      policy: ``(observation, desired_goal) -> action`` for one env, float32 arrays.
+      name: a registered env that ports a gymnasium-robotics env.
+      episodes: number of episodes (>= 1).
+      seed: reset seed of the first episode.
+      physics: a physics preset of the port applied to the reference model.
+
+    Returns:
+      ``{"env", "reference", "physics", "episodes", "seed", "success_rate", "successes"}``.
+    """
+    if isinstance(episodes, bool) or not isinstance(episodes, int) or episodes < 1:
+        raise ValueError(f"episodes must be an int >= 1, got {episodes!r}")
+    env = make_reference(name, physics)  # checks name and physics first
+    successes = []
+    for i in range(episodes):
+        obs, _ = env.reset(seed=seed + i)
+        done, info = False, {}
+        while not done:
+            action = policy(
+                np.asarray(obs["observation"], np.float32),
+                np.asarray(obs["desired_goal"], np.float32),
+            )
+            obs, _, terminated, truncated, info = env.step(np.asarray(action, np.float32))
+            done = terminated or truncated
+        successes.append(float(info["is_success"]))
+    env.close()
+    return {
+        "env": name,
+        "reference": reference_id(name),
+        "physics": physics,
+        "episodes": episodes,
+        "seed": seed,
+        "success_rate": float(np.mean(successes)),
+        "successes": successes,
+    }
