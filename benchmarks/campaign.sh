@@ -26,7 +26,8 @@
 #                do not fit one call)
 #   hand-her     HandManipulateBlockRotateXYZ, her / dtgsh, 3 seeds each, the same sizes
 #   hand-dtgsh   (these four resume: call a stage again on the warm machine to extend its run;
-#                BUDGET=SECONDS sets their training time per call, default 240)
+#                BUDGET=SECONDS sets their training time per call, default 240; GYM_EVAL=N
+#                scores the final policies in gymnasium-robotics' env, N episodes a seed)
 set -euo pipefail
 stage=${1:?usage: campaign.sh STAGE [OUT]}
 out=${2:-${OUT:-benchmarks/results}}
@@ -40,6 +41,14 @@ fi
 budget=${BUDGET:-240}
 if ! [[ $budget =~ ^[1-9][0-9]*$ ]]; then
   echo "BUDGET must be a whole number of seconds > 0, got '$budget'" >&2
+  exit 2
+fi
+# Episodes a seed of the final policies in gymnasium-robotics' own env, under its physics and
+# the port's "fast" preset (the resumable stages; 0: none). A task-level check of the preset,
+# on the host's CPU after the call's training (Hand: ~0.2 s an episode).
+gym_eval=${GYM_EVAL:-0}
+if ! [[ $gym_eval =~ ^[0-9]+$ ]]; then
+  echo "GYM_EVAL must be a whole number of episodes >= 0, got '$gym_eval'" >&2
   exit 2
 fi
 cd "$(dirname "$0")/.."
@@ -59,7 +68,7 @@ envs="python3 benchmarks/envs.py --out $out --append --budget 1.0"
 # 1.2M FetchPush env steps a seed, the targets moving once per 539 steps).
 big="--tag n512 --set train.num_envs=512 --set train.cycles_per_epoch=4 --set train.grad_steps_per_cycle=539
   --set train.target_update_every=40"
-long="--resume runs/campaign/$stage --compile-cache runs/xla"
+long="--resume runs/campaign/$stage --compile-cache runs/xla --gymnasium-eval $gym_eval"
 case $stage in
   reach) $train --env FetchReach --env-option physics=fast --epochs 5 ;;
   reach-side) python3 benchmarks/side_by_side.py --out "$out" --sb3-out "$out/sb3" \

@@ -78,9 +78,67 @@ def _args(argv=None):
         help="persistent XLA cache (default: none, so compile times are true compiles); with "
         "--resume, a later invocation then loads the epoch program instead of compiling it",
     )
+    p.add_argument(
+        "--gymnasium-eval",
+        type=int,
+        default=0,
+        metavar="EPISODES",
+        help="after training, score each seed's policy over EPISODES episodes in "
+        "gymnasium-robotics' own env (C MuJoCo on the CPU, envs.reference); 0: off",
+    )
+    p.add_argument(
+        "--gymnasium-physics",
+        default="reference,fast",
+        metavar="P[,P...]",
+        help="physics presets of the port applied to the reference model for "
+        "--gymnasium-eval (default reference,fast: a task-level check of the fast preset)",
+    )
     args = p.parse_args(argv)
     _common.check_tag(p, args.tag)
+    if args.gymnasium_eval < 0:
+        p.error(f"--gymnasium-eval must be >= 0, got {args.gymnasium_eval}")
+    args.gymnasium_physics = tuple(args.gymnasium_physics.split(","))
+    if args.gymnasium_eval:
+        from envs import reference
+
+        try:  # before anything is compiled
+            for physics in args.gymnasium_physics:
+                reference.check(args.env, physics)
+        except ValueError as err:
+            p.error(str(err))
     return args
+
+
+def _gymnasium_eval(args, trainer, state, n_seeds: int) -> dict:
+    """Each seed's deterministic policy in gymnasium-robotics' env, per physics preset."""
+    import jax
+    import numpy as np
+
+    from envs import reference
+
+    slim = jax.device_put(state._replace(buffer=None, sampler=None), jax.devices("cpu")[0])
+    act = jax.jit(lambda s, o, g: trainer.policy(s, o[None], g[None])[0])
+    gym_id = reference.reference_id(args.env)
+    out = {"episodes": args.gymnasium_eval, "gym_id": gym_id, "physics": {}}
+    for physics in args.gymnasium_physics:
+        t0 = time.perf_counter()
+        rates = []
+        for i in range(n_seeds):
+            one = jax.tree.map(lambda x, i=i: x[i], slim)
+            res = reference.evaluate_policy(
+                lambda o, g, one=one: np.asarray(act(one, o, g)),
+                args.env,
+                episodes=args.gymnasium_eval,
+                physics=physics,
+            )
+            rates.append(res["success_rate"])
+        out["physics"][physics] = {
+            "success_per_seed": rates,
+            "success_median": float(np.median(rates)),
+            "seconds": time.perf_counter() - t0,
+        }
+        print(f"  gymnasium-robotics {gym_id}, {physics} physics: success {rates}")
+    return out
 
 
 def _config(args, backend, sampler):
@@ -253,6 +311,11 @@ def _run_one(args, backend, sampler, on_epoch=lambda record: None):
             break
     if saved is not None:
         _save(saved, state, record)
+    if args.gymnasium_eval:
+        record["gymnasium_eval"] = {
+            "epoch": len(curve),
+            **_gymnasium_eval(args, trainer, state, n),
+        }
 
     throughput = _throughput(curve, t_cfg, d.episode_length, n)
     epoch_s = throughput["epoch_s_median"]
@@ -330,8 +393,36 @@ def _markdown(args, payload, runs):
             "steps by the whole epoch's time, the other work included; 'alone' times that piece "
             "by itself on the final state. Loop overhead = epoch time / (cycles x (rollout + "
             "gradient steps) + evaluation) - 1.",
+            *_gymnasium_lines(runs),
         ]
     )
+
+
+def _gymnasium_lines(runs) -> list[str]:
+    rows = []
+    for r in runs:
+        g = r.get("gymnasium_eval")
+        if g is None:
+            continue
+        fin = r["curve"][g["epoch"] - 1]
+        for physics, res in g["physics"].items():
+            rates = ", ".join(f"{v:.2f}" for v in res["success_per_seed"])
+            rows.append([r["sampler"], g["epoch"], f"{fin['test_success_median']:.3f}",
+                         physics, f"{res['success_median']:.3f} ({rates})"])  # fmt: skip
+    if not rows:
+        return []
+    g = next(r["gymnasium_eval"] for r in runs if r.get("gymnasium_eval"))
+    return [
+        "",
+        f"The final policies in gymnasium-robotics' own env ({g['gym_id']}, C MuJoCo on the "
+        f"host CPU, {g['episodes']} episodes a seed), under its own physics and under the "
+        "port's presets applied to its model:",
+        "",
+        _common.markdown_table(
+            ["sampler", "epoch", "MJX test success (median)", "physics", "success (median; seeds)"],
+            rows,
+        ),
+    ]
 
 
 def _plot(args, payload, runs, path):

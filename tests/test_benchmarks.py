@@ -149,3 +149,43 @@ def test_train_benchmark_resumed_over_two_invocations_is_the_uninterrupted_run(t
     assert walls == sorted(walls)  # training seconds add up over the invocations
     with pytest.raises(SystemExit, match="another config"):
         train_bench.run([*TRAIN_TINY, "--epochs", "4", "--set", "train.batch_size=8", *resume])
+
+
+def test_train_benchmark_gymnasium_eval_scores_each_seed_and_checks_its_options_first():
+    from typing import NamedTuple
+
+    import jax.numpy as jnp
+
+    from benchmarks import train as train_bench
+
+    with pytest.raises(SystemExit):  # PointReach ports no gymnasium-robotics env
+        train_bench._args(["--env", "PointReach", "--gymnasium-eval", "2"])
+    with pytest.raises(SystemExit):
+        train_bench._args(["--env", "FetchReach", "--gymnasium-eval", "2",
+                           "--gymnasium-physics", "reference,warp"])  # fmt: skip
+    args = train_bench._args(["--env", "FetchReach", "--gymnasium-eval", "3"])
+    assert args.gymnasium_physics == ("reference", "fast")
+
+    class State(NamedTuple):  # what _gymnasium_eval reads of a vmapped TrainState
+        buffer: object
+        sampler: object
+        gain: jnp.ndarray  # (seeds,): a P-controller of the gripper per "seed"
+
+    class Trainer(NamedTuple):
+        policy: object
+
+    def policy(state, obs, goal):  # (1, obs), (1, goal) -> (1, 4)
+        move = jnp.clip(state.gain * (goal - obs[:, :3]), -1, 1)
+        return jnp.concatenate([move, jnp.zeros((1, 1))], axis=1)
+
+    state = State(jnp.zeros(2), jnp.zeros(2), jnp.array([10.0, 0.0]))
+    out = train_bench._gymnasium_eval(args, Trainer(policy), state, 2)
+    assert out["gym_id"] == "FetchReach-v4" and out["episodes"] == 3
+    assert list(out["physics"]) == ["reference", "fast"]
+    for physics in ("reference", "fast"):
+        solved, still = out["physics"][physics]["success_per_seed"]
+        assert solved == 1.0 and still < solved
+    record = {"sampler": "her", "curve": [{"test_success_median": 0.5}],
+              "gymnasium_eval": {"epoch": 1, **out}}  # fmt: skip
+    lines = "\n".join(train_bench._gymnasium_lines([record]))
+    assert "FetchReach-v4" in lines and "| her | 1 | 0.500 | fast |" in lines
