@@ -115,18 +115,18 @@ def _gymnasium_eval(args, trainer, state, n_seeds: int) -> dict:
     import numpy as np
 
     from envs import reference
+    from jaxher.train import host_policy
 
-    slim = jax.device_put(state._replace(buffer=None, sampler=None), jax.devices("cpu")[0])
-    act = jax.jit(lambda s, o, g: trainer.policy(s, o[None], g[None])[0])
     gym_id = reference.reference_id(args.env)
     out = {"episodes": args.gymnasium_eval, "gym_id": gym_id, "physics": {}}
     for physics in args.gymnasium_physics:
         t0 = time.perf_counter()
         rates = []
         for i in range(n_seeds):
-            one = jax.tree.map(lambda x, i=i: x[i], slim)
+            one = state._replace(buffer=None, sampler=None)  # no need to slice those
+            one = jax.tree.map(lambda x, i=i: x[i], one)
             res = reference.evaluate_policy(
-                lambda o, g, one=one: np.asarray(act(one, o, g)),
+                host_policy(trainer, one),
                 args.env,
                 episodes=args.gymnasium_eval,
                 physics=physics,

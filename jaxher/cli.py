@@ -583,17 +583,11 @@ def _eval(args: argparse.Namespace) -> int:
 
 def _eval_gymnasium(args, run, cfg, env_options, trainer, state, store, physics: str) -> int:
     """The run's deterministic policy in gymnasium-robotics' env (``envs.reference``)."""
-    import jax
-    import numpy as np
-
     from envs import reference
+    from jaxher.train import host_policy
 
-    # One env at a time is a host round trip per step on any device: act on the CPU, with
-    # only what the policy reads (actor and normaliser) moved there.
-    state = jax.device_put(state._replace(buffer=None, sampler=None), jax.devices("cpu")[0])
-    act = jax.jit(lambda s, o, g: trainer.policy(s, o[None], g[None])[0])
     result = reference.evaluate_policy(
-        lambda obs, goal: np.asarray(act(state, obs, goal)),
+        host_policy(trainer, state),
         cfg.train.env,
         episodes=args.episodes,
         seed=args.seed,

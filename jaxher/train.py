@@ -88,6 +88,7 @@ __all__ = [
     "CyclePieces",
     "TrainState",
     "Trainer",
+    "host_policy",
     "make_cycle_pieces",
     "make_train",
 ]
@@ -715,3 +716,15 @@ def make_train(
         env=env,
         shardings=shardings,
     )
+
+
+def host_policy(trainer: Trainer, state: TrainState) -> Callable:
+    """``trainer.policy`` of one state (no seed axis) as ``(obs, goal) -> action`` for one
+    env's host arrays, e.g. for :func:`envs.reference.evaluate_policy`.
+
+    One env at a time costs a host round trip per step on any device, so the policy runs
+    on the CPU, with only what it reads (actor and normaliser) moved there.
+    """
+    slim = jax.device_put(state._replace(buffer=None, sampler=None), jax.devices("cpu")[0])
+    act = jax.jit(lambda s, obs, goal: trainer.policy(s, obs[None], goal[None])[0])
+    return lambda obs, goal: jax.device_get(act(slim, obs, goal))
