@@ -119,14 +119,13 @@ def _gymnasium_eval(args, trainer, state, n_seeds: int) -> dict:
 
     gym_id = reference.reference_id(args.env)
     out = {"episodes": args.gymnasium_eval, "gym_id": gym_id, "physics": {}}
+    slim = state._replace(buffer=None, sampler=None)  # the policy reads neither: no slicing
     for physics in args.gymnasium_physics:
         t0 = time.perf_counter()
         rates = []
         for i in range(n_seeds):
-            one = state._replace(buffer=None, sampler=None)  # no need to slice those
-            one = jax.tree.map(lambda x, i=i: x[i], one)
             res = reference.evaluate_policy(
-                host_policy(trainer, one),
+                host_policy(trainer, jax.tree.map(lambda x, i=i: x[i], slim)),
                 args.env,
                 episodes=args.gymnasium_eval,
                 physics=physics,
