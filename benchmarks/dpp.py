@@ -228,7 +228,7 @@ def kdpp_fn(sigma: float):
     def one(key, goals):
         return dpp.sample_kdpp(key, dpp.rbf_kernel(goals, sigma), NUM_SELECTED)
 
-    return jax.jit(jax.vmap(one))
+    return jax.vmap(one)
 
 
 def lowrank_fn(sigma: float, rank: int):
@@ -253,6 +253,30 @@ def dual_fn(sigma: float, num_features: int):
         return dpp.sample_kdpp_dual(key_sample, features, NUM_SELECTED)
 
     return jax.jit(jax.vmap(one))
+
+
+def time_selection(one, rng, kind: str, inner: int, budget: float, seed: int, ddpg: dict) -> dict:
+    """One DTGSH minibatch's goal selection ``one`` (vmapped over its 4 draws), per separate
+    jitted call and amortised in a scan of ``inner`` minibatches (keys from ``seed``), each
+    as a ratio to the DDPG step timed the same way (``ddpg``: ``ddpg_step_call``,
+    ``ddpg_step_amortised_s``)."""
+    call = _common.time_call(
+        jax.jit(one), candidate_inputs(rng, kind, DRAWS_PER_MINIBATCH, 3), budget_s=budget
+    )
+    scan_inputs = [
+        (
+            jax.random.split(jax.random.key(seed), (inner, DRAWS_PER_MINIBATCH)),
+            jnp.asarray(make_goals(rng, kind, (inner, DRAWS_PER_MINIBATCH, NUM_CANDIDATES))),
+        )
+    ]
+    scan = _common.time_call(scanned(one), scan_inputs, budget_s=budget, min_repeats=3)
+    amortised = scan["median_s"] / inner
+    return {
+        "selection_call": call,
+        "selection_amortised_s": amortised,
+        "ratio_call": call["median_s"] / ddpg["ddpg_step_call"]["median_s"],
+        "ratio_amortised": amortised / ddpg["ddpg_step_amortised_s"],
+    }
 
 
 def scanned(fn):
@@ -296,9 +320,8 @@ def stage_breakdown(rng, inner: int, budget: float) -> dict:
         keys
     )
     r = LOWRANK_STAGES_RANK
-    factor = jax.vmap(jax.vmap(lambda x: dpp._pivoted_cholesky(x, r, dpp._pivot_tol(x, rtol))[0]))(
-        L
-    )
+    pivot = lambda x: dpp._pivoted_cholesky(x, r, dpp._pivot_tol(x, rtol))[0]
+    factor = jax.vmap(jax.vmap(pivot))(L)
     dual = jnp.einsum("...mi,...mj->...ij", factor, factor)
 
     stages = {
@@ -324,10 +347,7 @@ def stage_breakdown(rng, inner: int, budget: float) -> dict:
         "chain_rule": (lambda uu, v: dpp._chain_rule(uu[1:], v[:, :k]), (u, vecs)),
         # The pieces of sample_kdpp_lowrank at rank r (its r x r eigh on a dual of the size
         # it sees, its chain rule over r steps).
-        f"lowrank: pivoted_cholesky (r = {r})": (
-            lambda x: dpp._pivoted_cholesky(x, r, dpp._pivot_tol(x, rtol))[0],
-            (L,),
-        ),
+        f"lowrank: pivoted_cholesky (r = {r})": (pivot, (L,)),
         f"lowrank: eigh ({r} x {r})": (lambda d: jnp.linalg.eigh(d), (dual,)),
         f"lowrank: chain_rule ({r} steps)": (
             lambda uu, v: dpp._chain_rule(uu[1 : r + 1], v[:, -r:]),
@@ -414,7 +434,7 @@ def main(argv=None) -> None:
     # (a) exact k-DPP throughput, and the numerical rank that explains its behaviour.
     results["exact_kdpp"] = []
     for kind, (_, sigma) in GOALS.items():
-        fn = kdpp_fn(sigma)
+        fn = jax.jit(kdpp_fn(sigma))
         for batch in batch_sizes:
             timing = _common.time_call(
                 fn, candidate_inputs(rng, kind, batch, 3), budget_s=budget, min_repeats=3
@@ -444,24 +464,7 @@ def main(argv=None) -> None:
         "ddpg_step_amortised_s": ddpg_scan["median_s"] / inner,
     }
     for kind, (_, sigma) in GOALS.items():
-        select_call = _common.time_call(
-            kdpp_fn(sigma), candidate_inputs(rng, kind, DRAWS_PER_MINIBATCH, 3), budget_s=budget
-        )
-        one = jax.vmap(lambda key, g, s=sigma: dpp.sample_kdpp(key, dpp.rbf_kernel(g, s), 64))
-        scan_inputs = [
-            (
-                jax.random.split(jax.random.key(5), (inner, DRAWS_PER_MINIBATCH)),
-                jnp.asarray(make_goals(rng, kind, (inner, DRAWS_PER_MINIBATCH, NUM_CANDIDATES))),
-            )
-        ]
-        select_scan = _common.time_call(scanned(one), scan_inputs, budget_s=budget, min_repeats=3)
-        minibatch[kind] = {
-            "selection_call": select_call,
-            "selection_amortised_s": select_scan["median_s"] / inner,
-            "ratio_call": select_call["median_s"] / ddpg_call["median_s"],
-            "ratio_amortised": (select_scan["median_s"] / inner)
-            / minibatch["ddpg_step_amortised_s"],
-        }
+        minibatch[kind] = time_selection(kdpp_fn(sigma), rng, kind, inner, budget, 5, minibatch)
         print(
             f"  DTGSH selection {kind}: {minibatch[kind]['ratio_call']:.2f}x a DDPG step per call,"
             f" {minibatch[kind]['ratio_amortised']:.2f}x amortised"
@@ -563,40 +566,20 @@ def main(argv=None) -> None:
     results["lowrank"] = []
     for kind, (_, sigma) in GOALS.items():
         for rank in (16,) if quick else (16, 24, 32):
-            one = lowrank_fn(sigma, rank)
-            call = _common.time_call(
-                jax.jit(one), candidate_inputs(rng, kind, DRAWS_PER_MINIBATCH, 3), budget_s=budget
-            )
-            scan_inputs = [
-                (
-                    jax.random.split(jax.random.key(6), (inner, DRAWS_PER_MINIBATCH)),
-                    jnp.asarray(
-                        make_goals(rng, kind, (inner, DRAWS_PER_MINIBATCH, NUM_CANDIDATES))
-                    ),
-                )
-            ]
-            amortised = (
-                _common.time_call(scanned(one), scan_inputs, budget_s=budget, min_repeats=3)[
-                    "median_s"
-                ]
-                / inner
-            )
+            timing = time_selection(lowrank_fn(sigma, rank), rng, kind, inner, budget, 6, minibatch)
             cert = lowrank_certificate(make_goals(rng, kind, (8, NUM_CANDIDATES)), sigma, rank)
             results["lowrank"].append(
                 {
                     "goals": kind,
                     "rank": rank,
-                    "selection_call": call,
-                    "selection_amortised_s": amortised,
-                    "ratio_call": call["median_s"] / ddpg_call["median_s"],
-                    "ratio_amortised": amortised / minibatch["ddpg_step_amortised_s"],
+                    **timing,
                     "speedup_vs_exact_amortised": minibatch[kind]["selection_amortised_s"]
-                    / amortised,
+                    / timing["selection_amortised_s"],
                     "trace_error_over_floor": cert,
                 }
             )
             print(
-                f"  low-rank {kind} r={rank}: {amortised / minibatch['ddpg_step_amortised_s']:.2f}x"
+                f"  low-rank {kind} r={rank}: {timing['ratio_amortised']:.2f}x"
                 f" a DDPG step amortised; trace(E)/floor max {max(cert):.2g}"
             )
     results["total_runtime_s"] = time.perf_counter() - t_start
