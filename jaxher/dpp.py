@@ -1067,9 +1067,7 @@ def lowrank_certificate(L: jax.Array, rank: int, *, rtol: float | None = None) -
       Scalar trace(E) / floor >= 0 (rounding-sized, well below 1, when L's rank is at most
       ``rank``).
     """
-    L = _as_kernel(L)
-    rank = _check_int("rank", rank, 1, L.shape[0])
-    rtol = _resolve_rtol(rtol, L.dtype)
-    g, residual, _ = _pivoted_cholesky(L, rank, _pivot_tol(L, rtol))
+    g, residual, _ = pivoted_cholesky(L, rank, rtol=rtol)
+    floor = _dual_spectrum(g, _resolve_rtol(rtol, g.dtype))[2]
     # A residual diagonal is >= 0 in exact arithmetic; rounding leaves -eps-sized ones.
-    return jnp.sum(jnp.maximum(residual, 0.0)) / _dual_spectrum(g, rtol)[2]
+    return jnp.sum(jnp.maximum(residual, 0.0)) / floor
