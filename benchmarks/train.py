@@ -181,13 +181,17 @@ def _throughput(curve, t_cfg, episode_length, n):
 
 def _save(directory: Path, state, record) -> None:
     """The vmapped state as an orbax checkpoint and the record so far, for ``--resume``."""
-    import json
-
     from jaxher.checkpoint import CheckpointStore
 
     store = CheckpointStore(directory / "state", max_to_keep=1)
     store.save(len(record["curve"]), state)
     store.close()
+    _save_record(directory, record)
+
+
+def _save_record(directory: Path, record) -> None:
+    import json
+
     (directory / "record.json").write_text(json.dumps(record, indent=1, default=str))
 
 
@@ -311,10 +315,13 @@ def _run_one(args, backend, sampler, on_epoch=lambda record: None):
     if saved is not None:
         _save(saved, state, record)
     if args.gymnasium_eval:
-        record["gymnasium_eval"] = {
-            "epoch": len(curve),
-            **_gymnasium_eval(args, trainer, state, n),
-        }
+        # A list, kept across --resume: each call's last epoch scored, so a resumed run's file
+        # still holds the earlier calls' evaluations.
+        record.setdefault("gymnasium_evals", []).append(
+            {"epoch": len(curve), **_gymnasium_eval(args, trainer, state, n)}
+        )
+        if saved is not None:
+            _save_record(saved, record)
 
     throughput = _throughput(curve, t_cfg, d.episode_length, n)
     epoch_s = throughput["epoch_s_median"]
@@ -400,25 +407,30 @@ def _markdown(args, payload, runs):
 def _gymnasium_lines(runs) -> list[str]:
     rows = []
     for r in runs:
-        g = r.get("gymnasium_eval")
-        if g is None:
-            continue
-        fin = r["curve"][g["epoch"] - 1]
-        for physics, res in g["physics"].items():
-            rates = ", ".join(f"{v:.2f}" for v in res["success_per_seed"])
-            rows.append([r["sampler"], g["epoch"], f"{fin['test_success_median']:.3f}",
-                         physics, f"{res['success_median']:.3f} ({rates})"])  # fmt: skip
+        for g in r.get("gymnasium_evals", ()):
+            fin = r["curve"][g["epoch"] - 1]
+            for physics, res in g["physics"].items():
+                rates = ", ".join(f"{v:.2f}" for v in res["success_per_seed"])
+                rows.append([r["sampler"], g["epoch"], f"{fin['test_success_median']:.3f}",
+                             physics, g["episodes"],
+                             f"{res['success_median']:.3f} ({rates})"])  # fmt: skip
     if not rows:
         return []
-    g = next(r["gymnasium_eval"] for r in runs if r.get("gymnasium_eval"))
+    gym_id = next(r["gymnasium_evals"][0]["gym_id"] for r in runs if r.get("gymnasium_evals"))
     return [
         "",
-        f"The final policies in gymnasium-robotics' own env ({g['gym_id']}, C MuJoCo on the "
-        f"host CPU, {g['episodes']} episodes a seed), under its own physics and under the "
-        "port's presets applied to its model:",
+        f"Each call's final policies in gymnasium-robotics' own env ({gym_id}, C MuJoCo on the "
+        "host CPU), under its own physics and under the port's presets applied to its model:",
         "",
         _common.markdown_table(
-            ["sampler", "epoch", "MJX test success (median)", "physics", "success (median; seeds)"],
+            [
+                "sampler",
+                "epoch",
+                "MJX test success (median)",
+                "physics",
+                "episodes a seed",
+                "success (median; seeds)",
+            ],
             rows,
         ),
     ]

@@ -132,11 +132,23 @@ TRAIN_TINY = [
 ]
 
 
-def test_train_benchmark_resumed_over_two_invocations_is_the_uninterrupted_run(tmp_path):
+def test_train_benchmark_resumed_over_two_invocations_is_the_uninterrupted_run(
+    tmp_path, monkeypatch
+):
     from benchmarks import train as train_bench
+    from envs import reference
 
     straight, _ = train_bench.run([*TRAIN_TINY, "--epochs", "3", "--out", str(tmp_path / "a")])
+    # Each call's gymnasium evaluation must survive the resume; PointReach has no
+    # gymnasium-robotics env, so the evaluation is a stand-in that records its epoch.
+    monkeypatch.setattr(reference, "check", lambda env, physics: None)
+    monkeypatch.setattr(
+        train_bench,
+        "_gymnasium_eval",
+        lambda args, trainer, state, n: {"episodes": 1, "gym_id": "stand-in", "physics": {}},
+    )
     resume = ["--resume", str(tmp_path / "saved"), "--out", str(tmp_path / "b")]
+    resume += ["--gymnasium-eval", "1"]
     first, _ = train_bench.run([*TRAIN_TINY, "--epochs", "3", "--time-budget", "1e-9", *resume])
     assert len(first["runs"][0]["curve"]) == 1  # the budget stops it after one epoch
     second, _ = train_bench.run([*TRAIN_TINY, "--epochs", "3", *resume])
@@ -145,6 +157,7 @@ def test_train_benchmark_resumed_over_two_invocations_is_the_uninterrupted_run(t
     for key in ("test_success_per_seed", "critic_loss_median", "env_steps_per_seed"):
         assert [c[key] for c in run["curve"]] == [c[key] for c in ref["curve"]], key
     assert [i["start_epoch"] for i in run["invocations"]] == [0, 1]
+    assert [g["epoch"] for g in run["gymnasium_evals"]] == [1, 3]
     walls = [c["wall_s"] for c in run["curve"]]
     assert walls == sorted(walls)  # training seconds add up over the invocations
     with pytest.raises(SystemExit, match="another config"):
@@ -186,6 +199,6 @@ def test_train_benchmark_gymnasium_eval_scores_each_seed_and_checks_its_options_
         solved, still = out["physics"][physics]["success_per_seed"]
         assert solved == 1.0 and still < solved
     record = {"sampler": "her", "curve": [{"test_success_median": 0.5}],
-              "gymnasium_eval": {"epoch": 1, **out}}  # fmt: skip
+              "gymnasium_evals": [{"epoch": 1, **out}]}  # fmt: skip
     lines = "\n".join(train_bench._gymnasium_lines([record]))
-    assert "FetchReach-v4" in lines and "| her | 1 | 0.500 | fast |" in lines
+    assert "FetchReach-v4" in lines and "| her | 1 | 0.500 | fast | 3 |" in lines
