@@ -187,9 +187,12 @@ PHYSICS = {
     # Over 2 s of random actions (C, 100 resets) the block's final pose distribution matches
     # the reference's by KS tests (min p 0.82) while 2 / 4 iterations is rejected (1.7e-9).
     # The same holds closed loop, under random linear feedback on the block's pose (min p
-    # 0.99; 2 / 4 rejected at 3.2e-5). Still provisional: on Fetch, checks without a task
-    # passed settings that a scripted-controller (task success) test then rejected, and the
-    # hand has no task-level closed-loop test yet (no scripted or trained policy).
+    # 0.99; 2 / 4 rejected at 3.2e-5). Task level (on Fetch, checks without a task had passed
+    # settings that a scripted controller then rejected): policies trained in MJX under this
+    # preset score the same in gymnasium-robotics' BlockRotateXYZ-v1 under its own physics as
+    # under this preset applied to its model (her, epoch 22: 0.50 vs 0.55, 3 seeds x 20
+    # episodes; dtgsh, epoch 10: 0.20 vs 0.15), and as in MJX (0.48, 0.15); H200, 2026-12-16,
+    # benchmarks/results/train-handmanipulateblockrotatexyz-*-fast-n512-nvidia-h200.json.
     "fast": {
         "timestep": 0.004,
         "n_substeps": 10,
