@@ -48,6 +48,18 @@ def run_name(*parts: str | None, tag: str = "") -> str:
     return "-".join(p for p in (*parts, tag) if p).lower()
 
 
+def device_memory() -> dict[str, int] | None:
+    """The default device's allocator figures (bytes in use, peak, limit); None on backends
+    that keep none (the CPU)."""
+    import jax
+
+    stats = getattr(jax.devices()[0], "memory_stats", lambda: None)()
+    if not stats:
+        return None
+    keys = ("bytes_in_use", "peak_bytes_in_use", "bytes_limit")
+    return {k: stats[k] for k in keys if k in stats}
+
+
 def device_info() -> dict[str, Any]:
     """The default JAX device: platform, kind (e.g. 'cpu', 'NVIDIA H100 80GB HBM3'), slug."""
     import jax

@@ -125,18 +125,10 @@ def bench_task(name: str, n: int, budget_s: float, overrides: dict, mode: str) -
         "raw_from": "env-visited states",
         "compile_s": {"reset": t_reset, "step": t_step, "raw_step": t_raw},
         "finite": finite,
-        "memory": _memory(),
+        "memory": _common.device_memory(),
         "nv": int(env.mj_model.nv),
         "ngeom": int(env.mj_model.ngeom),
     }
-
-
-def _memory() -> dict | None:
-    stats = getattr(jax.devices()[0], "memory_stats", lambda: None)()
-    if not stats:
-        return None
-    keys = ("bytes_in_use", "peak_bytes_in_use", "bytes_limit")
-    return {k: stats[k] for k in keys if k in stats}
 
 
 def render(payload: dict) -> str:
@@ -288,7 +280,7 @@ def main(argv=None) -> None:
     payload = _common.metadata(
         benchmark="envs",
         mjx_version=_common._version("mujoco-mjx"),
-        memory=_memory(),
+        memory=_common.device_memory(),
         results=results,
     )
     md = render(payload)

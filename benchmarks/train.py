@@ -79,6 +79,13 @@ def _args(argv=None):
         "--resume, a later invocation then loads the epoch program instead of compiling it",
     )
     p.add_argument(
+        "--beside",
+        metavar="TEXT",
+        default=None,
+        help="what else ran on the device during this invocation (recorded with it: its "
+        "seconds are then shared, not comparable with a run that had the device alone)",
+    )
+    p.add_argument(
         "--gymnasium-eval",
         type=int,
         default=0,
@@ -269,11 +276,15 @@ def _run_one(args, backend, sampler, on_epoch=lambda record: None):
         "pieces": None,
         "complete": False,
         "invocations": [],
+        # The replay buffer is most of it (the reference's capacity: 1e6 transitions a worker).
+        "state_bytes": int(sum(x.nbytes for x in jax.tree.leaves(state))),
     }
     saved = Path(args.resume) / sampler if args.resume else None
     if saved is not None:
         state, record = _restore(saved, state, record, n)
-    record["invocations"].append({"start_epoch": len(record["curve"]), "compile_s": compile_s})
+    record["invocations"].append(
+        {"start_epoch": len(record["curve"]), "compile_s": compile_s, "beside": args.beside}
+    )
     curve, reached = record["curve"], record["reached_target"]
     wall = curve[-1]["wall_s"] if curve else 0.0
     this_call = 0.0
@@ -312,6 +323,7 @@ def _run_one(args, backend, sampler, on_epoch=lambda record: None):
         on_epoch(record)
         if args.time_budget is not None and this_call > args.time_budget:
             break
+    record["invocations"][-1]["memory"] = _common.device_memory()
     if saved is not None:
         _save(saved, state, record)
     if args.gymnasium_eval:
@@ -378,6 +390,7 @@ def _markdown(args, payload, runs):
             f"{t['cycles_per_epoch']} cycles x ({t['num_envs']} episodes of "
             f"{runs[0]['episode_length']} steps, {t['grad_steps_per_cycle']} gradient steps of "
             f"batch {t['batch_size']}); {t['n_test_episodes']} test episodes.",
+            *_memory_lines(runs),
             "",
             _common.markdown_table(
                 [
@@ -399,9 +412,45 @@ def _markdown(args, payload, runs):
             "steps by the whole epoch's time, the other work included; 'alone' times that piece "
             "by itself on the final state. Loop overhead = epoch time / (cycles x (rollout + "
             "gradient steps) + evaluation) - 1.",
+            *_invocation_lines(runs),
             *_gymnasium_lines(runs),
         ]
     )
+
+
+def _memory_lines(runs) -> list[str]:
+    gib = lambda n: f"{n / 2**30:.2f} GiB"
+    lines = []
+    for r in runs:
+        if "state_bytes" not in r:  # a run saved before the field existed
+            continue
+        line = f"{r['sampler']}: state {gib(r['state_bytes'])} (all seeds, replay included)"
+        mem = r["invocations"][-1].get("memory") if r["invocations"] else None
+        if mem and "peak_bytes_in_use" in mem:
+            line += f"; device peak {gib(mem['peak_bytes_in_use'])}"
+            if "bytes_limit" in mem:
+                line += f" of {gib(mem['bytes_limit'])}"
+        lines.append(line + ".")
+    return ["", "Memory: " + " ".join(lines)] if lines else []
+
+
+def _invocation_lines(runs) -> list[str]:
+    """Where each invocation of a resumed run started, and what shared the device with it."""
+    lines = []
+    for r in runs:
+        calls = r.get("invocations", [])
+        if len(calls) < 2 and not any(c.get("beside") for c in calls):
+            continue
+        parts = [
+            f"from epoch {c['start_epoch']} (compile or cache load {c['compile_s']:.1f} s"
+            + (f"; beside {c['beside']}" if c.get("beside") else "; the device alone")
+            + ")"
+            for c in calls
+        ]
+        lines.append(f"- {r['sampler']}: " + ", ".join(parts))
+    if not lines:
+        return []
+    return ["", "Invocations of the run (training seconds add up over them):", "", *lines]
 
 
 def _gymnasium_lines(runs) -> list[str]:

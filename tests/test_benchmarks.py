@@ -151,13 +151,18 @@ def test_train_benchmark_resumed_over_two_invocations_is_the_uninterrupted_run(
     resume += ["--gymnasium-eval", "1"]
     first, _ = train_bench.run([*TRAIN_TINY, "--epochs", "3", "--time-budget", "1e-9", *resume])
     assert len(first["runs"][0]["curve"]) == 1  # the budget stops it after one epoch
-    second, _ = train_bench.run([*TRAIN_TINY, "--epochs", "3", *resume])
+    second, path = train_bench.run([*TRAIN_TINY, "--epochs", "3", *resume, "--beside", "x-run"])
     run, ref = second["runs"][0], straight["runs"][0]
     assert [c["epoch"] for c in run["curve"]] == [1, 2, 3]
     for key in ("test_success_per_seed", "critic_loss_median", "env_steps_per_seed"):
         assert [c[key] for c in run["curve"]] == [c[key] for c in ref["curve"]], key
     assert [i["start_epoch"] for i in run["invocations"]] == [0, 1]
     assert [g["epoch"] for g in run["gymnasium_evals"]] == [1, 3]
+    assert [i["beside"] for i in run["invocations"]] == [None, "x-run"]
+    md = path.with_suffix(".md").read_text()
+    assert "from epoch 0" in md and "the device alone" in md and "beside x-run" in md
+    # 2 seeds x replay.capacity=2000 transitions, each at least an observation's float32s
+    assert run["state_bytes"] > 2 * 2000 * 4 and "Memory: her: state 0.00" in md
     walls = [c["wall_s"] for c in run["curve"]]
     assert walls == sorted(walls)  # training seconds add up over the invocations
     with pytest.raises(SystemExit, match="another config"):
@@ -202,3 +207,29 @@ def test_train_benchmark_gymnasium_eval_scores_each_seed_and_checks_its_options_
               "gymnasium_evals": [{"epoch": 1, **out}]}  # fmt: skip
     lines = "\n".join(train_bench._gymnasium_lines([record]))
     assert "FetchReach-v4" in lines and "| her | 1 | 0.500 | fast | 3 |" in lines
+
+
+def test_campaign_stages_check_their_input_and_both_runs_two_resumable_stages(tmp_path):
+    import os
+    import subprocess
+    from pathlib import Path
+
+    script = str(Path(__file__).parents[1] / "benchmarks" / "campaign.sh")
+
+    def campaign(*argv, **env):
+        return subprocess.run(["bash", script, *argv], capture_output=True, text=True,
+                              env={**os.environ, **env}, timeout=60)  # fmt: skip
+
+    bad = campaign("hand", str(tmp_path))
+    assert bad.returncode == 2 and "unknown stage 'hand'" in bad.stderr
+    assert "hand-both" in bad.stderr
+    bad = campaign("hand-her", str(tmp_path), BUDGET="5m")
+    assert bad.returncode == 2 and "BUDGET" in bad.stderr and "'5m'" in bad.stderr
+    dry = campaign("hand-both", str(tmp_path), DRY_RUN="1", BUDGET="60", GYM_EVAL="4")
+    assert dry.returncode == 0, dry.stderr
+    for mine, other in (("her", "dtgsh"), ("dtgsh", "her")):
+        log = (tmp_path / f"log-hand-{mine}.txt").read_text()
+        assert log.startswith("XLA_PYTHON_CLIENT_MEM_FRACTION=0.45 python3 benchmarks/train.py")
+        assert f"--sampler {mine} " in log and f"--resume runs/campaign/hand-{mine} " in log
+        assert "--time-budget 60 " in log and "--gymnasium-eval 4 " in log
+        assert f"--beside hand-{other}" in log
