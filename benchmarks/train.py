@@ -188,8 +188,17 @@ def _throughput(curve, t_cfg, episode_length, n):
 
 def _save(directory: Path, state, record) -> None:
     """The vmapped state as an orbax checkpoint and the record so far, for ``--resume``."""
+    import shutil
+
     from jaxher.checkpoint import CheckpointStore
 
+    directory.mkdir(parents=True, exist_ok=True)
+    # The new checkpoint is written beside the old one, which goes once it is committed. A
+    # 3-seed Hand state is 20 GB before orbax's compression (the replay buffer: compressed,
+    # its empty part costs nothing), so two such runs on a device machine's 64 GB disk may not
+    # hold four: where the new one might not fit, the old one goes first.
+    if shutil.disk_usage(directory).free < 1.1 * record["state_bytes"]:
+        shutil.rmtree(directory / "state", ignore_errors=True)
     store = CheckpointStore(directory / "state", max_to_keep=1)
     store.save(len(record["curve"]), state)
     store.close()

@@ -167,6 +167,25 @@ def test_train_benchmark_resumed_over_two_invocations_is_the_uninterrupted_run(
     assert walls == sorted(walls)  # training seconds add up over the invocations
     with pytest.raises(SystemExit, match="another config"):
         train_bench.run([*TRAIN_TINY, "--epochs", "4", "--set", "train.batch_size=8", *resume])
+    # A disk too full for a second checkpoint: the old one goes before the new one is written,
+    # and the run still resumes.
+    import os
+    import shutil
+
+    from jaxher.checkpoint import CheckpointStore
+
+    beside, save = [], CheckpointStore.save
+
+    def spy(store, step, state):
+        beside.append(sorted(os.listdir(store.directory)))
+        save(store, step, state)
+
+    monkeypatch.setattr(CheckpointStore, "save", spy)
+    monkeypatch.setattr(shutil, "disk_usage", lambda path: shutil._ntuple_diskusage(1, 1, 0))
+    third, _ = train_bench.run([*TRAIN_TINY, "--epochs", "4", *resume])
+    assert [c["epoch"] for c in third["runs"][0]["curve"]] == [1, 2, 3, 4]
+    assert beside == [[]]  # epoch 3's checkpoint was gone when epoch 4's was written
+    assert sorted(p.name for p in (tmp_path / "saved" / "her" / "state").iterdir()) == ["4"]
 
 
 def test_train_benchmark_gymnasium_eval_scores_each_seed_and_checks_its_options_first():
