@@ -239,7 +239,8 @@ def _restore(directory: Path, state, record, seeds: int):
     state = store.restore(jax.eval_shape(lambda: state))
     store.close()
     print(f"  resumed at epoch {len(saved['curve'])} from {directory}", flush=True)
-    return state, {**saved, "config": record["config"], "complete": False, "pieces": None}
+    current = {k: record[k] for k in ("config", "state_bytes")}  # the saved run may predate one
+    return state, {**saved, **current, "complete": False, "pieces": None}
 
 
 def _run_one(args, backend, sampler, on_epoch=lambda record: None):
