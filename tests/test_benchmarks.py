@@ -252,3 +252,43 @@ def test_campaign_stages_check_their_input_and_both_runs_two_resumable_stages(tm
         assert f"--sampler {mine} " in log and f"--resume runs/campaign/hand-{mine} " in log
         assert "--time-budget 60 " in log and "--gymnasium-eval 4 " in log
         assert f"--beside hand-{other}" in log
+
+
+def _train_file(path, env, sampler, device, successes, steps_per_epoch=1000):
+    curve = [
+        {"epoch": i + 1, "env_steps_per_seed": (i + 1) * steps_per_epoch, "wall_s": 10.0 * (i + 1),
+         "test_success_median": s, "test_success_per_seed": [s - 0.1, s, s + 0.1]}
+        for i, s in enumerate(successes)
+    ]  # fmt: skip
+    payload = {"benchmark": "train", "env": env, "device": {"device_kind": device},
+               "runs": [{"sampler": sampler, "episode_length": 50, "curve": curve}]}  # fmt: skip
+    path.write_text(json.dumps(payload))
+    return str(path)
+
+
+def test_curves_compare_runs_at_the_env_steps_all_reached_and_refuse_mixed_inputs(tmp_path):
+    from benchmarks import curves
+
+    her = _train_file(tmp_path / "a.json", "FetchPickAndPlace", "her", "GPU A", [0.1, 0.3, 0.5])
+    dtgsh = _train_file(tmp_path / "b.json", "FetchPickAndPlace", "dtgsh", "GPU A", [0.2, 0.4])
+    out = curves.run([her, dtgsh, "--out", str(tmp_path / "out")])
+    summary = json.loads(out.read_text())
+    assert summary["common_env_steps_per_seed"] == 2000 and summary["one_card"]
+    by = {r["sampler"]: r for r in summary["runs"]}
+    assert by["her"]["final_median"] == 0.5 and by["her"]["at_common_steps_median"] == 0.3
+    assert by["dtgsh"]["at_common_steps_epoch"] == 2
+    assert by["dtgsh"]["published"] == {"mean": 0.94, "std": 0.01}  # DTGSH Table 1
+    assert summary["reference_env_steps_per_seed"] == 50 * 50 * 2 * 16 * 50
+    md = out.with_suffix(".md").read_text()
+    assert "| her | GPU A | 3 | 0.00M | 30 s | 0.500 (0.40, 0.50, 0.60) | 0.300 (epoch 2) |" in md
+    assert "compare across rows (one card)" in md
+
+    other_card = _train_file(tmp_path / "c.json", "FetchPickAndPlace", "her", "GPU B", [0.1])
+    md = curves.markdown(curves.summarise(*curves.load([dtgsh, other_card])))
+    assert "different cards: compare them per env step only" in md
+    hand = _train_file(tmp_path / "d.json", "HandManipulateBlockRotateXYZ", "her", "GPU A", [0.1])
+    with pytest.raises(SystemExit, match="different envs"):
+        curves.load([her, hand])
+    (tmp_path / "e.json").write_text(json.dumps({"benchmark": "envs"}))
+    with pytest.raises(SystemExit, match="benchmark is 'envs', expected 'train'"):
+        curves.load([her, str(tmp_path / "e.json")])
