@@ -33,7 +33,8 @@
 #                budget serve both curves, and two programs bound by launch latency and
 #                sequential depth may fill each other's idle time. Their JSONs name the run
 #                beside them; compare such curves per env step, and per second only with runs
-#                that had the same company. Logs: OUT/log-<stage>.txt.
+#                that had the same company. Logs: OUT/log-<stage>.txt; the two curves
+#                together: OUT/curves-<env>.* (benchmarks/curves.py).
 #
 # DRY_RUN=1 prints each stage's commands instead of running them (no install, no GPU).
 set -euo pipefail
@@ -127,5 +128,7 @@ case $stage in
       echo "== $task-$s"
       tail -n 25 "$out/log-$task-$s.txt"
     done
+    env=$([ "$task" = pnp ] && echo fetchpickandplace || echo handmanipulateblockrotatexyz)
+    run python3 benchmarks/curves.py "$out"/train-$env-*-n512-*.json --out "$out" | tail -n 12
     exit $rc ;;
 esac

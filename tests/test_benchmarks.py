@@ -252,6 +252,8 @@ def test_campaign_stages_check_their_input_and_both_runs_two_resumable_stages(tm
         assert f"--sampler {mine} " in log and f"--resume runs/campaign/hand-{mine} " in log
         assert "--time-budget 60 " in log and "--gymnasium-eval 4 " in log
         assert f"--beside hand-{other}" in log
+    assert "benchmarks/curves.py" in dry.stdout  # the two curves together at the end
+    assert "train-handmanipulateblockrotatexyz-" in dry.stdout
 
 
 def _train_file(path, env, sampler, device, successes, steps_per_epoch=1000):
