@@ -89,9 +89,10 @@ def load(paths) -> tuple[str, list[dict]]:
     return next(iter(envs.values())), runs
 
 
-def at_env_steps(curve, steps: float) -> dict:
-    """The last epoch of ``curve`` at or below ``steps`` env steps a seed."""
-    return [c for c in curve if c["env_steps_per_seed"] <= steps][-1]
+def at_env_steps(curve, steps: float) -> dict | None:
+    """The last epoch of ``curve`` at or below ``steps`` env steps a seed (None: none is)."""
+    below = [c for c in curve if c["env_steps_per_seed"] <= steps]
+    return below[-1] if below else None
 
 
 def summarise(env: str, runs: list[dict]) -> dict:
@@ -111,8 +112,8 @@ def summarise(env: str, runs: list[dict]) -> dict:
                 "training_s": fin["wall_s"],
                 "final_median": fin["test_success_median"],
                 "final_per_seed": fin["test_success_per_seed"],
-                "at_common_steps_median": eq["test_success_median"],
-                "at_common_steps_epoch": eq["epoch"],
+                "at_common_steps_median": None if eq is None else eq["test_success_median"],
+                "at_common_steps_epoch": None if eq is None else eq["epoch"],
                 "published": None if pub is None else {"mean": pub[0], "std": pub[1]},
             }
         )
@@ -135,7 +136,8 @@ def markdown(summary: dict) -> str:
             f"{r['env_steps_per_seed'] / 1e6:.2f}M",
             f"{r['training_s']:.0f} s",
             f"{r['final_median']:.3f} ({', '.join(f'{v:.2f}' for v in r['final_per_seed'])})",
-            f"{r['at_common_steps_median']:.3f} (epoch {r['at_common_steps_epoch']})",
+            "-" if r["at_common_steps_epoch"] is None  # its first epoch is already beyond
+            else f"{r['at_common_steps_median']:.3f} (epoch {r['at_common_steps_epoch']})",
             "-" if r["published"] is None
             else f"{r['published']['mean']:.2f} +- {r['published']['std']:.2f}",
             f"`{r['file']}`",

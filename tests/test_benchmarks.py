@@ -288,6 +288,9 @@ def test_curves_compare_runs_at_the_env_steps_all_reached_and_refuse_mixed_input
     other_card = _train_file(tmp_path / "c.json", "FetchPickAndPlace", "her", "GPU B", [0.1])
     md = curves.markdown(curves.summarise(*curves.load([dtgsh, other_card])))
     assert "different cards: compare them per env step only" in md
+    coarse = _train_file(tmp_path / "f.json", "FetchPickAndPlace", "her", "GPU A", [0.3], 5000)
+    summary = curves.summarise(*curves.load([dtgsh, coarse]))  # its one epoch is past 2000
+    assert [r["at_common_steps_epoch"] for r in summary["runs"]] == [2, None]
     hand = _train_file(tmp_path / "d.json", "HandManipulateBlockRotateXYZ", "her", "GPU A", [0.1])
     with pytest.raises(SystemExit, match="different envs"):
         curves.load([her, hand])
