@@ -48,6 +48,34 @@ def run_name(*parts: str | None, tag: str = "") -> str:
     return "-".join(p for p in (*parts, tag) if p).lower()
 
 
+SUCCESS_AXES = ("env steps per seed", "training wall-clock (s)")
+
+
+def plot_success(axes, curve, label: str, *, band: bool = True, color=None):
+    """One run's median test success (band: min-max over its seeds) from a ``train.py`` curve,
+    against env steps a seed on ``axes[0]`` and training seconds on ``axes[1]`` if given;
+    returns the line's colour."""
+    import numpy as np
+
+    per_seed = np.array([c["test_success_per_seed"] for c in curve])
+    xs = ([c["env_steps_per_seed"] for c in curve], [c["wall_s"] for c in curve])
+    for ax, x in zip(axes, xs[: len(axes)], strict=True):
+        (line,) = ax.plot(x, np.median(per_seed, axis=1), label=label, color=color)
+        color = line.get_color()
+        if band:
+            ax.fill_between(x, per_seed.min(axis=1), per_seed.max(axis=1), alpha=0.2, color=color)
+    return color
+
+
+def style_success_axes(axes) -> None:
+    """Labels, limits and grid of the axes that :func:`plot_success` drew on."""
+    for ax, label in zip(axes, SUCCESS_AXES[: len(axes)], strict=True):
+        ax.set_xlabel(label)
+        ax.set_ylabel("test success rate")
+        ax.set_ylim(-0.02, 1.02)
+        ax.grid(alpha=0.3)
+
+
 def device_memory() -> dict[str, int] | None:
     """The default device's allocator figures (bytes in use, peak, limit); None on backends
     that keep none (the CPU)."""

@@ -183,35 +183,21 @@ def plot(summary: dict, runs: list[dict], path: Path) -> bool:
         import matplotlib
     except ImportError:
         return False
-    import numpy as np
-
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
+    # Seconds on different cards are not comparable: then the env steps panel alone.
     panels = 2 if summary["one_card"] else 1
     fig, axes = plt.subplots(1, panels, figsize=(5 * panels, 3.6), squeeze=False)
     axes = axes[0]
-    colours = plt.rcParams["axes.prop_cycle"].by_key()["color"]
-    for i, r in enumerate(runs):
-        colour = colours[i % len(colours)]
-        seeds = np.array([c["test_success_per_seed"] for c in r["curve"]])
-        median = [c["test_success_median"] for c in r["curve"]]
-        xs = [[c["env_steps_per_seed"] for c in r["curve"]], [c["wall_s"] for c in r["curve"]]]
+    for r in runs:
         label = r["sampler"] if summary["one_card"] else f"{r['sampler']} ({r['device']})"
-        for ax, x in zip(axes, xs[:panels], strict=True):
-            ax.plot(x, median, color=colour, label=label)
-            ax.fill_between(x, seeds.min(1), seeds.max(1), color=colour, alpha=0.2)
+        colour = _common.plot_success(axes, r["curve"], label)
         pub = PUBLISHED.get(summary["env"], {}).get(r["sampler"])
         if pub is not None:  # where the paper's figure stands: after its 50 epochs
             x = summary["reference_env_steps_per_seed"]
             axes[0].errorbar(x, pub[0], yerr=pub[1], color=colour, marker="x", capsize=3)
-    axes[0].set_xlabel("env steps per seed")
-    if panels == 2:
-        axes[1].set_xlabel("training wall-clock (s)")
-    for ax in axes:
-        ax.set_ylabel("test success rate")
-        ax.set_ylim(-0.02, 1.02)
-        ax.grid(alpha=0.3)
+    _common.style_success_axes(axes)
     axes[0].legend(
         loc="upper left", fontsize=8, title="x: DTGSH Table 1, 50 epochs", title_fontsize=7
     )

@@ -500,26 +500,13 @@ def _plot(args, payload, runs, path):
         import matplotlib
     except ImportError:
         return
-    import numpy as np
-
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
     fig, axes = plt.subplots(1, 2, figsize=(10, 3.6))
     for r in runs:
-        per_seed = np.array([c["test_success_per_seed"] for c in r["curve"]])
-        xs = ([c["env_steps_per_seed"] for c in r["curve"]], [c["wall_s"] for c in r["curve"]])
-        for ax, x in zip(axes, xs, strict=True):
-            (line,) = ax.plot(x, np.median(per_seed, axis=1), label=f"{r['sampler']} (median)")
-            if args.seeds > 1:
-                ax.fill_between(
-                    x, per_seed.min(axis=1), per_seed.max(axis=1), alpha=0.2, color=line.get_color()
-                )
-    for ax, label in zip(axes, ("env steps per seed", "training wall-clock (s)"), strict=True):
-        ax.set_xlabel(label)
-        ax.set_ylabel("test success rate")
-        ax.set_ylim(-0.02, 1.02)
-        ax.grid(alpha=0.3)
+        _common.plot_success(axes, r["curve"], f"{r['sampler']} (median)", band=args.seeds > 1)
+    _common.style_success_axes(axes)
     axes[0].legend(loc="lower right")
     band = ", band = min-max over seeds" if args.seeds > 1 else ""
     fig.suptitle(f"{args.env} on {payload['device']['device_kind']} ({args.seeds} seeds{band})")
