@@ -235,8 +235,14 @@ def _restore(directory: Path, state, record, seeds: int):
             )
     if saved["curve"] and len(saved["curve"][-1]["test_success_per_seed"]) != seeds:
         raise SystemExit(f"--resume {directory.parent}: the saved run has other --seeds")
+    template = jax.eval_shape(lambda: state)
+    # The fresh state goes before the saved one comes: both at once need twice the state's
+    # memory (a 3-seed Hand state is 18.9 GiB, 45 % of an H100 35.6 GiB under hand-both).
+    for leaf in jax.tree.leaves(state):
+        leaf.delete()
+    del state
     store = CheckpointStore(directory / "state", max_to_keep=1)
-    state = store.restore(jax.eval_shape(lambda: state))
+    state = store.restore(template)
     store.close()
     print(f"  resumed at epoch {len(saved['curve'])} from {directory}", flush=True)
     current = {k: record[k] for k in ("config", "state_bytes")}  # the saved run may predate one

@@ -188,6 +188,27 @@ def test_train_benchmark_resumed_over_two_invocations_is_the_uninterrupted_run(
     assert sorted(p.name for p in (tmp_path / "saved" / "her" / "state").iterdir()) == ["4"]
 
 
+def test_train_benchmark_resume_frees_the_fresh_state_before_restoring_the_saved_one(tmp_path):
+    # Two 3-seed Hand runs sharing an H100 (45 % of its memory each) cannot hold a fresh and a
+    # restored state at once: the fresh one must be gone when the saved one arrives.
+    import jax.numpy as jnp
+
+    from benchmarks import train as train_bench
+
+    record = {"sampler": "her", "config": {"train": {}}, "env_options": {}, "curve": [],
+              "state_bytes": 64, "gymnasium_evals": []}  # fmt: skip
+    saved = {"q": jnp.arange(8.0), "n": jnp.ones((2, 3), jnp.int32)}
+    train_bench._save(tmp_path / "her", saved, record)
+    fresh = {"q": jnp.zeros(8), "n": jnp.zeros((2, 3), jnp.int32)}
+    state, _ = train_bench._restore(tmp_path / "her", fresh, record, seeds=3)
+    assert all(x.is_deleted() for x in (fresh["q"], fresh["n"]))
+    assert (state["q"] == saved["q"]).all() and (state["n"] == saved["n"]).all()
+    # No saved run: the fresh state is the state, untouched.
+    fresh = {"q": jnp.zeros(8)}
+    state, _ = train_bench._restore(tmp_path / "none", fresh, record, seeds=3)
+    assert state is fresh and not fresh["q"].is_deleted()
+
+
 def test_train_benchmark_gymnasium_eval_scores_each_seed_and_checks_its_options_first():
     from typing import NamedTuple
 
