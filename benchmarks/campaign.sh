@@ -30,11 +30,14 @@
 #                scores the final policies in gymnasium-robotics' env, N episodes a seed)
 #   pnp-both     pnp-her and pnp-dtgsh (hand-her and hand-dtgsh) at once, two processes on
 #   hand-both    the one GPU, each with 45 % of its memory: one call's start, cache loads and
-#                budget serve both curves, and two programs bound by launch latency and
-#                sequential depth may fill each other's idle time. Their JSONs name the run
-#                beside them; compare such curves per env step, and per second only with runs
-#                that had the same company. Logs: OUT/log-<stage>.txt; the two curves
-#                together: OUT/curves-<env>.* (benchmarks/curves.py).
+#                budget serve both curves. They do not fill each other's idle time: Hand
+#                epochs took 57 s (her) and 64 s (dtgsh) together on an H100 (2026-12-16),
+#                22 s and 29 s alone on an H200 (1.2x the H100's speed at a DDPG step): about
+#                one after the other. Their JSONs name the run beside them; compare such curves per env
+#                step, and per second only with runs that had the same company. Six files
+#                come back: each run's JSON and Markdown (no plots: a call returns 8 files at
+#                most; draw them with train.py --plot-only and curves.py) and
+#                OUT/log-<task>-<sampler>.txt; the two curves' table is printed.
 #
 # DRY_RUN=1 prints each stage's commands instead of running them (no install, no GPU).
 set -euo pipefail
@@ -111,15 +114,15 @@ case $stage in
   # there between calls); a fresh machine starts it again (see "invocations" in the JSON).
   pnp-her|pnp-dtgsh) run $train --env FetchPickAndPlace --env-option physics=fast --seeds 3 \
          --sampler "${stage#pnp-}" --epochs 60 --time-budget "$budget" $big $long \
-         ${BESIDE:+--beside "$BESIDE"} ;;
+         ${BESIDE:+--beside "$BESIDE"} ${NO_PLOT:+--no-plot} ;;
   hand-her|hand-dtgsh) run $train --env HandManipulateBlockRotateXYZ --env-option physics=fast \
          --seeds 3 --sampler "${stage#hand-}" --epochs 60 --time-budget "$budget" $big $long \
-         ${BESIDE:+--beside "$BESIDE"} ;;
+         ${BESIDE:+--beside "$BESIDE"} ${NO_PLOT:+--no-plot} ;;
   pnp-both|hand-both)
     task=${stage%-both} pids=() rc=0
     for s in her dtgsh; do  # PYTHONPATH is exported, so the children skip the install
       other=$([ "$s" = her ] && echo dtgsh || echo her)
-      XLA_PYTHON_CLIENT_MEM_FRACTION=0.45 BESIDE="$task-$other (campaign.sh $stage)" \
+      XLA_PYTHON_CLIENT_MEM_FRACTION=0.45 BESIDE="$task-$other (campaign.sh $stage)" NO_PLOT=1 \
         bash "$self" "$task-$s" "$out" >"$out/log-$task-$s.txt" 2>&1 &
       pids+=($!)
     done
@@ -129,6 +132,8 @@ case $stage in
       tail -n 25 "$out/log-$task-$s.txt"
     done
     env=$([ "$task" = pnp ] && echo fetchpickandplace || echo handmanipulateblockrotatexyz)
-    run python3 benchmarks/curves.py "$out"/train-$env-*-n512-*.json --out "$out" | tail -n 12
+    # The table only: a call returns 8 files at most, and the plots (train.py --plot-only,
+    # curves.py) are drawn from the JSONs afterwards.
+    run python3 benchmarks/curves.py "$out"/train-$env-*-n512-*.json --out runs/curves | tail -n 12
     exit $rc ;;
 esac

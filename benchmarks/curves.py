@@ -80,6 +80,10 @@ def load(paths) -> tuple[str, list[dict]]:
                     "file": path.name,
                     "episode_length": r["episode_length"],
                     "curve": r["curve"],
+                    # What shared the device in any of the run's calls (train.py --beside).
+                    "beside": sorted(
+                        {i["beside"] for i in r.get("invocations", []) if i.get("beside")}
+                    ),
                 }
             )
     if len(set(envs.values())) != 1:
@@ -106,6 +110,7 @@ def summarise(env: str, runs: list[dict]) -> dict:
             {
                 "sampler": r["sampler"],
                 "device": r["device"],
+                "beside": r["beside"],
                 "file": r["file"],
                 "epochs": fin["epoch"],
                 "env_steps_per_seed": fin["env_steps_per_seed"],
@@ -132,6 +137,7 @@ def markdown(summary: dict) -> str:
         [
             r["sampler"],
             r["device"],
+            "; ".join(r["beside"]) or "alone",
             r["epochs"],
             f"{r['env_steps_per_seed'] / 1e6:.2f}M",
             f"{r['training_s']:.0f} s",
@@ -145,7 +151,7 @@ def markdown(summary: dict) -> str:
         for r in s["runs"]
     ]  # fmt: skip
     seconds = (
-        "Training seconds compare across rows (one card)."
+        "Training seconds compare across rows (one card) that had the same company."
         if s["one_card"]
         else "The rows ran on different cards: compare them per env step only."
     )
@@ -160,6 +166,7 @@ def markdown(summary: dict) -> str:
                 [
                     "sampler",
                     "card",
+                    "device shared with",
                     "epochs",
                     "env steps a seed",
                     "training",
@@ -201,7 +208,8 @@ def plot(summary: dict, runs: list[dict], path: Path) -> bool:
     axes[0].legend(
         loc="upper left", fontsize=8, title="x: DTGSH Table 1, 50 epochs", title_fontsize=7
     )
-    fig.suptitle(f"{summary['env']} (median of seeds, band = min-max)")
+    sep = " " if panels == 2 else "\n"
+    fig.suptitle(f"{summary['env']}{sep}(median of seeds, band = min-max)")
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)

@@ -94,6 +94,17 @@ def _args(argv=None):
         "gymnasium-robotics' own env (C MuJoCo on the CPU, envs.reference); 0: off",
     )
     p.add_argument(
+        "--no-plot",
+        action="store_true",
+        help="write no .png (a device call returns 8 files at most; --plot-only draws it later)",
+    )
+    p.add_argument(
+        "--plot-only",
+        metavar="FILE.json",
+        default=None,
+        help="no training: draw the .png of an earlier run's results file beside it",
+    )
+    p.add_argument(
         "--gymnasium-physics",
         default="reference,fast",
         metavar="P[,P...]",
@@ -501,7 +512,7 @@ def _gymnasium_lines(runs) -> list[str]:
     ]
 
 
-def _plot(args, payload, runs, path):
+def _plot(payload, path):
     try:
         import matplotlib
     except ImportError:
@@ -509,15 +520,32 @@ def _plot(args, payload, runs, path):
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
+    seeds = payload["seeds"]
     fig, axes = plt.subplots(1, 2, figsize=(10, 3.6))
-    for r in runs:
-        _common.plot_success(axes, r["curve"], f"{r['sampler']} (median)", band=args.seeds > 1)
+    for r in payload["runs"]:
+        _common.plot_success(axes, r["curve"], f"{r['sampler']} (median)", band=seeds > 1)
     _common.style_success_axes(axes)
     axes[0].legend(loc="lower right")
-    band = ", band = min-max over seeds" if args.seeds > 1 else ""
-    fig.suptitle(f"{args.env} on {payload['device']['device_kind']} ({args.seeds} seeds{band})")
+    band = ", band = min-max over seeds" if seeds > 1 else ""
+    kind = payload["device"]["device_kind"]
+    fig.suptitle(f"{payload['env']} on {kind} ({seeds} seeds{band})")
     fig.tight_layout()
     fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def _plot_only(path: str) -> tuple[dict, Path]:
+    import json
+
+    json_path = Path(path)
+    try:
+        payload = json.loads(json_path.read_text())
+    except (OSError, ValueError) as err:
+        raise SystemExit(f"--plot-only {path}: not a readable JSON file ({err})") from None
+    if payload.get("benchmark") != "train":
+        raise SystemExit(f"--plot-only {path}: not a train.py results file")
+    _plot(payload, json_path.with_suffix(".png"))
+    return payload, json_path
 
 
 def run(argv=None) -> tuple[dict, Path]:
@@ -527,6 +555,8 @@ def run(argv=None) -> tuple[dict, Path]:
     from jaxher.cli import parse_pairs
 
     args = _args(argv)
+    if args.plot_only:
+        return _plot_only(args.plot_only)
     if args.resume:
         try:  # before any compile: a run that cannot be saved should not start
             import orbax.checkpoint  # noqa: F401
@@ -554,7 +584,8 @@ def run(argv=None) -> tuple[dict, Path]:
     for sampler in names:  # results are rewritten after every epoch: a cut-off run keeps them
         runs.append(_run_one(args, backend, sampler, lambda r, done=list(runs): write([*done, r])))
     payload, md, json_path = write(runs)
-    _plot(args, payload, runs, Path(args.out) / f"{name}-{payload['device']['slug']}.png")
+    if not args.no_plot:
+        _plot(payload, json_path.with_suffix(".png"))
     print(md)
     print(f"wrote {json_path}")
     return payload, json_path

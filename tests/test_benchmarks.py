@@ -249,6 +249,21 @@ def test_train_benchmark_gymnasium_eval_scores_each_seed_and_checks_its_options_
     assert "FetchReach-v4" in lines and "| her | 1 | 0.500 | fast | 3 |" in lines
 
 
+def test_train_benchmark_draws_its_plot_later_from_the_results_file(tmp_path):
+    from benchmarks import train as train_bench
+
+    payload, path = train_bench.run(
+        [*TRAIN_TINY, "--epochs", "1", "--out", str(tmp_path), "--no-plot"]
+    )
+    assert path.exists() and not path.with_suffix(".png").exists()
+    again, same = train_bench.run(["--plot-only", str(path)])
+    assert same == path and again == json.loads(path.read_text())
+    assert payload["runs"][0]["curve"] and path.with_suffix(".png").stat().st_size > 0
+    (tmp_path / "e.json").write_text(json.dumps({"benchmark": "envs"}))
+    with pytest.raises(SystemExit, match=r"not a train\.py results file"):
+        train_bench.run(["--plot-only", str(tmp_path / "e.json")])
+
+
 def test_campaign_stages_check_their_input_and_both_runs_two_resumable_stages(tmp_path):
     import os
     import subprocess
@@ -272,19 +287,21 @@ def test_campaign_stages_check_their_input_and_both_runs_two_resumable_stages(tm
         assert log.startswith("XLA_PYTHON_CLIENT_MEM_FRACTION=0.45 python3 benchmarks/train.py")
         assert f"--sampler {mine} " in log and f"--resume runs/campaign/hand-{mine} " in log
         assert "--time-budget 60 " in log and "--gymnasium-eval 4 " in log
-        assert f"--beside hand-{other}" in log
+        assert f"--beside hand-{other}" in log and "--no-plot" in log
     assert "benchmarks/curves.py" in dry.stdout  # the two curves together at the end
     assert "train-handmanipulateblockrotatexyz-" in dry.stdout
 
 
-def _train_file(path, env, sampler, device, successes, steps_per_epoch=1000):
+def _train_file(path, env, sampler, device, successes, steps_per_epoch=1000, beside=()):
     curve = [
         {"epoch": i + 1, "env_steps_per_seed": (i + 1) * steps_per_epoch, "wall_s": 10.0 * (i + 1),
          "test_success_median": s, "test_success_per_seed": [s - 0.1, s, s + 0.1]}
         for i, s in enumerate(successes)
     ]  # fmt: skip
     payload = {"benchmark": "train", "env": env, "device": {"device_kind": device},
-               "runs": [{"sampler": sampler, "episode_length": 50, "curve": curve}]}  # fmt: skip
+               "runs": [{"sampler": sampler, "episode_length": 50, "curve": curve,
+                         "invocations": [{"start_epoch": 0, "beside": b}
+                                         for b in (None, *beside)]}]}  # fmt: skip
     path.write_text(json.dumps(payload))
     return str(path)
 
@@ -293,7 +310,9 @@ def test_curves_compare_runs_at_the_env_steps_all_reached_and_refuse_mixed_input
     from benchmarks import curves
 
     her = _train_file(tmp_path / "a.json", "FetchPickAndPlace", "her", "GPU A", [0.1, 0.3, 0.5])
-    dtgsh = _train_file(tmp_path / "b.json", "FetchPickAndPlace", "dtgsh", "GPU A", [0.2, 0.4])
+    shared = ("pnp-her", "pnp-her")  # two calls beside the same run
+    dtgsh = _train_file(tmp_path / "b.json", "FetchPickAndPlace", "dtgsh", "GPU A", [0.2, 0.4],
+                        beside=shared)  # fmt: skip
     out = curves.run([her, dtgsh, "--out", str(tmp_path / "out")])
     summary = json.loads(out.read_text())
     assert summary["common_env_steps_per_seed"] == 2000 and summary["one_card"]
@@ -303,8 +322,12 @@ def test_curves_compare_runs_at_the_env_steps_all_reached_and_refuse_mixed_input
     assert by["dtgsh"]["published"] == {"mean": 0.94, "std": 0.01}  # DTGSH Table 1
     assert summary["reference_env_steps_per_seed"] == 50 * 50 * 2 * 16 * 50
     md = out.with_suffix(".md").read_text()
-    assert "| her | GPU A | 3 | 0.00M | 30 s | 0.500 (0.40, 0.50, 0.60) | 0.300 (epoch 2) |" in md
-    assert "compare across rows (one card)" in md
+    assert (
+        "| her | GPU A | alone | 3 | 0.00M | 30 s | 0.500 (0.40, 0.50, 0.60) | 0.300 (epoch 2) |"
+        in md
+    )
+    assert "| dtgsh | GPU A | pnp-her | 2 |" in md  # once, however many calls it shared
+    assert "compare across rows (one card) that had the same company" in md
 
     other_card = _train_file(tmp_path / "c.json", "FetchPickAndPlace", "her", "GPU B", [0.1])
     md = curves.markdown(curves.summarise(*curves.load([dtgsh, other_card])))
