@@ -290,6 +290,55 @@ def test_campaign_stages_check_their_input_and_both_runs_two_resumable_stages(tm
         assert f"--beside hand-{other}" in log and "--no-plot" in log
     assert "benchmarks/curves.py" in dry.stdout  # the two curves together at the end
     assert "train-handmanipulateblockrotatexyz-" in dry.stdout
+    dry = campaign("warp-physics", str(tmp_path), DRY_RUN="1")
+    assert dry.returncode == 0 and "benchmarks/warp_physics.py" in dry.stdout
+    assert "--warp-box-box primitive ccd" in dry.stdout
+
+
+def test_a_wheel_too_large_for_one_call_travels_in_parts_and_is_joined_checked(tmp_path):
+    import os
+    import shutil
+    import subprocess
+    from pathlib import Path
+
+    bench = tmp_path / "benchmarks"  # the scripts work on the checkout they sit in
+    bench.mkdir()
+    for name in ("campaign.sh", "split_wheel.sh"):
+        shutil.copy(Path(__file__).parents[1] / "benchmarks" / name, bench / name)
+    (tmp_path / ".git" / "info").mkdir(parents=True)
+    wheel = tmp_path / "big-1.0-py3-none-any.whl"
+    wheel.write_bytes(os.urandom(2_500_000))
+
+    def sh(*argv):
+        return subprocess.run(["bash", *argv], capture_output=True, text=True, cwd=tmp_path,
+                              timeout=60)  # fmt: skip
+
+    bad = sh("benchmarks/split_wheel.sh", str(wheel), "61")
+    assert bad.returncode == 2 and "'61'" in bad.stderr
+    done = sh("benchmarks/split_wheel.sh", str(wheel), "1")
+    assert done.returncode == 0 and "3 parts" in done.stdout, done.stderr
+    assert "/.wq/" in (tmp_path / ".git" / "info" / "exclude").read_text()
+    parts = tmp_path / "parts"
+    shutil.move(tmp_path / ".wq", parts)
+    for i in (1, 2, 3):  # one call each: only that part's folder is in the tree
+        shutil.rmtree(tmp_path / ".wq", ignore_errors=True)
+        (tmp_path / ".wq").mkdir()
+        shutil.copytree(parts / str(i), tmp_path / ".wq" / str(i))
+        if i == 3:  # a part damaged on the way: refused, nothing joined
+            damaged = next((tmp_path / ".wq" / "3").glob("part-*"))
+            good = damaged.read_bytes()
+            damaged.write_bytes(good[:-1] + bytes([good[-1] ^ 1]))
+            out = sh("benchmarks/campaign.sh", "parts")
+            assert out.returncode == 1 and "wrong SHA-256" in out.stderr
+            assert not (tmp_path / "runs" / "wq" / wheel.name).exists()
+            damaged.write_bytes(good)
+        out = sh("benchmarks/campaign.sh", "parts")
+        assert out.returncode == 0, out.stderr
+        assert (f"{i} of 3 parts" in out.stdout) if i < 3 else ("joined from 3 parts" in out.stdout)
+    assert (tmp_path / "runs" / "wq" / wheel.name).read_bytes() == wheel.read_bytes()
+    shutil.rmtree(tmp_path / ".wq")
+    out = sh("benchmarks/campaign.sh", "parts")
+    assert out.returncode == 2 and "no .wq/N/MANIFEST" in out.stderr
 
 
 def _train_file(path, env, sampler, device, successes, steps_per_epoch=1000, beside=()):

@@ -1,0 +1,305 @@
+"""The physics of one env step under MJX's JAX and its Warp implementation, side by side.
+
+    PYTHONPATH=. python benchmarks/warp_physics.py [--tasks FetchPush] [--physics fast reference]
+        [--sizes 1536 16384] [--budget 2.0] [--check-worlds 4 --check-steps 10]
+        [--warp-box-box primitive ccd]
+
+MuJoCo Warp (``mjx.put_model(m, impl="warp")``, warp-lang installed) is the lever left for
+FetchPush's 150,000 env steps/s (``benchmarks/README.md``). Before the envs get a Warp
+backend, this measures what it would buy, for every task, physics preset and batch size N,
+in one process on ``jax.devices()[0]``:
+  - the physics of one env step, ``fori_loop(n_substeps, mjx.step)``, batched over N, for
+    the port's model under ``impl="jax"`` (what ``benchmarks/envs.py`` calls the raw loop)
+    and ``impl="warp"``, both stepped from the same four sets of states the JAX env visited
+    under random actions (positions, velocities, mocap targets, controls and the solver's
+    warm start copied into each); the ratio is the speed-up; Warp with each box-box collider
+    of ``--warp-box-box`` (see :data:`BOX_BOX`);
+  - agreement with C MuJoCo (float64) on the same model: ``--check-worlds`` of those states
+    stepped ``--check-steps`` env steps by ``mujoco.mj_step`` and by each implementation,
+    the largest difference in ``qpos`` and in the object's position (a backend that cannot
+    follow the C reference this far is no port of it);
+  - Warp's contact and constraint buffers, sized from the most contacts / constraint rows C
+    MuJoCo met on those steps (x 2, as ``naconmax`` bounds the contacts of all N worlds
+    together), and its overflow flags after the timed steps: a case that overflowed is
+    marked, not silently timed with contacts dropped;
+  - compile times of both batched loops.
+Writes ``<out>/warp-physics-<device>.json`` / ``.md`` with the device name, jax / mujoco
+versions and the command. The GPU image lacks warp-lang, whose wheel is over a device call's
+64 MiB: ``benchmarks/split_wheel.sh`` and the campaign's ``parts`` stage carry it in parts.
+"""
+
+from __future__ import annotations
+
+import argparse
+import pathlib
+import sys
+import time
+
+sys.path.insert(0, str(pathlib.Path(__file__).resolve().parents[1]))  # checkout root
+
+from benchmarks import _common
+
+# Warp's box-box collider. MJX-Warp 3.11 collides boxes by CCD unless NATIVECCD is
+# disabled; on the ported Fetch model (every geom a box but the floor) CCD makes one contact
+# where a tilted finger box rests on the table and C MuJoCo's box-box makes four, and the
+# arm then leaves C by 1e-2 rad within 10 env steps; with the flag Warp follows C to 7e-6
+# (C's own results do not change with it; 2026-12-16, this development machine's CPU).
+BOX_BOX = {"primitive": "mjDSBL_NATIVECCD", "ccd": None}
+
+# Data fields copied from the JAX env's visited states into C MuJoCo and Warp: the state and
+# what the next steps read of the previous one (the constraint solver's warm start).
+STATE_FIELDS = ("qpos", "qvel", "mocap_pos", "mocap_quat", "ctrl", "act", "qacc_warmstart")
+
+
+def _args(argv=None):
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("--tasks", nargs="+", default=["FetchPush"])
+    p.add_argument("--physics", nargs="+", default=["fast", "reference"])
+    p.add_argument("--sizes", nargs="+", type=int, default=[1536, 16384])
+    p.add_argument("--budget", type=float, default=2.0, help="timing seconds per case")
+    p.add_argument("--check-worlds", type=int, default=4, help="states checked against C")
+    p.add_argument("--check-steps", type=int, default=10, help="env steps of that check")
+    p.add_argument(
+        "--warp-box-box",
+        nargs="+",
+        choices=sorted(BOX_BOX),
+        default=["primitive"],
+        help="Warp's box-box collider(s) to measure (default primitive: C MuJoCo's; see above)",
+    )
+    p.add_argument("--out", default=str(_common.REPO_ROOT / "benchmarks" / "results"))
+    args = p.parse_args(argv)
+    import envs
+
+    known = envs.registered()
+    for name in args.tasks:  # every bad value before any compile
+        if name not in known:
+            p.error(f"--tasks: unknown env {name!r}; registered: {', '.join(known)}")
+        if not envs.spec(name).resolve().PHYSICS:
+            p.error(f"--tasks: {name} is not an MJX port (no physics presets)")
+        for physics in args.physics:
+            try:
+                envs.make_config(name, physics=physics)
+            except ValueError as err:
+                p.error(f"--physics {physics!r} for {name}: {err}")
+    for flag in ("sizes", "check_worlds", "check_steps"):
+        values = getattr(args, flag)
+        if min(values if isinstance(values, list) else [values]) < 1:
+            p.error(f"--{flag.replace('_', '-')} must be >= 1, got {values}")
+    if args.check_worlds > min(args.sizes):
+        p.error(f"--check-worlds ({args.check_worlds}) must be <= the smallest of --sizes")
+    if not args.budget > 0:
+        p.error(f"--budget must be > 0 seconds, got {args.budget}")
+    from mujoco.mjx import warp as mjx_warp
+
+    if not mjx_warp.WARP_INSTALLED:
+        p.error("MJX's Warp implementation needs warp-lang (pip install warp-lang)")
+    return args
+
+
+def visited_states(env, n: int, steps: int = 4) -> list[dict]:
+    """``steps`` batches of N states the JAX env visited under uniform random actions, each
+    as NumPy arrays of :data:`STATE_FIELDS` with a leading N axis."""
+    import jax
+    import numpy as np
+
+    from envs.base import default_batching, over_envs
+
+    batching = default_batching(env)
+    reset = jax.jit(over_envs(env.reset, batching))
+    step = jax.jit(over_envs(env.step, batching))
+    state = reset(jax.random.split(jax.random.key(0), n))
+    out = []
+    for i in range(steps):
+        a = jax.random.uniform(jax.random.key(i + 1), (n, env.action_size), minval=-1, maxval=1)
+        state = step(state, a)
+        d = state.pipeline_state
+        out.append({f: np.asarray(getattr(d, f)) for f in STATE_FIELDS})
+    return out
+
+
+def c_reference(m, states: dict, worlds: int, env_steps: int, substeps: int) -> dict:
+    """C MuJoCo (float64) from the first ``worlds`` of ``states``: final ``qpos`` and the most
+    contacts and constraint rows met at any physics step."""
+    import mujoco
+    import numpy as np
+
+    qpos, ncon, nefc = [], 0, 0
+    for w in range(worlds):
+        d = mujoco.MjData(m)
+        for f in STATE_FIELDS:
+            getattr(d, f)[:] = states[f][w].reshape(getattr(d, f).shape)
+        for _ in range(env_steps * substeps):
+            mujoco.mj_step(m, d)
+            ncon, nefc = max(ncon, d.ncon), max(nefc, d.nefc)
+        qpos.append(d.qpos.copy())
+    return {"qpos": np.stack(qpos), "max_ncon": int(ncon), "max_nefc": int(nefc)}
+
+
+def _loop(mx, substeps: int):
+    import jax
+    from mujoco import mjx
+
+    def env_step_physics(d):
+        return jax.lax.fori_loop(0, substeps, lambda _, x: mjx.step(mx, x), d)
+
+    return env_step_physics
+
+
+def _data_maker(m, impl: str, naconmax: int | None = None, njmax: int | None = None):
+    """``fields -> batched mjx.Data`` of ``impl`` holding the given state fields."""
+    import jax
+    import jax.numpy as jnp
+    from mujoco import mjx
+
+    sizes = {"naconmax": naconmax, "njmax": njmax} if impl == "warp" else {}
+
+    @jax.vmap
+    def make(fields):  # Warp's Data must be made per world inside the vmap (MJX 3.11)
+        d = mjx.make_data(m, impl=impl, **sizes)
+        return d.replace(**{f: jnp.asarray(v, getattr(d, f).dtype) for f, v in fields.items()})
+
+    return jax.jit(make)
+
+
+def bench_case(env, visited: list[dict], n: int, args, *, task: str, physics: str) -> dict:
+    """One task, preset and N: both implementations timed and checked (see the module)."""
+    import copy
+
+    import jax
+    import mujoco
+    import numpy as np
+    from mujoco import mjx
+
+    from envs.base import default_batching, over_envs
+
+    m, substeps = env.mj_model, env.config.n_substeps
+    visited = [{f: v[:n] for f, v in batch.items()} for batch in visited]
+    ref = c_reference(m, visited[0], args.check_worlds, args.check_steps, substeps)
+    # naconmax bounds the contacts of all N worlds together; njmax the rows of one world.
+    naconmax = n * max(2 * ref["max_ncon"], 8)
+    njmax = max(2 * ref["max_nefc"], 32)
+    impls = {"jax": (env.mjx_model, _data_maker(m, "jax"))}
+    for collider in args.warp_box_box:
+        mw = copy.copy(m)
+        if BOX_BOX[collider]:
+            mw.opt.disableflags |= int(getattr(mujoco.mjtDisableBit, BOX_BOX[collider]))
+        impls[f"warp-{collider}"] = (
+            mjx.put_model(mw, impl="warp"),
+            _data_maker(mw, "warp", naconmax, njmax),
+        )
+    out = {"task": task, "physics": physics, "n": n, "n_substeps": substeps,
+           "timestep": float(m.opt.timestep), "iterations": int(m.opt.iterations),
+           "ls_iterations": int(m.opt.ls_iterations), "naconmax": naconmax, "njmax": njmax,
+           "c_max_ncon": ref["max_ncon"], "c_max_nefc": ref["max_nefc"], "impl": {}}  # fmt: skip
+    obj = env._object_qadr if getattr(env.task, "has_object", False) else None
+    for impl, (mx, make) in impls.items():
+        datas = [make(v) for v in visited]
+        # Warp batches through its own vmap rule; the JAX loop as the envs batch it (lax.map
+        # on a CPU, where XLA's constant folding of a vmapped MJX step runs for minutes).
+        warp = impl.startswith("warp")
+        loop = over_envs(_loop(mx, substeps), "vmap" if warp else default_batching(env))
+        t0 = time.perf_counter()
+        compiled = jax.jit(loop).lower(datas[0]).compile()
+        compile_s = time.perf_counter() - t0
+        timing = _common.time_call(
+            lambda d, f=compiled: f(d).qpos, [(d,) for d in datas], warmup=2, budget_s=args.budget
+        )
+        last = compiled(datas[-1])
+        overflow = int(np.max(np.asarray(last._impl.overflow))) if warp else 0
+        # The check: the same first worlds, --check-steps env steps, against C MuJoCo.
+        d = datas[0]
+        for _ in range(args.check_steps):
+            d = compiled(d)
+        qpos = np.asarray(d.qpos)[: args.check_worlds]
+        err = np.abs(qpos - ref["qpos"])
+        out["impl"][impl] = {
+            "compile_s": compile_s,
+            "step_time": timing,
+            "env_steps_per_s": n / timing["median_s"],
+            "physics_steps_per_s": n * substeps / timing["median_s"],
+            "overflow": overflow,
+            "finite": bool(np.all(np.isfinite(np.asarray(last.qpos)))),
+            "max_abs_qpos_vs_c": float(err.max()),
+            "max_abs_object_pos_vs_c": None if obj is None
+            else float(err[:, obj : obj + 3].max()),
+        }  # fmt: skip
+    for x in out["impl"].values():
+        x["vs_jax"] = x["env_steps_per_s"] / out["impl"]["jax"]["env_steps_per_s"]
+    out["memory"] = _common.device_memory()
+    return out
+
+
+def render(payload: dict) -> str:
+    rows = []
+    for r in payload["results"]:
+        for impl, x in r["impl"].items():
+            flags = [] if x["finite"] else ["non-finite"]
+            flags += [f"overflow {x['overflow']:#x}"] if x["overflow"] else []
+            rows.append(
+                [
+                    r["task"],
+                    r["physics"],
+                    f"{r['n']:,}",
+                    impl,
+                    f"{x['env_steps_per_s']:,.0f}",
+                    f"{x['physics_steps_per_s']:,.0f}",
+                    f"{x['vs_jax']:.2f}x",
+                    f"{x['max_abs_qpos_vs_c']:.1e}",
+                    "-" if x["max_abs_object_pos_vs_c"] is None
+                    else f"{x['max_abs_object_pos_vs_c']:.1e}",
+                    f"{x['compile_s']:.1f} s",
+                    ", ".join(flags) or "-",
+                ]
+            )  # fmt: skip
+    header = ["task", "physics", "N", "impl", "env steps/s (physics only)", "physics steps/s",
+              "vs jax", "max abs qpos vs C", "object pos vs C (m)", "compile", "flags"]  # fmt: skip
+    first = payload["results"][0] if payload["results"] else {}
+    return "\n".join(
+        [
+            f"# MJX JAX vs Warp: the physics of one env step on {payload['device']['device_kind']}",
+            "",
+            f"Command: `{payload['command']}`  ",
+            f"Versions: {payload['versions']}  ",
+            f"Date: {payload['date']}",
+            "",
+            "`fori_loop(n_substeps, mjx.step)` batched over N, the port's model, stepped from "
+            "the same states the JAX env visited under random actions; an env step's logic "
+            "(action, observation) is not in it. 'vs C': the largest difference from C MuJoCo "
+            f"(float64) after {first.get('check_steps', '?')} env steps from "
+            f"{first.get('check_worlds', '?')} of those states.",
+            "",
+            _common.markdown_table(header, rows),
+        ]
+    )
+
+
+def run(argv=None) -> tuple[dict, pathlib.Path]:
+    args = _args(argv)
+    results = []
+    import envs
+
+    for name in args.tasks:
+        for physics in args.physics:
+            env = envs.make(name, physics=physics)
+            # One reset / step compile per preset: the smaller N take the first worlds.
+            visited = visited_states(env, max(args.sizes))
+            for n in args.sizes:
+                r = bench_case(env, visited, n, args, task=name, physics=physics)
+                r.update(check_worlds=args.check_worlds, check_steps=args.check_steps)
+                results.append(r)
+                line = ", ".join(
+                    f"{impl} {x['env_steps_per_s']:,.0f}/s ({x['vs_jax']:.2f}x, vs C "
+                    f"{x['max_abs_qpos_vs_c']:.1e}, overflow {x['overflow']})"
+                    for impl, x in r["impl"].items()
+                )
+                print(f"{name} [{physics}] N={n}: {line}", flush=True)
+    payload = _common.metadata(benchmark="warp-physics", results=results)
+    payload["versions"].update(_common.versions(("mujoco-mjx", "warp-lang")))
+    md = render(payload)
+    json_path, _ = _common.write_results(args.out, "warp-physics", payload, md)
+    print(md)
+    return payload, json_path
+
+
+if __name__ == "__main__":
+    run()

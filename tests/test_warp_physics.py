@@ -1,0 +1,65 @@
+"""benchmarks/warp_physics.py: its input checks (before anything is built), its C MuJoCo
+reference, and (slow, where warp-lang is installed) the agreement it reports."""
+
+from __future__ import annotations
+
+import mujoco
+import numpy as np
+import pytest
+
+from benchmarks import warp_physics
+
+FALLING_BOX = """
+<mujoco><option timestep="0.002"/>
+  <worldbody><geom type="plane" size="1 1 0.1"/>
+    <body pos="0 0 0.3"><freejoint/><geom type="box" size="0.05 0.05 0.05"/></body>
+  </worldbody>
+</mujoco>
+"""
+
+
+@pytest.mark.parametrize(
+    "argv, message",
+    [
+        (["--tasks", "FetchPsh"], "unknown env 'FetchPsh'"),
+        (["--tasks", "PointReach"], "not an MJX port"),
+        (["--physics", "fastest"], "--physics 'fastest'"),
+        (["--sizes", "0"], "--sizes must be >= 1"),
+        (["--sizes", "2", "--check-worlds", "4"], "--check-worlds (4) must be <= the smallest"),
+        (["--budget", "0"], "--budget must be > 0"),
+        (["--warp-box-box", "gjk"], "invalid choice: 'gjk'"),
+    ],
+)
+def test_bad_arguments_are_refused_before_anything_is_built(argv, message, capsys):
+    with pytest.raises(SystemExit) as err:
+        warp_physics._args(argv)
+    assert err.value.code == 2 and message in capsys.readouterr().err
+
+
+def test_the_c_reference_steps_each_world_from_its_own_state_and_counts_contacts():
+    m = mujoco.MjModel.from_xml_string(FALLING_BOX)
+    d = mujoco.MjData(m)
+    states = {f: np.stack([getattr(d, f).copy()] * 2) for f in warp_physics.STATE_FIELDS}
+    states["qpos"][1, 2] = 0.049  # world 1 starts resting on the plane: 4 contacts
+    ref = warp_physics.c_reference(m, states, worlds=2, env_steps=3, substeps=5)
+    for w in range(2):  # brute force: the same 15 steps by hand
+        d = mujoco.MjData(m)
+        d.qpos[:] = states["qpos"][w]
+        for _ in range(15):
+            mujoco.mj_step(m, d)
+        np.testing.assert_array_equal(ref["qpos"][w], d.qpos)
+    assert ref["qpos"][0, 2] < 0.3 and ref["max_ncon"] == 4 and ref["max_nefc"] > 0
+
+
+@pytest.mark.slow
+def test_warp_with_the_primitive_box_collider_follows_c_mujoco(tmp_path):
+    pytest.importorskip("warp")
+    argv = ["--physics", "fast", "--sizes", "2", "--check-worlds", "2", "--check-steps", "3"]
+    argv += ["--budget", "0.1"]
+    payload, _ = warp_physics.run([*argv, "--warp-box-box", "primitive", "--out", str(tmp_path)])
+    (case,) = payload["results"]
+    warp, jax = case["impl"]["warp-primitive"], case["impl"]["jax"]
+    assert warp["overflow"] == 0 and warp["finite"] and jax["finite"]
+    # 2026-12-16, CPU, 16 worlds x 10 env steps: Warp 7.3e-6, JAX 1.4e-3, Warp by CCD 1.1e-2
+    # (float32 against float64; the figure depends on the states, 2e-5 on these)
+    assert warp["max_abs_qpos_vs_c"] < 1e-4 and jax["max_abs_qpos_vs_c"] < 1e-2
