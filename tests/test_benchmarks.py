@@ -339,6 +339,9 @@ def test_a_wheel_too_large_for_one_call_travels_in_parts_and_is_joined_checked(t
     shutil.rmtree(tmp_path / ".wq")
     out = sh("benchmarks/campaign.sh", "parts")
     assert out.returncode == 2 and "no .wq/N/MANIFEST" in out.stderr
+    dry = subprocess.run(["bash", "benchmarks/campaign.sh", "parts"], capture_output=True,
+                         text=True, cwd=tmp_path, env={**os.environ, "DRY_RUN": "1"})  # fmt: skip
+    assert dry.returncode == 0 and dry.stdout.startswith("keep .wq/*/part-* in runs/wq")
 
 
 def _train_file(path, env, sampler, device, successes, steps_per_epoch=1000, beside=()):
