@@ -2,7 +2,7 @@
 
     PYTHONPATH=. python benchmarks/warp_physics.py [--tasks FetchPush] [--physics fast reference]
         [--sizes 1536 16384] [--budget 2.0] [--check-worlds 4 --check-steps 10]
-        [--warp-box-box primitive ccd]
+        [--push-steps 40] [--warp-box-box primitive ccd]
 
 MuJoCo Warp (``mjx.put_model(m, impl="warp")``, warp-lang installed) is the lever left for
 FetchPush's 150,000 env steps/s (``benchmarks/README.md``). Before the envs get a Warp
@@ -17,7 +17,9 @@ in one process on ``jax.devices()[0]``:
   - agreement with C MuJoCo (float64) on the same model: ``--check-worlds`` of those states
     stepped ``--check-steps`` env steps by ``mujoco.mj_step`` and by each implementation,
     the largest difference in ``qpos`` and in the object's position (a backend that cannot
-    follow the C reference this far is no port of it);
+    follow the C reference this far is no port of it); for Push and PickAndPlace also one
+    env step from the states ``--push-steps`` env steps of the scripted controller later
+    (:func:`pushing_states`: fingers on a moving block);
   - Warp's contact and constraint buffers, sized from the most contacts / constraint rows C
     MuJoCo met on those steps (x 2, as ``naconmax`` bounds the contacts of all N worlds
     together), and its overflow flags after the timed steps: a case that overflowed is
@@ -60,6 +62,12 @@ def _args(argv=None):
     p.add_argument("--check-worlds", type=int, default=4, help="states checked against C")
     p.add_argument("--check-steps", type=int, default=10, help="env steps of that check")
     p.add_argument(
+        "--push-steps",
+        type=int,
+        default=40,
+        help="env steps of the scripted push before the second check (Push, PickAndPlace)",
+    )
+    p.add_argument(
         "--warp-box-box",
         nargs="+",
         choices=sorted(BOX_BOX),
@@ -81,7 +89,7 @@ def _args(argv=None):
                 envs.make_config(name, physics=physics)
             except ValueError as err:
                 p.error(f"--physics {physics!r} for {name}: {err}")
-    for flag in ("sizes", "check_worlds", "check_steps"):
+    for flag in ("sizes", "check_worlds", "check_steps", "push_steps"):
         values = getattr(args, flag)
         if min(values if isinstance(values, list) else [values]) < 1:
             p.error(f"--{flag.replace('_', '-')} must be >= 1, got {values}")
@@ -115,6 +123,43 @@ def visited_states(env, n: int, steps: int = 4) -> list[dict]:
         d = state.pipeline_state
         out.append({f: np.asarray(getattr(d, f)) for f in STATE_FIELDS})
     return out
+
+
+def pushing_states(env, name: str, states: dict, worlds: int, env_steps: int) -> dict:
+    """States of the first ``worlds`` of ``states`` after ``env_steps`` env steps of the
+    scripted controller (``envs.fetch.scripted``: behind the block, then push it), stepped
+    in C MuJoCo with the env's action-to-mocap rule: contact-rich states (fingers on the
+    block) for the check, where the random-action states have the block at rest."""
+    import mujoco
+    import numpy as np
+
+    from envs.fetch import base as fetch
+    from envs.fetch import scripted
+
+    m, substeps = env.mj_model, env.config.n_substeps
+    out = {f: [] for f in STATE_FIELDS}
+    for w in range(worlds):
+        d = mujoco.MjData(m)
+        for f in STATE_FIELDS:
+            getattr(d, f)[:] = states[f][w].reshape(getattr(d, f).shape)
+        mujoco.mj_forward(m, d)
+        goal = d.site_xpos[env._object_site] + np.array([0.12, 0.06, 0.0])
+        for _ in range(env_steps):
+            grip, obj = d.site_xpos[env._grip_site], d.site_xpos[env._object_site]
+            obs = {"observation": np.concatenate([grip, obj]), "desired_goal": goal}
+            a = np.clip(scripted.policy(name, obs), -1.0, 1.0)
+            d.mocap_pos[0] = d.xpos[env._gripper_body] + a[:3] * fetch._POS_SCALE
+            d.mocap_quat[0] = d.xquat[env._gripper_body] + fetch._MOCAP_QUAT_DELTA
+            if m.nu:
+                d.ctrl[:] = d.qpos[env._act_qadr] + (0.0 if env.task.block_gripper else a[3])
+            for _ in range(substeps):
+                mujoco.mj_step(m, d)
+            if env.task.block_gripper:
+                d.qpos[env._finger_qadr] = 0.0
+                mujoco.mj_forward(m, d)
+        for f in STATE_FIELDS:
+            out[f].append(getattr(d, f).copy().reshape(states[f][w].shape))
+    return {f: np.stack(v).astype(states[f].dtype) for f, v in out.items()}
 
 
 def c_reference(m, states: dict, worlds: int, env_steps: int, substeps: int) -> dict:
@@ -175,6 +220,16 @@ def bench_case(env, visited: list[dict], n: int, args, *, task: str, physics: st
     m, substeps = env.mj_model, env.config.n_substeps
     visited = [{f: v[:n] for f, v in batch.items()} for batch in visited]
     ref = c_reference(m, visited[0], args.check_worlds, args.check_steps, substeps)
+    # The second check starts where the scripted controller is pushing the block.
+    pushing = None
+    if task.startswith(("FetchPush", "FetchPickAndPlace")):  # envs.fetch.scripted's
+        start = pushing_states(env, task, visited[0], args.check_worlds, args.push_steps)
+        # One env step: pushing is contact-chaotic, and over 10 (2026-12-16, CPU) float32
+        # rounding grew to 5-8e-2 rad in JAX and Warp alike, which tells them apart no more.
+        after = c_reference(m, start, args.check_worlds, 1, substeps)
+        pushing = {"start": start, "ref": after}
+        for key in ("max_ncon", "max_nefc"):
+            ref[key] = max(ref[key], pushing["ref"][key])
     # naconmax bounds the contacts of all N worlds together; njmax the rows of one world.
     naconmax = n * max(2 * ref["max_ncon"], 8)
     njmax = max(2 * ref["max_nefc"], 32)
@@ -192,6 +247,10 @@ def bench_case(env, visited: list[dict], n: int, args, *, task: str, physics: st
            "ls_iterations": int(m.opt.ls_iterations), "naconmax": naconmax, "njmax": njmax,
            "c_max_ncon": ref["max_ncon"], "c_max_nefc": ref["max_nefc"], "impl": {}}  # fmt: skip
     obj = env._object_qadr if getattr(env.task, "has_object", False) else None
+    if pushing is not None:  # how far the controller moved each block: that it did push
+        before = visited[0]["qpos"][: args.check_worlds, obj : obj + 2]
+        moved = pushing["start"]["qpos"][:, obj : obj + 2] - before
+        out["pushing_block_moved_m"] = np.linalg.norm(moved, axis=1).tolist()
     for impl, (mx, make) in impls.items():
         datas = [make(v) for v in visited]
         # Warp batches through its own vmap rule; the JAX loop as the envs batch it (lax.map
@@ -212,6 +271,12 @@ def bench_case(env, visited: list[dict], n: int, args, *, task: str, physics: st
             d = compiled(d)
         qpos = np.asarray(d.qpos)[: args.check_worlds]
         err = np.abs(qpos - ref["qpos"])
+        push_err = None
+        if pushing is not None:  # the first worlds of a batch of N, the rest at rest
+            start = {f: np.concatenate([pushing["start"][f], v[args.check_worlds :]])
+                     for f, v in visited[0].items()}  # fmt: skip
+            d = compiled(make(start))
+            push_err = np.abs(np.asarray(d.qpos)[: args.check_worlds] - pushing["ref"]["qpos"])
         out["impl"][impl] = {
             "compile_s": compile_s,
             "step_time": timing,
@@ -222,6 +287,9 @@ def bench_case(env, visited: list[dict], n: int, args, *, task: str, physics: st
             "max_abs_qpos_vs_c": float(err.max()),
             "max_abs_object_pos_vs_c": None if obj is None
             else float(err[:, obj : obj + 3].max()),
+            "pushing_max_abs_qpos_vs_c": None if push_err is None else float(push_err.max()),
+            "pushing_max_abs_object_pos_vs_c": None if push_err is None or obj is None
+            else float(push_err[:, obj : obj + 3].max()),
         }  # fmt: skip
     for x in out["impl"].values():
         x["vs_jax"] = x["env_steps_per_s"] / out["impl"]["jax"]["env_steps_per_s"]
@@ -247,13 +315,19 @@ def render(payload: dict) -> str:
                     f"{x['max_abs_qpos_vs_c']:.1e}",
                     "-" if x["max_abs_object_pos_vs_c"] is None
                     else f"{x['max_abs_object_pos_vs_c']:.1e}",
+                    "-" if x.get("pushing_max_abs_qpos_vs_c") is None
+                    else f"{x['pushing_max_abs_qpos_vs_c']:.1e}",
+                    "-" if x.get("pushing_max_abs_object_pos_vs_c") is None
+                    else f"{x['pushing_max_abs_object_pos_vs_c']:.1e}",
                     f"{x['compile_s']:.1f} s",
                     ", ".join(flags) or "-",
                 ]
             )  # fmt: skip
     header = ["task", "physics", "N", "impl", "env steps/s (physics only)", "physics steps/s",
-              "vs jax", "max abs qpos vs C", "object pos vs C (m)", "compile", "flags"]  # fmt: skip
+              "vs jax", "max abs qpos vs C", "object pos vs C (m)", "pushing: qpos vs C",
+              "pushing: object pos vs C (m)", "compile", "flags"]  # fmt: skip
     first = payload["results"][0] if payload["results"] else {}
+    moved = ", ".join(f"{v:.3f}" for v in first.get("pushing_block_moved_m", [])) or "-"
     return "\n".join(
         [
             f"# MJX JAX vs Warp: the physics of one env step on {payload['device']['device_kind']}",
@@ -266,7 +340,10 @@ def render(payload: dict) -> str:
             "the same states the JAX env visited under random actions; an env step's logic "
             "(action, observation) is not in it. 'vs C': the largest difference from C MuJoCo "
             f"(float64) after {first.get('check_steps', '?')} env steps from "
-            f"{first.get('check_worlds', '?')} of those states.",
+            f"{first.get('check_worlds', '?')} of those states (the block at rest), and "
+            f"'pushing' after one env step from the states {first.get('push_steps', '?')} env "
+            "steps of envs.fetch.scripted's controller later (C MuJoCo; block moved by then, "
+            f"m: {moved}).",
             "",
             _common.markdown_table(header, rows),
         ]
@@ -285,7 +362,8 @@ def run(argv=None) -> tuple[dict, pathlib.Path]:
             visited = visited_states(env, max(args.sizes))
             for n in args.sizes:
                 r = bench_case(env, visited, n, args, task=name, physics=physics)
-                r.update(check_worlds=args.check_worlds, check_steps=args.check_steps)
+                r.update(check_worlds=args.check_worlds, check_steps=args.check_steps,
+                         push_steps=args.push_steps)  # fmt: skip
                 results.append(r)
                 line = ", ".join(
                     f"{impl} {x['env_steps_per_s']:,.0f}/s ({x['vs_jax']:.2f}x, vs C "

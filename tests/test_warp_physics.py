@@ -51,6 +51,26 @@ def test_the_c_reference_steps_each_world_from_its_own_state_and_counts_contacts
     assert ref["qpos"][0, 2] < 0.3 and ref["max_ncon"] == 4 and ref["max_nefc"] > 0
 
 
+def test_the_scripted_push_states_have_the_fingers_moving_the_block():
+    import envs
+
+    env = envs.make("FetchPush", physics="fast")
+    m = env.mj_model
+    d = mujoco.MjData(m)
+    d.qpos[:], d.qvel[:] = env._init_qpos, env._init_qvel
+    states = {f: np.stack([getattr(d, f).copy()] * 2) for f in warp_physics.STATE_FIELDS}
+    obj = env._object_qadr
+    states["qpos"][1, obj : obj + 2] += [0.05, -0.04]  # a second block position
+    start = warp_physics.pushing_states(env, "FetchPush", states, worlds=2, env_steps=40)
+    assert {f: v.shape for f, v in start.items()} == {f: v.shape for f, v in states.items()}
+    moved = np.linalg.norm(
+        start["qpos"][:, obj : obj + 2] - states["qpos"][:, obj : obj + 2], axis=1
+    )
+    assert (moved > 0.02).all(), moved  # the controller reached each block and pushed it
+    ref = warp_physics.c_reference(m, start, worlds=2, env_steps=1, substeps=20)
+    assert ref["max_ncon"] > 4  # block on the table (4) and a finger on the block
+
+
 @pytest.mark.slow
 def test_warp_with_the_primitive_box_collider_follows_c_mujoco(tmp_path):
     pytest.importorskip("warp")
@@ -63,3 +83,5 @@ def test_warp_with_the_primitive_box_collider_follows_c_mujoco(tmp_path):
     # 2026-12-16, CPU, 16 worlds x 10 env steps: Warp 7.3e-6, JAX 1.4e-3, Warp by CCD 1.1e-2
     # (float32 against float64; the figure depends on the states, 2e-5 on these)
     assert warp["max_abs_qpos_vs_c"] < 1e-4 and jax["max_abs_qpos_vs_c"] < 1e-2
+    # pushing, one env step: Warp 4.1e-3, JAX 1.9e-2 on the 16 worlds above
+    assert warp["pushing_max_abs_qpos_vs_c"] < 5e-2 and min(case["pushing_block_moved_m"]) > 0.02
