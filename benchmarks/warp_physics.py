@@ -125,6 +125,16 @@ def visited_states(env, n: int, steps: int = 4) -> list[dict]:
     return out
 
 
+def _c_data(m, states: dict, world: int):
+    """A C MuJoCo ``MjData`` holding world ``world`` of ``states`` (:data:`STATE_FIELDS`)."""
+    import mujoco
+
+    d = mujoco.MjData(m)
+    for f in STATE_FIELDS:
+        getattr(d, f)[:] = states[f][world].reshape(getattr(d, f).shape)
+    return d
+
+
 def pushing_states(env, name: str, states: dict, worlds: int, env_steps: int) -> dict:
     """States of the first ``worlds`` of ``states`` after ``env_steps`` env steps of the
     scripted controller (``envs.fetch.scripted``: behind the block, then push it), stepped
@@ -139,9 +149,7 @@ def pushing_states(env, name: str, states: dict, worlds: int, env_steps: int) ->
     m, substeps = env.mj_model, env.config.n_substeps
     out = {f: [] for f in STATE_FIELDS}
     for w in range(worlds):
-        d = mujoco.MjData(m)
-        for f in STATE_FIELDS:
-            getattr(d, f)[:] = states[f][w].reshape(getattr(d, f).shape)
+        d = _c_data(m, states, w)
         mujoco.mj_forward(m, d)
         goal = d.site_xpos[env._object_site] + np.array([0.12, 0.06, 0.0])
         for _ in range(env_steps):
@@ -170,9 +178,7 @@ def c_reference(m, states: dict, worlds: int, env_steps: int, substeps: int) -> 
 
     qpos, ncon, nefc = [], 0, 0
     for w in range(worlds):
-        d = mujoco.MjData(m)
-        for f in STATE_FIELDS:
-            getattr(d, f)[:] = states[f][w].reshape(getattr(d, f).shape)
+        d = _c_data(m, states, w)
         for _ in range(env_steps * substeps):
             mujoco.mj_step(m, d)
             ncon, nefc = max(ncon, d.ncon), max(nefc, d.nefc)
