@@ -13,7 +13,8 @@ process on ``jax.devices()[0]``:
     stepped from four states the env visited under random actions (rows before
     2026-12-14 stepped it from the resting reset state, where the solver stops earlier);
     ``wrapper overhead`` = env step time / raw time - 1;
-  (``lax.map`` instead of ``vmap`` on a CPU, see ``_batch``)
+  (``lax.map`` instead of ``vmap`` on a CPU: vmap with the model closed over sends XLA's
+  constant folding into compiles of many minutes, even for N = 2; ``envs.base.over_envs``)
   - compile time (lower + compile) of the batched reset, env step and raw step;
   - device memory in use after the case and the running peak, where the backend reports it.
 Writes ``<out>/envs-<device>.json`` and ``<out>/envs-<device>.md`` with device name, jax /
@@ -37,6 +38,7 @@ from mujoco import mjx
 
 import envs
 from benchmarks import _common
+from envs.base import over_envs
 
 TASKS = ("FetchReach", "FetchPush", "FetchSlide", "FetchPickAndPlace")
 
@@ -56,30 +58,22 @@ def _compile(fn, *args):
     return compiled, time.perf_counter() - t0
 
 
-def _batch(fn, mode: str):
-    """``vmap`` (accelerators) or a sequential ``lax.map`` (CPU: vmap with the model closed
-    over sends XLA's constant folding into compiles of many minutes, even for N = 2)."""
-    if mode == "vmap":
-        return jax.vmap(fn)
-    return lambda *xs: jax.lax.map(lambda x: fn(*x), xs)
-
-
 def bench_task(name: str, n: int, budget_s: float, overrides: dict, mode: str) -> dict:
     env = envs.make(name, **overrides)
     keys = jax.random.split(jax.random.key(0), n)
-    reset, t_reset = _compile(_batch(env.reset, mode), keys)
+    reset, t_reset = _compile(over_envs(env.reset, mode), keys)
     state = jax.block_until_ready(reset(keys))
     actions = [
         jax.random.uniform(jax.random.key(i), (n, env.action_size), minval=-1.0, maxval=1.0)
         for i in range(4)
     ]
-    step, t_step = _compile(_batch(env.step, mode), state, actions[0])
+    step, t_step = _compile(over_envs(env.step, mode), state, actions[0])
     substeps = env.config.n_substeps
 
     def raw_env_step(d):  # the physics of one env step, nothing else
         return jax.lax.fori_loop(0, substeps, lambda _, x: mjx.step(env.mjx_model, x), d)
 
-    raw, t_raw = _compile(_batch(raw_env_step, mode), state.pipeline_state)
+    raw, t_raw = _compile(over_envs(raw_env_step, mode), state.pipeline_state)
 
     # Chain states so that every timed call starts from where the previous one ended.
     holder = {"s": state, "i": 0, "visited": []}
