@@ -377,12 +377,19 @@ def run(argv=None) -> tuple[dict, pathlib.Path]:
                     for impl, x in r["impl"].items()
                 )
                 print(f"{name} [{physics}] N={n}: {line}", flush=True)
+                # Rewritten after every case: a device call cut off by its time limit keeps
+                # the cases it finished.
+                payload, json_path, md = _write(args, results)
+    print(md)
+    return payload, json_path
+
+
+def _write(args, results: list[dict]):
     payload = _common.metadata(benchmark="warp-physics", results=results)
     payload["versions"].update(_common.versions(("mujoco-mjx", "warp-lang")))
     md = render(payload)
     json_path, _ = _common.write_results(args.out, "warp-physics", payload, md)
-    print(md)
-    return payload, json_path
+    return payload, json_path, md
 
 
 if __name__ == "__main__":
