@@ -104,9 +104,11 @@ def _args(argv=None):
     return args
 
 
-def visited_states(env, n: int, steps: int = 4) -> list[dict]:
+def visited_states(env, n: int, steps: int = 4) -> tuple[list[dict], tuple]:
     """``steps`` batches of N states the JAX env visited under uniform random actions, each
-    as NumPy arrays of :data:`STATE_FIELDS` with a leading N axis."""
+    as NumPy arrays of :data:`STATE_FIELDS` with a leading N axis, and ``(state, step)``:
+    the batched env state of the first batch and the jitted batched env step (for
+    :func:`pushing_states`, which then needs no compile of its own)."""
     import jax
     import numpy as np
 
@@ -116,13 +118,14 @@ def visited_states(env, n: int, steps: int = 4) -> list[dict]:
     reset = jax.jit(over_envs(env.reset, batching))
     step = jax.jit(over_envs(env.step, batching))
     state = reset(jax.random.split(jax.random.key(0), n))
-    out = []
+    out, first = [], None
     for i in range(steps):
         a = jax.random.uniform(jax.random.key(i + 1), (n, env.action_size), minval=-1, maxval=1)
         state = step(state, a)
+        first = state if first is None else first
         d = state.pipeline_state
         out.append({f: np.asarray(getattr(d, f)) for f in STATE_FIELDS})
-    return out
+    return out, (first, step)
 
 
 def _c_data(m, states: dict, world: int):
@@ -135,39 +138,30 @@ def _c_data(m, states: dict, world: int):
     return d
 
 
-def pushing_states(env, name: str, states: dict, worlds: int, env_steps: int) -> dict:
-    """States of the first ``worlds`` of ``states`` after ``env_steps`` env steps of the
-    scripted controller (``envs.fetch.scripted``: behind the block, then push it), stepped
-    in C MuJoCo with the env's action-to-mocap rule: contact-rich states (fingers on the
-    block) for the check, where the random-action states have the block at rest."""
-    import mujoco
+def pushing_states(env, name: str, state, step, worlds: int, env_steps: int) -> dict:
+    """The batch ``state`` after ``env_steps`` env steps in which the first ``worlds`` follow
+    the scripted controller (``envs.fetch.scripted``: behind the block, then push it, towards
+    a goal 0.12 m / 0.06 m off the block) and the rest hold still (zero actions), as NumPy
+    arrays of :data:`STATE_FIELDS`: contact-rich states (fingers on the block) for the
+    check, where the random-action states have the block at rest. Stepped by the JAX env
+    itself (``step``: its action-to-mocap rule, gripper and observation), so that the
+    controller sees what it sees in training."""
+    import jax.numpy as jnp
     import numpy as np
 
-    from envs.fetch import base as fetch
     from envs.fetch import scripted
 
-    m, substeps = env.mj_model, env.config.n_substeps
-    out = {f: [] for f in STATE_FIELDS}
-    for w in range(worlds):
-        d = _c_data(m, states, w)
-        mujoco.mj_forward(m, d)
-        goal = d.site_xpos[env._object_site] + np.array([0.12, 0.06, 0.0])
-        for _ in range(env_steps):
-            grip, obj = d.site_xpos[env._grip_site], d.site_xpos[env._object_site]
-            obs = {"observation": np.concatenate([grip, obj]), "desired_goal": goal}
-            a = np.clip(scripted.policy(name, obs), -1.0, 1.0)
-            d.mocap_pos[0] = d.xpos[env._gripper_body] + a[:3] * fetch._POS_SCALE
-            d.mocap_quat[0] = d.xquat[env._gripper_body] + fetch._MOCAP_QUAT_DELTA
-            if m.nu:
-                d.ctrl[:] = d.qpos[env._act_qadr] + (0.0 if env.task.block_gripper else a[3])
-            for _ in range(substeps):
-                mujoco.mj_step(m, d)
-            if env.task.block_gripper:
-                d.qpos[env._finger_qadr] = 0.0
-                mujoco.mj_forward(m, d)
-        for f in STATE_FIELDS:
-            out[f].append(getattr(d, f).copy().reshape(states[f][w].shape))
-    return {f: np.stack(v).astype(states[f].dtype) for f, v in out.items()}
+    goal = np.asarray(state.obs["achieved_goal"][:worlds]) + np.array([0.12, 0.06, 0.0])
+    zeros = jnp.zeros((state.obs["achieved_goal"].shape[0], env.action_size), jnp.float32)
+    for _ in range(env_steps):
+        obs = np.asarray(state.obs["observation"][:worlds])
+        a = [
+            scripted.policy(name, {"observation": o, "desired_goal": g})
+            for o, g in zip(obs, goal, strict=True)
+        ]
+        state = step(state, zeros.at[:worlds].set(np.clip(np.stack(a), -1.0, 1.0)))
+    d = state.pipeline_state
+    return {f: np.asarray(getattr(d, f)) for f in STATE_FIELDS}
 
 
 def c_reference(m, states: dict, worlds: int, env_steps: int, substeps: int) -> dict:
@@ -212,7 +206,9 @@ def _data_maker(m, impl: str, naconmax: int | None = None, njmax: int | None = N
     return jax.jit(make)
 
 
-def bench_case(env, visited: list[dict], n: int, args, *, task: str, physics: str) -> dict:
+def bench_case(
+    env, visited: list[dict], pushed: dict | None, n: int, args, *, task: str, physics: str
+) -> dict:
     """One task, preset and N: both implementations timed and checked (see the module)."""
     import copy
 
@@ -228,8 +224,8 @@ def bench_case(env, visited: list[dict], n: int, args, *, task: str, physics: st
     ref = c_reference(m, visited[0], args.check_worlds, args.check_steps, substeps)
     # The second check starts where the scripted controller is pushing the block.
     pushing = None
-    if task.startswith(("FetchPush", "FetchPickAndPlace")):  # envs.fetch.scripted's
-        start = pushing_states(env, task, visited[0], args.check_worlds, args.push_steps)
+    if pushed is not None:
+        start = {f: v[:n] for f, v in pushed.items()}
         # One env step: pushing is contact-chaotic, and over 10 (2026-12-16, CPU) float32
         # rounding grew to 5-8e-2 rad in JAX and Warp alike, which tells them apart no more.
         after = c_reference(m, start, args.check_worlds, 1, substeps)
@@ -255,7 +251,7 @@ def bench_case(env, visited: list[dict], n: int, args, *, task: str, physics: st
     obj = env._object_qadr if getattr(env.task, "has_object", False) else None
     if pushing is not None:  # how far the controller moved each block: that it did push
         before = visited[0]["qpos"][: args.check_worlds, obj : obj + 2]
-        moved = pushing["start"]["qpos"][:, obj : obj + 2] - before
+        moved = pushing["start"]["qpos"][: args.check_worlds, obj : obj + 2] - before
         out["pushing_block_moved_m"] = np.linalg.norm(moved, axis=1).tolist()
     for impl, (mx, make) in impls.items():
         datas = [make(v) for v in visited]
@@ -278,10 +274,8 @@ def bench_case(env, visited: list[dict], n: int, args, *, task: str, physics: st
         qpos = np.asarray(d.qpos)[: args.check_worlds]
         err = np.abs(qpos - ref["qpos"])
         push_err = None
-        if pushing is not None:  # the first worlds of a batch of N, the rest at rest
-            start = {f: np.concatenate([pushing["start"][f], v[args.check_worlds :]])
-                     for f, v in visited[0].items()}  # fmt: skip
-            d = compiled(make(start))
+        if pushing is not None:  # the first worlds of a batch of N, the rest held still
+            d = compiled(make(pushing["start"]))
             push_err = np.abs(np.asarray(d.qpos)[: args.check_worlds] - pushing["ref"]["qpos"])
         out["impl"][impl] = {
             "compile_s": compile_s,
@@ -348,7 +342,8 @@ def render(payload: dict) -> str:
             f"(float64) after {first.get('check_steps', '?')} env steps from "
             f"{first.get('check_worlds', '?')} of those states (the block at rest), and "
             f"'pushing' after one env step from the states {first.get('push_steps', '?')} env "
-            "steps of envs.fetch.scripted's controller later (C MuJoCo; block moved by then, "
+            "steps of envs.fetch.scripted's controller later (stepped by the JAX env; block "
+            "moved by then, "
             f"m: {moved}).",
             "",
             _common.markdown_table(header, rows),
@@ -365,9 +360,13 @@ def run(argv=None) -> tuple[dict, pathlib.Path]:
         for physics in args.physics:
             env = envs.make(name, physics=physics)
             # One reset / step compile per preset: the smaller N take the first worlds.
-            visited = visited_states(env, max(args.sizes))
+            visited, (state, step) = visited_states(env, max(args.sizes))
+            pushed = None
+            if name.startswith(("FetchPush", "FetchPickAndPlace")):  # envs.fetch.scripted's
+                pushed = pushing_states(env, name, state, step, args.check_worlds, args.push_steps)
+            del state, step
             for n in args.sizes:
-                r = bench_case(env, visited, n, args, task=name, physics=physics)
+                r = bench_case(env, visited, pushed, n, args, task=name, physics=physics)
                 r.update(check_worlds=args.check_worlds, check_steps=args.check_steps,
                          push_steps=args.push_steps)  # fmt: skip
                 results.append(r)

@@ -3,6 +3,9 @@ reference, and (slow, where warp-lang is installed) the agreement it reports."""
 
 from __future__ import annotations
 
+import types
+
+import jax
 import mujoco
 import numpy as np
 import pytest
@@ -51,23 +54,57 @@ def test_the_c_reference_steps_each_world_from_its_own_state_and_counts_contacts
     assert ref["qpos"][0, 2] < 0.3 and ref["max_ncon"] == 4 and ref["max_nefc"] > 0
 
 
+def test_the_scripted_push_states_drive_the_first_worlds_and_hold_the_rest():
+    from typing import NamedTuple
+
+    from envs.fetch import scripted
+
+    class Fake(NamedTuple):  # a batch of 3 worlds; the step moves the grip by the action
+        obs: dict
+        pipeline_state: types.SimpleNamespace
+
+    rng = np.random.default_rng(0)
+    obs = rng.uniform(0.5, 1.0, (3, 25)).astype(np.float32)
+    sent = []
+
+    def step(state, actions):
+        sent.append(np.asarray(actions))
+        o = state.obs["observation"].at[:, :3].add(0.05 * actions[:, :3])
+        fields = {f: np.asarray(o) for f in warp_physics.STATE_FIELDS}
+        return Fake({"observation": o, "achieved_goal": o[:, 3:6]}, types.SimpleNamespace(**fields))
+
+    o = jax.numpy.asarray(obs)
+    state = Fake({"observation": o, "achieved_goal": o[:, 3:6]}, None)
+    env = types.SimpleNamespace(action_size=4)
+    out = warp_physics.pushing_states(env, "FetchPush", state, step, worlds=2, env_steps=3)
+    assert len(sent) == 3 and set(out) == set(warp_physics.STATE_FIELDS)
+    goal = obs[:2, 3:6] + [0.12, 0.06, 0.0]  # brute force: the controller by hand
+    for w in range(2):
+        expect = np.clip(scripted.push({"observation": obs[w], "desired_goal": goal[w]}), -1, 1)
+        np.testing.assert_allclose(sent[0][w], expect, rtol=1e-6)
+    assert not sent[0][2].any() and not sent[-1][2].any()  # world 2 holds still
+    # The fields of the state after the last step: each world's grip moved by its actions.
+    moved = obs[:, :3] + 0.05 * sum(a[:, :3] for a in sent)
+    np.testing.assert_allclose(out["qpos"][:, :3], moved, rtol=1e-5)
+
+
+@pytest.mark.slow
 def test_the_scripted_push_states_have_the_fingers_moving_the_block():
     import envs
 
     env = envs.make("FetchPush", physics="fast")
-    m = env.mj_model
-    d = mujoco.MjData(m)
-    d.qpos[:], d.qvel[:] = env._init_qpos, env._init_qvel
-    states = {f: np.stack([getattr(d, f).copy()] * 2) for f in warp_physics.STATE_FIELDS}
+    # Two worlds (lax.map on a CPU: one MJX compile), one random action from two resets.
+    visited, (state, step) = warp_physics.visited_states(env, 2, steps=1)
+    start = warp_physics.pushing_states(env, "FetchPush", state, step, worlds=1, env_steps=40)
+    assert {f: v.shape for f, v in start.items()} == {f: v.shape for f, v in visited[0].items()}
     obj = env._object_qadr
-    states["qpos"][1, obj : obj + 2] += [0.05, -0.04]  # a second block position
-    start = warp_physics.pushing_states(env, "FetchPush", states, worlds=2, env_steps=40)
-    assert {f: v.shape for f, v in start.items()} == {f: v.shape for f, v in states.items()}
     moved = np.linalg.norm(
-        start["qpos"][:, obj : obj + 2] - states["qpos"][:, obj : obj + 2], axis=1
+        start["qpos"][:, obj : obj + 2] - visited[0]["qpos"][:, obj : obj + 2], axis=1
     )
-    assert (moved > 0.02).all(), moved  # the controller reached each block and pushed it
-    ref = warp_physics.c_reference(m, start, worlds=2, env_steps=1, substeps=20)
+    # The controller reached world 0's block and pushed it; world 1 (zero actions) held still.
+    assert moved[0] > 0.02 and moved[1] < 1e-3, moved
+    substeps = env.config.n_substeps
+    ref = warp_physics.c_reference(env.mj_model, start, worlds=1, env_steps=1, substeps=substeps)
     assert ref["max_ncon"] > 4  # block on the table (4) and a finger on the block
 
 
@@ -83,5 +120,5 @@ def test_warp_with_the_primitive_box_collider_follows_c_mujoco(tmp_path):
     # 2026-12-16, CPU, 16 worlds x 10 env steps: Warp 7.3e-6, JAX 1.4e-3, Warp by CCD 1.1e-2
     # (float32 against float64; the figure depends on the states, 2e-5 on these)
     assert warp["max_abs_qpos_vs_c"] < 1e-4 and jax["max_abs_qpos_vs_c"] < 1e-2
-    # pushing, one env step: Warp 4.1e-3, JAX 1.9e-2 on the 16 worlds above
+    # pushing, one env step: Warp 5.5e-3, JAX 1.6e-2 on the 16 worlds above
     assert warp["pushing_max_abs_qpos_vs_c"] < 5e-2 and min(case["pushing_block_moved_m"]) > 0.02
