@@ -24,6 +24,9 @@
 #   warp-physics FetchPush's physics of one env step, MJX JAX vs Warp, N = 1,536 / 16,384,
 #                fast preset, with the agreement of each with C MuJoCo
 #                (benchmarks/warp_physics.py; warp-lang from runs/wq, see parts)
+#   envs-warp    FetchPush at N = 16,384 on MuJoCo Warp beside MJX's JAX code (--impl jax
+#                warp: the env step and its raw physics, side by side; warp-lang from runs/wq;
+#                pass OUT=benchmarks/results to merge into the committed envs-<gpu>.json)
 #   compile      FetchPush epoch program at the push stage's sizes (one seed), test episodes
 #                in a separate vs a shared rollout (benchmarks/compile.py; two compiles)
 #   pnp-her      FetchPickAndPlace, her, 3 seeds, the push stage's sizes (curve against
@@ -50,7 +53,7 @@ stage=${1:?usage: campaign.sh STAGE [OUT]}
 out=${2:-${OUT:-benchmarks/results}}
 self="$(cd "$(dirname "$0")" && pwd)/$(basename "$0")"
 stages="reach reach-side push envs-fetch envs-hand dpp samplers compile pnp-her pnp-dtgsh hand-her
-  hand-dtgsh pnp-both hand-both parts warp-physics"
+  hand-dtgsh pnp-both hand-both parts warp-physics envs-warp"
 stages=$(echo $stages)
 if [[ " $stages " != *" $stage "* ]]; then  # before any install or compile
   echo "unknown stage '$stage'; stages: $stages" >&2
@@ -121,10 +124,11 @@ install() {  # install TARGET WHEEL...: the wheels into TARGET, first on PYTHONP
 if [ -z "${DRY_RUN:-}" ] && [ -d .whl ] && ! python3 -c "import mujoco.mjx" 2>/dev/null; then
   install /tmp/site .whl/*.whl
 fi
-if [ "$stage" = warp-physics ] && [ -z "${DRY_RUN:-}" ] && ! python3 -c "import warp" 2>/dev/null; then
+if [[ $stage == warp-physics || $stage == envs-warp ]] && [ -z "${DRY_RUN:-}" ] \
+  && ! python3 -c "import warp" 2>/dev/null; then
   shipped=(runs/wq/*.whl)
   if [ ! -f "${shipped[0]}" ]; then
-    echo "warp-physics: warp-lang is not installed and runs/wq holds no wheel; ship it with" \
+    echo "$stage: warp-lang is not installed and runs/wq holds no wheel; ship it with" \
       "benchmarks/split_wheel.sh and the parts stage first" >&2
     exit 2
   fi
@@ -155,6 +159,7 @@ case $stage in
           $train_args --env FetchPush --env-option physics=fast --seeds 3 \
           --epochs 60 --time-budget 280 $big ;;
   envs-fetch) run $envs --tasks FetchPush --physics fast --sizes 1536 16384 ;;
+  envs-warp) run $envs --tasks FetchPush --physics fast --sizes 16384 --impl jax warp ;;
   envs-hand) run $envs --tasks HandManipulateBlockRotateXYZ --physics reference fast --sizes 4096 16384 ;;
   dpp) run python3 benchmarks/dpp.py --out "$out" ;;
   warp-physics) run python3 benchmarks/warp_physics.py --out "$out" --tasks FetchPush --physics fast \

@@ -38,6 +38,7 @@ from mujoco import mjx
 
 import envs
 from benchmarks import _common
+from envs import impl as mjx_impl
 from envs.base import over_envs
 
 TASKS = ("FetchReach", "FetchPush", "FetchSlide", "FetchPickAndPlace")
@@ -230,6 +231,10 @@ def main(argv=None) -> None:
     parser.add_argument(
         "--batching", choices=["vmap", "map"], default=None, help="default: map on CPU"
     )
+    parser.add_argument(
+        "--impl", nargs="+", default=["jax"], choices=["jax", "warp"],
+        help="MJX implementations, side by side (warp: MuJoCo Warp, envs.impl; needs warp-lang)",
+    )  # fmt: skip
     parser.add_argument("--append", action="store_true", help="merge into an existing JSON")
     parser.add_argument("--out", default=str(pathlib.Path(__file__).parent / "results"))
     args = parser.parse_args(argv)
@@ -240,24 +245,38 @@ def main(argv=None) -> None:
         for k, v in (("iterations", args.iterations), ("ls_iterations", args.ls_iterations))
         if v is not None
     }
-    for name in args.tasks:  # fail before any compile on a bad preset name
+
+    def options(name, physics, impl, n):  # warp: naconmax for the N worlds of one call
+        extra = {} if impl == "jax" else {"impl": impl}
+        return mjx_impl.with_naconmax(name, {"physics": physics, **solver, **extra}, n)
+
+    for name in args.tasks:  # fail before any compile on a bad preset name or impl
         for physics in args.physics:
-            envs.make_config(name, physics=physics, **solver)
-    mode = args.batching or ("map" if jax.default_backend() == "cpu" else "vmap")
+            for impl in args.impl:
+                envs.make_config(name, **options(name, physics, impl, 1))
+    cpu_mode = args.batching or ("map" if jax.default_backend() == "cpu" else "vmap")
     results = []
     for name in args.tasks:
         for physics in args.physics:
-            for n in args.sizes:
-                r = bench_task(name, n, args.budget, {"physics": physics, **solver}, mode)
+            for n, impl in ((n, i) for n in args.sizes for i in args.impl):
+                mode = cpu_mode if impl == "jax" else "vmap"  # Warp batches by its own rule
+                r = bench_task(name, n, args.budget, options(name, physics, impl, n), mode)
                 r["command"] = _common.command_line()
                 results.append(r)
                 print(
-                    f"{name} [{physics}] N={n}: {r['env_steps_per_s']:,.0f} env steps/s, "
+                    f"{name} [{physics}, {impl}] N={n}: {r['env_steps_per_s']:,.0f} env steps/s, "
                     f"raw {r['raw_env_steps_per_s']:,.0f}/s (overhead "
                     f"{100 * r['wrapper_overhead']:.0f}%); compile step "
                     f"{r['compile_s']['step']:.1f} s; mem {r['memory']}",
                     flush=True,
                 )
+                # Rewritten after every case: a device call cut off by its time limit keeps
+                # the cases it finished.
+                json_path, md_path = _write(args, results)
+    print(f"wrote {json_path} and {md_path}")
+
+
+def _write(args, results: list[dict]):
     if args.append:
         # Keep earlier runs' rows (other tasks / sizes) from the same device's JSON.
         slug = _common.device_info()["slug"]
@@ -280,7 +299,7 @@ def main(argv=None) -> None:
     md = render(payload)
     json_path, md_path = _common.write_results(args.out, "envs", payload, md)
     plot(payload, json_path.with_suffix(".png"))
-    print(f"wrote {json_path} and {md_path}")
+    return json_path, md_path
 
 
 if __name__ == "__main__":

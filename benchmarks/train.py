@@ -159,6 +159,7 @@ def _gymnasium_eval(args, trainer, state, n_seeds: int) -> dict:
 
 
 def _config(args, backend, sampler):
+    from envs import impl as mjx_impl
     from jaxher.cli import backend_defaults, parse_pairs
     from jaxher.config import Config, with_overrides
 
@@ -167,7 +168,11 @@ def _config(args, backend, sampler):
     if args.epochs is not None:
         overrides["train.epochs"] = args.epochs
     overrides.update(parse_pairs(args.overrides, "--set"))
-    return with_overrides(Config(), overrides), parse_pairs(args.env_option, "--env-option")
+    cfg = with_overrides(Config(), overrides)
+    # impl=warp: one batched Warp call steps every seed's rollout (the seeds are vmapped).
+    worlds = args.seeds * max(cfg.train.num_envs, cfg.train.n_test_episodes)
+    options = parse_pairs(args.env_option, "--env-option")
+    return cfg, mjx_impl.with_naconmax(args.env, options, worlds)
 
 
 def _pieces(pieces, state, key, n_seeds):

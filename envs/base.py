@@ -23,9 +23,18 @@ from collections.abc import Callable, Mapping
 from typing import Any, ClassVar
 
 import jax
+import jax.numpy as jnp
 from brax.envs.base import Env, State
 
-__all__ = ["BATCHING", "GoalEnv", "State", "default_batching", "goal_obs", "over_envs"]
+__all__ = [
+    "BATCHING",
+    "GoalEnv",
+    "State",
+    "default_batching",
+    "goal_obs",
+    "over_envs",
+    "select_envs",
+]
 
 BATCHING = ("vmap", "map")
 """How many envs run in one program: ``jax.vmap`` (one batched program, what an
@@ -45,12 +54,31 @@ def over_envs(fn: Callable[..., Any], batching: str) -> Callable[..., Any]:
 
 
 def default_batching(env: Any) -> str:
-    """``"map"`` for an MJX env (``env.backend == "mjx"``) on a CPU backend, else ``"vmap"``.
+    """``"map"`` for an MJX env (``env.backend == "mjx"``) on a CPU backend, else ``"vmap"``
+    (also for MuJoCo Warp, ``env.backend == "warp"``, which batches through its own rule).
 
     Asks ``jax.default_backend()``, so call it when a run or adapter is built, not at import.
     """
     on_cpu = jax.default_backend() == "cpu"
     return "map" if on_cpu and getattr(env, "backend", "jax") == "mjx" else "vmap"
+
+
+def select_envs(keep_new: jax.Array, new: Any, old: Any) -> Any:
+    """``new`` for the envs where ``keep_new`` (N,) holds, else ``old``, over a batch of env
+    states (leading axis N on every leaf).
+
+    Leaves without the env axis are taken from ``new``: MuJoCo Warp's shared buffers (the
+    contact pool of all worlds and its counters, :mod:`envs.impl`), scratch that the next
+    step rebuilds; ``jnp.where`` over them would mix worlds' contacts or fail to broadcast.
+    """
+    n = keep_new.shape[0]
+
+    def pick(a, b):
+        if a.ndim == 0 or a.shape[0] != n:
+            return a
+        return jnp.where(keep_new.reshape((n,) + (1,) * (a.ndim - 1)), a, b)
+
+    return jax.tree.map(pick, new, old)
 
 
 def goal_obs(observation: jax.Array, achieved_goal: jax.Array, desired_goal: jax.Array) -> dict:

@@ -23,7 +23,7 @@ import numpy as np
 from gymnasium.vector import AutoresetMode
 from gymnasium.vector.utils import batch_space
 
-from envs.base import BATCHING, GoalEnv, default_batching, over_envs
+from envs.base import BATCHING, GoalEnv, default_batching, over_envs, select_envs
 
 __all__ = ["GymGoalEnv", "GymVectorGoalEnv", "goal_observation_space"]
 
@@ -86,12 +86,7 @@ class GymVectorGoalEnv(gymnasium.vector.VectorEnv):
         stepped = over_envs(self.env.step, self.batching)(state, action)
         truncated = stepped.info["steps"] >= self.env.episode_length
         fresh = over_envs(self.env.reset, self.batching)(keys)
-
-        def pick(new, old):
-            mask = truncated.reshape(truncated.shape + (1,) * (new.ndim - 1))
-            return jnp.where(mask, new, old)
-
-        next_state = jax.tree.map(pick, fresh, stepped)
+        next_state = select_envs(truncated, fresh, stepped)  # MuJoCo Warp-safe (envs.impl)
         return next_state, stepped, truncated
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):

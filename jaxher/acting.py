@@ -12,6 +12,11 @@ policy, the normaliser or the buffer's neighbours. Every episode starts from a f
 ``env.reset``, so the env is reset at the start of the next episode like all the others.
 The rollout reports ``valid = False`` for such episodes; the learner keeps them out of the
 replay buffer and the normaliser and counts them (``nonfinite_resets``).
+
+Physics overflow. On MuJoCo Warp (``envs.make(..., impl="warp")``, :mod:`envs.impl`) a step
+that needs more contacts or constraint rows than ``naconmax`` / ``njmax`` drops them and
+sets ``info["physics_overflow"]``. Such an episode's physics is not the model's: it is
+invalid too (held and dropped the same way) and ``RolloutInfo.overflow`` says why.
 """
 
 from __future__ import annotations
@@ -22,7 +27,7 @@ from typing import Any, NamedTuple
 import jax
 import jax.numpy as jnp
 
-from envs.base import over_envs
+from envs.base import over_envs, select_envs
 from jaxher.types import Episode
 
 __all__ = ["RolloutInfo", "exploration_action", "is_finite_obs", "rollout"]
@@ -33,8 +38,9 @@ ActFn = Callable[[jax.Array, jax.Array, jax.Array], jax.Array]  # (key, obs, goa
 class RolloutInfo(NamedTuple):
     """Per-episode outcome of a rollout."""
 
-    valid: jax.Array  # (N,) bool, every state of the episode was finite
+    valid: jax.Array  # (N,) bool, every state finite and no physics overflow
     success: jax.Array  # (N,) float32, info["is_success"] after the last step (0 if invalid)
+    overflow: jax.Array  # (N,) bool, MuJoCo Warp overflowed its buffers in some step
 
 
 def exploration_action(
@@ -73,13 +79,6 @@ def is_finite_obs(obs: dict) -> jax.Array:
     ).all(axis=0)
 
 
-def _select(keep_new: jax.Array, new: Any, old: Any) -> Any:
-    def pick(n, o):
-        return jnp.where(keep_new.reshape(keep_new.shape + (1,) * (n.ndim - 1)), n, o)
-
-    return jax.tree.map(pick, new, old)
-
-
 def rollout(
     env: Any,
     act: ActFn,
@@ -106,20 +105,22 @@ def rollout(
     reset, env_step = over_envs(env.reset, batching), over_envs(env.step, batching)
     k_reset, k_act = jax.random.split(key)
     state = reset(jax.random.split(k_reset, num_envs))
-    valid = is_finite_obs(state.obs)
+    overflow = _overflow(state, num_envs)
+    valid = is_finite_obs(state.obs) & ~overflow
     goal = state.obs["desired_goal"]
 
     def step(carry, k):
-        state, valid = carry
+        state, valid, overflow = carry
         action = act(k, state.obs["observation"], state.obs["desired_goal"])
         new = env_step(state, action)
-        finite = is_finite_obs(new.obs)
-        state = _select(finite, new, state)
+        over = _overflow(new, num_envs)
+        ok = is_finite_obs(new.obs) & ~over
+        state = select_envs(ok, new, state)
         out = (state.obs["observation"], state.obs["achieved_goal"], action)
-        return (state, valid & finite), out
+        return (state, valid & ok, overflow | over), out
 
-    (last, valid), (obs, ag, action) = jax.lax.scan(
-        step, (state, valid), jax.random.split(k_act, episode_length)
+    (last, valid, overflow), (obs, ag, action) = jax.lax.scan(
+        step, (state, valid, overflow), jax.random.split(k_act, episode_length)
     )
     swap = lambda first, xs: jnp.concatenate([first[None], xs]).swapaxes(0, 1)
     success = jnp.where(valid, last.info["is_success"].astype(jnp.float32), 0.0)
@@ -130,4 +131,11 @@ def rollout(
         action=action.swapaxes(0, 1),
         success=success,
     )
-    return episodes, RolloutInfo(valid=valid, success=success)
+    return episodes, RolloutInfo(valid=valid, success=success, overflow=overflow)
+
+
+def _overflow(state: Any, num_envs: int) -> jax.Array:
+    flag = state.info.get("physics_overflow")
+    if flag is None:  # backends without fixed-size buffers
+        return jnp.zeros((num_envs,), bool)
+    return flag

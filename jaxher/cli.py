@@ -248,6 +248,7 @@ def _num_devices(text: str | None, available: int) -> int:
 
 
 def _resolve_new(args: argparse.Namespace, backend: str, devices: int = 1):
+    from envs import impl as mjx_impl
     from jaxher.config import Config, with_overrides
 
     env_name = args.env or "PointReach"
@@ -271,7 +272,14 @@ def _resolve_new(args: argparse.Namespace, backend: str, devices: int = 1):
     cfg = with_overrides(Config(), overrides)
     seed = 0 if args.seed is None else args.seed
     env_options = parse_pairs(args.env_option, "--env-option")
-    return cfg, seed, env_options
+    if env_options.get("impl") == "warp" and cfg.train.shards > 1:
+        raise SystemExit(
+            f"jaxher: --env-option impl=warp runs on one device; got train.shards = "
+            f"{cfg.train.shards} (pass --devices 1)"
+        )
+    # One batched Warp call steps the rollout's envs (the tests' too when they share it).
+    worlds = max(cfg.train.num_envs, cfg.train.n_test_episodes)
+    return cfg, seed, mjx_impl.with_naconmax(env_name, env_options, worlds)
 
 
 def _positive(value: Any) -> bool:
@@ -456,6 +464,14 @@ def _train(args: argparse.Namespace) -> int:
                 )
                 status = EXIT_NONFINITE
                 break
+            if int(metrics["physics_overflow"]):
+                print(
+                    f"jaxher: MuJoCo Warp overflowed its contact / constraint buffers in "
+                    f"{int(metrics['physics_overflow'])} training episodes of epoch {epoch + 1} "
+                    f"(kept out of the replay buffer); raise --env-option naconmax (now "
+                    f"{env_options.get('naconmax')}) or njmax",
+                    file=sys.stderr,
+                )
             state = new_state
             wall += epoch_s
             row = {

@@ -112,12 +112,15 @@ METRICS = (
     "nonfinite_resets",
     "test_nonfinite_resets",
     "nonfinite_loss",
+    "physics_overflow",
 )
 """Keys of the metrics dict of ``run_epoch`` (``evaluate`` returns the ``test_*`` ones).
 
 ``env_steps`` is float32 (``episodes * T``, exact below 2**24); ``episodes``, the number of
 training episodes collected (dropped ones included), is the exact int32 count.
-``nonfinite_resets`` counts the epoch's training episodes dropped for a non-finite state;
+``nonfinite_resets`` counts the epoch's training episodes dropped for a non-finite state or
+a physics overflow; ``physics_overflow`` the training episodes among them whose MuJoCo Warp
+buffers overflowed (always 0 on other backends; raise the env's ``naconmax`` / ``njmax``);
 ``nonfinite_loss`` is True if any loss of the epoch was NaN or inf (stop the run then).
 """
 
@@ -201,6 +204,7 @@ class _CycleMetrics(NamedTuple):
     actor_loss: jax.Array  # () float32
     q_mean: jax.Array  # () float32
     nonfinite_loss: jax.Array  # () bool
+    overflow: jax.Array  # () int32, training episodes whose physics overflowed
 
 
 def _build(cfg: Config, env: Any, axes: tuple[str, ...] | None = None) -> _Parts:
@@ -388,6 +392,7 @@ def _learn(
         actor_loss=a_loss.mean(),
         q_mean=q.mean(),
         nonfinite_loss=~(jnp.isfinite(c_loss).all() & jnp.isfinite(a_loss).all()),
+        overflow=_psum(p, info.overflow.sum(dtype=jnp.int32)),
     )
     return state, metrics
 
@@ -420,7 +425,7 @@ def _phase(p: _Parts, state: TrainState, xs):
         return state, m, {"test_success_rate": f32, "test_nonfinite_resets": i32}
 
     def test(state):
-        no_cycle = _CycleMetrics(f32, i32, f32, f32, f32, jnp.zeros((), bool))
+        no_cycle = _CycleMetrics(f32, i32, f32, f32, f32, jnp.zeros((), bool), i32)
         return state, no_cycle, _test_metrics(p, info)
 
     state, m, test_m = jax.lax.cond(is_cycle, cycle, test, state)
@@ -466,6 +471,7 @@ def _run_epoch(p: _Parts, state: TrainState, key: jax.Array):
         "buffer_size": _psum(p, state.buffer.size),
         "nonfinite_resets": n_train - valid,
         "nonfinite_loss": m.nonfinite_loss.any(),
+        "physics_overflow": m.overflow.sum(),
         **test,
     }
     return state, {k: metrics[k] for k in METRICS}

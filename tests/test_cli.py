@@ -95,6 +95,11 @@ def test_same_seed_same_metrics(tmp_path):
         (["train", "--checkpoint-every", "0"], "--checkpoint-every"),
         (["train", "--devices", "two"], "--devices must be 'all' or a positive int"),
         (["train", "--devices", "1", "--set", "train.shards=3"], "train.shards = 3"),
+        (["train", "--env", "FetchPush", "--env-option", "impl=cuda"], "impl must be one of"),
+        (
+            ["train", "--env", "FetchPush", "--env-option", "impl=warp", "--set", "train.shards=2"],
+            "impl=warp runs on one device; got train.shards = 2",
+        ),
         (["eval", "/no/such/run"], "not a jaxher run directory"),
     ],
 )

@@ -53,6 +53,20 @@ class NaNPointReach(PointReach):
         return new.replace(obs=obs)
 
 
+class OverflowPointReach(PointReach):
+    """PointReach reporting a physics overflow (as MuJoCo Warp envs do, ``envs.impl``) at
+    step 2 when the goal's y is positive."""
+
+    def reset(self, rng):
+        state = super().reset(rng)
+        return state.replace(info={**state.info, "physics_overflow": jnp.zeros((), bool)})
+
+    def step(self, state, action):
+        new = super().step(state, action)
+        over = (new.info["steps"] == 2) & (new.obs["desired_goal"][1] > 0)
+        return new.replace(info={**new.info, "physics_overflow": over})
+
+
 # --- acting -------------------------------------------------------------------------------
 def test_exploration_noise_has_std_noise_eps_times_max_u():
     n, noise_eps, max_u = 20_000, 0.1, 2.0
@@ -330,6 +344,26 @@ def test_nonfinite_episodes_are_counted_and_kept_out_of_replay():
     for x in jax.tree.leaves((state.stats, state.learner, state.buffer)):
         assert np.isfinite(np.asarray(x)).all()
     assert not bool(m["nonfinite_loss"])
+
+
+def test_overflowed_episodes_are_dropped_and_counted_apart():
+    env = OverflowPointReach(PointReach.Config(episode_length=5))
+    act = lambda k, o, g: jnp.clip(g - o, -1, 1)
+    episodes, info = jax.jit(acting.rollout, static_argnums=(0, 1, 3, 4))(
+        env, act, jax.random.key(0), 16, 5
+    )
+    over = np.asarray(episodes.desired_goal[:, 1]) > 0
+    assert 0 < over.sum() < 16
+    np.testing.assert_array_equal(info.overflow, over)
+    np.testing.assert_array_equal(info.valid, ~over)
+    obs = np.asarray(episodes.obs)  # held at the state before the overflowing step
+    np.testing.assert_array_equal(
+        obs[over, 2:], np.broadcast_to(obs[over, 1:2], obs[over, 2:].shape)
+    )
+    trainer = make_train(with_overrides(Config(), TINY), env)
+    _, m = jax.jit(trainer.run_epoch)(trainer.init(jax.random.key(0)), jax.random.key(1))
+    assert 0 < int(m["physics_overflow"]) == int(m["nonfinite_resets"])
+    assert int(m["buffer_size"]) + int(m["physics_overflow"]) == 8
 
 
 class NaNRewardPointReach(PointReach):

@@ -25,6 +25,7 @@ import numpy as np
 from mujoco import mjx
 
 from envs import assets, rotations
+from envs import impl as mjx_impl
 from envs.base import GoalEnv, State, goal_obs
 
 __all__ = [
@@ -105,6 +106,9 @@ class FetchConfig:
       object_candidates: fixed trip count of the rejection sampler of the object position
         (the reference loops until the offset norm is >= 0.1); see :meth:`FetchEnv.reset`.
       puck_sides: sides of the prism that replaces Slide's cylinder puck.
+      impl: MJX implementation, ``"jax"`` or ``"warp"`` (MuJoCo Warp; :mod:`envs.impl`).
+      naconmax: Warp only (required): contacts of all worlds stepped together.
+      njmax: Warp only: constraint rows per world; ``None``: :data:`WARP_NJMAX`.
     """
 
     dense: bool = False
@@ -116,6 +120,9 @@ class FetchConfig:
     jacobian: str = "auto"
     object_candidates: int = 128
     puck_sides: int = 16
+    impl: str = "jax"
+    naconmax: int | None = None
+    njmax: int | None = None
 
     def __post_init__(self):
         if not isinstance(self.dense, bool):
@@ -129,9 +136,16 @@ class FetchConfig:
             )
         if not (isinstance(self.puck_sides, int) and self.puck_sides >= 6):
             raise ValueError(f"puck_sides must be an int >= 6, got {self.puck_sides!r}")
+        mjx_impl.check_options(self)
 
 
 _REFERENCE_PHYSICS = assets.REFERENCE_PHYSICS
+
+WARP_NJMAX = 192
+"""MuJoCo Warp's constraint rows per world for the Fetch tasks: 2.3x the most C MuJoCo met
+(83, a finger pushing the block: 14 contacts of 4 pyramid rows, the weld and the limits)."""
+WARP_CONTACTS_PER_WORLD = 32
+"""Contacts per world to budget in ``naconmax`` (2.3x the 14 C MuJoCo met pushing)."""
 
 PHYSICS = {
     "reference": _REFERENCE_PHYSICS,
@@ -276,6 +290,7 @@ class FetchEnv(GoalEnv):
 
     Config: ClassVar[type] = FetchConfig
     PHYSICS: ClassVar[dict] = PHYSICS
+    WARP_CONTACTS_PER_WORLD: ClassVar[int] = WARP_CONTACTS_PER_WORLD
     task: ClassVar[FetchTask]
 
     def __init__(self, config: FetchConfig):
@@ -283,7 +298,8 @@ class FetchEnv(GoalEnv):
         task = self.task
         self._settled = settle_reference(task)
         self.mj_model = build_model(task, config, self._settled)
-        self.mjx_model = mjx.put_model(self.mj_model)
+        self._impl_model = mjx_impl.impl_model(self.mj_model, config.impl)
+        self.mjx_model = mjx.put_model(self._impl_model, impl=config.impl)
         m = self.mj_model
         self._dt = config.n_substeps * config.timestep
         self._grip_site = assets.element_id(m, "site", "robot0:grip")
@@ -328,7 +344,7 @@ class FetchEnv(GoalEnv):
 
     @property
     def backend(self) -> str:
-        return "mjx"
+        return "mjx" if self.config.impl == "jax" else "warp"
 
     # --- goal functions -------------------------------------------------------------------
     def _distance(self, achieved_goal: jax.Array, desired_goal: jax.Array) -> jax.Array:
@@ -434,12 +450,11 @@ class FetchEnv(GoalEnv):
     def _kinematics(self, d: mjx.Data) -> mjx.Data:
         # The positions and the Jacobian inputs the observation reads (mj_forward's part that
         # the reference's obs depends on; dynamics are recomputed by the next mjx.step).
-        d = mjx.kinematics(self.mjx_model, d)
-        return mjx.com_pos(self.mjx_model, d)
+        return mjx_impl.forward_kinematics(self.mjx_model, d)
 
     def init_data(self, qpos: jax.Array, qvel: jax.Array) -> mjx.Data:
         """MJX data at ``(qpos, qvel)`` with fresh kinematics (reference mj_resetData + forward)."""
-        d = mjx.make_data(self.mjx_model)
+        d = mjx_impl.make_data(self._impl_model, self.mjx_model, self.config, WARP_NJMAX)
         d = d.replace(qpos=jnp.asarray(qpos, jnp.float32), qvel=jnp.asarray(qvel, jnp.float32))
         return self._kinematics(d)
 
@@ -448,6 +463,8 @@ class FetchEnv(GoalEnv):
         obs = self._obs(d, goal)
         success = self.compute_success(obs["achieved_goal"], goal)
         info = {"is_success": success, "steps": jnp.zeros((), jnp.int32)}
+        if self.config.impl == "warp":
+            info["physics_overflow"] = mjx_impl.overflow(d)
         zero = jnp.zeros((), jnp.float32)
         return State(d, obs, zero, zero, {}, info)
 
@@ -485,6 +502,8 @@ class FetchEnv(GoalEnv):
         reward = self.compute_reward(obs["achieved_goal"], goal)
         success = self.compute_success(obs["achieved_goal"], goal)
         info = {**state.info, "is_success": success, "steps": state.info["steps"] + 1}
+        if self.config.impl == "warp":
+            info["physics_overflow"] = mjx_impl.overflow(d)
         return state.replace(pipeline_state=d, obs=obs, reward=reward, info=info)
 
 

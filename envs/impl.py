@@ -1,0 +1,135 @@
+"""MJX implementations of the ports' physics: MJX's JAX code or MuJoCo Warp.
+
+``envs.make("FetchPush", impl="warp", naconmax=32 * N)`` steps the same ported model with
+MuJoCo Warp (``mjx.put_model(m, impl="warp")``; needs ``warp-lang``, ``pip install -e
+".[warp]"``) instead of MJX's JAX implementation. Why: on the ported Fetch model Warp with
+C MuJoCo's primitive box-box collider follows C MuJoCo (float64) to 7e-6 rad over 10 env
+steps where MJX's JAX code is 1e-3 away (``benchmarks/results/warp-physics-cpu.md``), and
+on a GPU it is the lever left for the envs' throughput targets (``benchmarks/README.md``).
+
+Warp's buffers are sized up front (MuJoCo's names):
+
+- ``naconmax``: contacts of **all** worlds stepped together in one batched call (all
+  ``num_envs`` of a rollout, times the seeds when ``train`` is vmapped over seeds); the
+  contact arrays of a batched Warp ``Data`` are one shared pool, not one per world;
+- ``njmax``: constraint rows of one world.
+
+A step that needs more sets the world's ``overflow`` flag and drops what did not fit;
+:func:`overflow` reads the flag, and the envs report it in ``info["physics_overflow"]``.
+
+Warp's ``Data`` is made per world inside the batching ``vmap`` and its shared leaves have
+no env axis, so batched tree operations on env states go through
+:func:`envs.base.select_envs`, which leaves them alone.
+"""
+
+from __future__ import annotations
+
+import copy
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import mujoco
+from mujoco import mjx
+
+__all__ = [
+    "IMPLS",
+    "check_options",
+    "forward_kinematics",
+    "impl_model",
+    "make_data",
+    "overflow",
+    "with_naconmax",
+]
+
+IMPLS = ("jax", "warp")
+
+
+def check_options(config: Any) -> None:
+    """Validates ``config.impl``, ``config.naconmax`` and ``config.njmax`` (ValueError that
+    names the bad value and the allowed ones)."""
+    impl, naconmax, njmax = config.impl, config.naconmax, config.njmax
+    if impl not in IMPLS:
+        raise ValueError(f"impl must be one of {', '.join(map(repr, IMPLS))}, got {impl!r}")
+    if impl == "jax":
+        if naconmax is not None or njmax is not None:
+            raise ValueError(
+                "naconmax / njmax size MuJoCo Warp's buffers and need impl='warp'; got "
+                f"naconmax={naconmax!r}, njmax={njmax!r} with impl='jax'"
+            )
+        return
+    if naconmax is None:
+        raise ValueError(
+            "impl='warp' needs naconmax: the contacts of all worlds stepped together "
+            "(e.g. 32 x num_envs x seeds for Fetch); see envs.impl"
+        )
+    for name, value in (("naconmax", naconmax), ("njmax", njmax)):
+        if value is not None and not (isinstance(value, int) and value >= 1):
+            raise ValueError(f"{name} must be an int >= 1, got {value!r}")
+    from mujoco.mjx import warp as mjx_warp
+
+    if not mjx_warp.WARP_INSTALLED:
+        raise ValueError("impl='warp' needs warp-lang: pip install -e '.[warp]'")
+
+
+def impl_model(mj_model: mujoco.MjModel, impl: str) -> mujoco.MjModel:
+    """The ``MjModel`` handed to MJX for ``impl``: ``mj_model`` itself for ``"jax"``; for
+    ``"warp"`` a copy with ``mjDSBL_NATIVECCD`` set.
+
+    Why the flag: MJX-Warp 3.11 collides box-box pairs by CCD unless it is set, and CCD
+    makes one contact where a tilted Fetch finger box rests on the table and C MuJoCo's
+    box-box collider makes four (the arm leaves C by 1e-2 rad in 10 env steps); with the
+    flag Warp uses the primitive collider, as C does (C's own results are bit-identical
+    with and without it on the Fetch model). ``benchmarks/warp_physics.py`` measured both.
+    """
+    if impl == "jax":
+        return mj_model
+    m = copy.copy(mj_model)
+    m.opt.disableflags |= int(mujoco.mjtDisableBit.mjDSBL_NATIVECCD)
+    return m
+
+
+def make_data(
+    m: mujoco.MjModel, mjx_model: mjx.Model, config: Any, njmax_default: int | None = None
+) -> mjx.Data:
+    """Fresh ``mjx.Data`` for ``config.impl`` (``m`` is :func:`impl_model`'s model; Warp's
+    ``make_data`` takes the ``MjModel``, MJX's JAX one the ``mjx.Model``). ``njmax_default``
+    is the task's row budget where ``config.njmax`` is None (MuJoCo Warp's own guess, 64 for
+    Fetch, is below the 83 rows C MuJoCo met with a finger pushing the block)."""
+    if config.impl == "jax":
+        return mjx.make_data(mjx_model)
+    njmax = config.njmax if config.njmax is not None else njmax_default
+    return mjx.make_data(m, impl="warp", naconmax=config.naconmax, njmax=njmax)
+
+
+def forward_kinematics(mjx_model: mjx.Model, d: mjx.Data, with_com: bool = True) -> mjx.Data:
+    """Positions (and with ``with_com`` the centres of mass the Jacobians read) for data
+    whose ``qpos`` was written: MJX's ``kinematics`` + ``com_pos``; ``com_pos`` has no Warp
+    entry point in MJX 3.11, so Warp runs its whole ``forward``."""
+    if mjx_model.impl == mjx.Impl.WARP:
+        return mjx.forward(mjx_model, d) if with_com else mjx.kinematics(mjx_model, d)
+    d = mjx.kinematics(mjx_model, d)
+    return mjx.com_pos(mjx_model, d) if with_com else d
+
+
+def overflow(d: mjx.Data) -> jax.Array:
+    """``True`` where MuJoCo Warp dropped contacts or constraint rows in the last step
+    (its per-world ``overflow`` flag); always ``False`` for MJX's JAX implementation."""
+    flag = getattr(d._impl, "overflow", None)
+    if flag is None:
+        return jnp.zeros((), bool)
+    return jnp.asarray(flag) != 0
+
+
+def with_naconmax(name: str, options: dict[str, Any], worlds: int) -> dict[str, Any]:
+    """``options`` (``envs.make`` overrides for env ``name``) with ``naconmax`` filled in for
+    ``impl="warp"`` when absent: the task's ``WARP_CONTACTS_PER_WORLD`` x ``worlds``, the
+    worlds that one batched call steps (envs of a rollout x seeds vmapped together)."""
+    if options.get("impl") != "warp" or "naconmax" in options:
+        return options
+    import envs
+
+    per_world = getattr(envs.spec(name).resolve(), "WARP_CONTACTS_PER_WORLD", None)
+    if per_world is None:
+        return options  # not a Warp-capable task: envs.make names the unknown option
+    return {**options, "naconmax": per_world * worlds}

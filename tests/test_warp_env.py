@@ -1,0 +1,157 @@
+"""The Fetch ports on MuJoCo Warp (``impl="warp"``, :mod:`envs.impl`): option checks and the
+batched state selection (always), and (slow, where warp-lang is installed) the port against
+gymnasium-robotics and against itself on MJX's JAX implementation."""
+
+from __future__ import annotations
+
+import functools
+import types
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import envs
+from envs import base as env_base
+from envs import impl as mjx_impl
+from envs.fetch import base as fetch_base
+
+
+@pytest.mark.parametrize(
+    "overrides, match",
+    [
+        ({"impl": "cuda"}, "impl must be one of 'jax', 'warp', got 'cuda'"),
+        ({"naconmax": 64}, "need impl='warp'; got naconmax=64, njmax=None with impl='jax'"),
+        ({"njmax": 64}, "need impl='warp'"),
+        ({"impl": "warp"}, "impl='warp' needs naconmax"),
+        ({"impl": "warp", "naconmax": 0}, "naconmax must be an int >= 1, got 0"),
+        ({"impl": "warp", "naconmax": 64, "njmax": 2.5}, "njmax must be an int >= 1, got 2.5"),
+    ],
+)
+def test_bad_impl_options_are_refused_when_the_config_is_made(overrides, match):
+    with pytest.raises(ValueError, match=match):
+        envs.make_config("FetchPush", **overrides)
+
+
+def test_warp_without_warp_lang_is_refused_with_the_install_command(monkeypatch):
+    from mujoco.mjx import warp as mjx_warp
+
+    monkeypatch.setattr(mjx_warp, "WARP_INSTALLED", False)
+    with pytest.raises(ValueError, match=r"needs warp-lang: pip install -e '\.\[warp\]'"):
+        envs.make_config("FetchPush", impl="warp", naconmax=64)
+
+
+def test_select_envs_picks_per_env_and_leaves_shared_buffers_to_the_new_state():
+    rng = np.random.default_rng(0)
+    n = 3
+    new = {"qpos": rng.normal(size=(n, 5)), "flag": rng.normal(size=(n,)),
+           "contact_pool": rng.normal(size=(7, 2)), "nacon": np.array([4])}  # fmt: skip
+    new = jax.tree.map(lambda x: x.astype(np.float32), new)  # jit keeps float32
+    old = jax.tree.map(lambda x: x + 100.0, new)
+    keep = np.array([True, False, True])
+    got = jax.jit(env_base.select_envs)(jnp.asarray(keep), new, old)
+    for key in ("qpos", "flag"):  # brute force, env by env
+        want = np.stack([new[key][i] if keep[i] else old[key][i] for i in range(n)])
+        np.testing.assert_array_equal(got[key], want)
+    np.testing.assert_array_equal(got["contact_pool"], new["contact_pool"])
+    np.testing.assert_array_equal(got["nacon"], new["nacon"])
+
+
+def test_naconmax_is_filled_from_the_worlds_stepped_together():
+    per_world = fetch_base.WARP_CONTACTS_PER_WORLD
+    got = mjx_impl.with_naconmax("FetchPush", {"impl": "warp", "physics": "fast"}, 6)
+    assert got == {"impl": "warp", "physics": "fast", "naconmax": 6 * per_world}
+    kept = {"impl": "warp", "naconmax": 5}
+    assert mjx_impl.with_naconmax("FetchPush", kept, 6) == kept  # the user's value wins
+    assert mjx_impl.with_naconmax("FetchPush", {"physics": "fast"}, 6) == {"physics": "fast"}
+    assert mjx_impl.with_naconmax("PointReach", {"impl": "warp"}, 6) == {"impl": "warp"}
+
+
+def test_warp_envs_batch_by_vmap_on_every_backend():
+    assert env_base.default_batching(types.SimpleNamespace(backend="warp")) == "vmap"
+    assert mjx_impl.overflow(types.SimpleNamespace(_impl=object())).shape == ()
+
+
+# --- on MuJoCo Warp (warp-lang installed; a CPU runs Warp's CPU kernels) -------------------
+
+TASKS = ("FetchPush", "FetchPickAndPlace")
+
+
+def _needs_warp():
+    pytest.importorskip("warp")
+
+
+@functools.cache
+def _jitted(name: str, impl: str):
+    options = (
+        {"impl": "warp", "naconmax": fetch_base.WARP_CONTACTS_PER_WORLD} if impl == "warp" else {}
+    )
+    env = envs.make(name, physics="fast", **options)
+    from_state = jax.jit(lambda q, v, g: env.state_from_data(env.init_data(q, v), g))
+    return env, from_state, jax.jit(env.step)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", TASKS)
+def test_warp_follows_gymnasium_robotics_at_least_as_closely_as_mjx_jax(name):
+    import gymnasium as gym
+    import gymnasium_robotics
+
+    _needs_warp()
+    gym.register_envs(gymnasium_robotics)
+    actions = np.random.default_rng(7).uniform(-1, 1, size=(6, 4)).astype(np.float32)
+    err = {}
+    for impl in ("warp", "jax"):
+        env, from_state, step = _jitted(name, impl)
+        ref = gym.make(name + "-v4").unwrapped
+        ref.reset(seed=7)
+        qpos, qvel = fetch_base.map_state(ref.model, ref.data.qpos, ref.data.qvel, env.mj_model)
+        state = from_state(qpos, qvel, jnp.asarray(ref.goal, jnp.float32))
+        grip = obj = 0.0
+        for action in actions:
+            want = ref.step(action)[0]["observation"]
+            state = step(state, jnp.asarray(action))
+            got = np.asarray(state.obs["observation"])
+            grip = max(grip, np.abs(got[:3] - want[:3]).max())
+            obj = max(obj, np.abs(got[3:6] - want[3:6]).max())
+            assert not bool(state.info.get("physics_overflow", False))
+        err[impl] = grip, obj
+    # 2026-12-16, CPU, fast preset: PickAndPlace grip 3.7e-5 m (Warp) vs 1.5e-3 (JAX); Push
+    # 1.6e-3 vs 1.8e-3, where the pinned fingers (a port edit) dominate both.
+    (w_grip, w_obj), (j_grip, _) = err["warp"], err["jax"]
+    assert w_grip <= j_grip * 1.05 and w_obj < 1e-6, err
+    if name == "FetchPickAndPlace":
+        assert w_grip < 2e-4, err
+
+
+@pytest.mark.slow
+def test_warp_rollouts_batch_and_report_overflow():
+    from jaxher import acting
+
+    _needs_warp()
+    n, steps = 3, 4
+    env = envs.make("FetchPush", physics="fast", impl="warp", naconmax=32 * n)
+    tight = envs.make("FetchPush", physics="fast", impl="warp", naconmax=n, njmax=8)
+
+    def act(key, obs, goal):
+        return jax.random.uniform(key, (n, 4), minval=-1.0, maxval=1.0)
+
+    def run(e):
+        reset, step = jax.jit(jax.vmap(e.reset)), jax.jit(jax.vmap(e.step))
+        state = reset(jax.random.split(jax.random.key(0), n))
+        for i in range(steps):
+            state = step(state, act(jax.random.key(i), None, None))
+        return state
+
+    roomy, cramped = run(env), run(tight)
+    assert not roomy.info["physics_overflow"].any()
+    assert cramped.info["physics_overflow"].all()  # 8 rows cannot hold the arm's weld
+    for e, fine in ((env, True), (tight, False)):
+        episodes, info = jax.jit(lambda k, e=e: acting.rollout(e, act, k, n, steps, "vmap"))(
+            jax.random.key(1)
+        )
+        assert episodes.obs.shape == (n, steps + 1, env.observation_size)
+        assert np.isfinite(np.asarray(episodes.obs)).all()
+        # an overflowing rollout's episodes are invalid, and the reason is reported
+        assert bool(info.valid.all()) == fine and bool(info.overflow.any()) != fine
