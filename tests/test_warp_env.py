@@ -155,3 +155,43 @@ def test_warp_rollouts_batch_and_report_overflow():
         assert np.isfinite(np.asarray(episodes.obs)).all()
         # an overflowing rollout's episodes are invalid, and the reason is reported
         assert bool(info.valid.all()) == fine and bool(info.overflow.any()) != fine
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", TASKS)
+def test_warp_scripted_success_matches_gymnasium_robotics(name):
+    """The closed-loop check that decides a preset's contact fidelity (``test_fetch``), on
+    Warp: 100 episodes of ``envs.fetch.scripted``, batched, against 100 in gymnasium-robotics
+    (two-proportion test, alpha 1e-3)."""
+    import gymnasium as gym
+    import gymnasium_robotics
+    from scipy import stats
+
+    from envs.fetch import scripted
+
+    _needs_warp()
+    gym.register_envs(gymnasium_robotics)
+    episodes = 100
+    ref, p_ref = gym.make(name + "-v4").unwrapped, 0.0
+    for seed in range(episodes):
+        obs, _ = ref.reset(seed=10_000 + seed)
+        for _ in range(50):
+            obs, _, _, _, info = ref.step(scripted.policy(name, obs))
+        p_ref += info["is_success"] / episodes
+    per_world = fetch_base.WARP_CONTACTS_PER_WORLD
+    env = envs.make(name, physics="fast", impl="warp", naconmax=per_world * episodes)
+    reset, step = jax.jit(jax.vmap(env.reset)), jax.jit(jax.vmap(env.step))
+    state = reset(jax.random.split(jax.random.key(10_000), episodes))
+    for _ in range(50):
+        obs = jax.tree.map(np.asarray, state.obs)
+        actions = np.stack(
+            [scripted.policy(name, {k: v[i] for k, v in obs.items()}) for i in range(episodes)]
+        )
+        state = step(state, jnp.asarray(actions, jnp.float32))
+    assert not state.info["physics_overflow"].any()
+    p_ours = float(state.info["is_success"].mean())
+    print(f"{name} on Warp: scripted success reference {p_ref:.2f}, port {p_ours:.2f}")
+    assert p_ref > 0.5
+    table = np.array([[p_ref, 1 - p_ref], [p_ours, 1 - p_ours]]) * episodes
+    if np.all(table.sum(0) > 0):
+        assert stats.chi2_contingency(table)[1] > 1e-3
