@@ -195,3 +195,27 @@ def test_warp_scripted_success_matches_gymnasium_robotics(name):
     table = np.array([[p_ref, 1 - p_ref], [p_ours, 1 - p_ours]]) * episodes
     if np.all(table.sum(0) > 0):
         assert stats.chi2_contingency(table)[1] > 1e-3
+
+
+@pytest.mark.slow
+def test_training_on_warp_vmapped_over_seeds_runs_and_counts_no_overflow():
+    from jaxher.config import Config, with_overrides
+    from jaxher.train import make_train
+
+    _needs_warp()
+    seeds, worlds = 2, 4  # num_envs = n_test_episodes = 4; seeds vmapped: one Warp call
+    cfg = with_overrides(Config(), {
+        "train.env": "FetchPush", "ddpg.hidden_sizes": (16, 16), "replay.capacity": 400,
+        "train.num_envs": worlds, "train.n_test_episodes": worlds, "train.cycles_per_epoch": 1,
+        "train.grad_steps_per_cycle": 2, "train.batch_size": 16, "train.epochs": 1,
+    })  # fmt: skip
+    options = mjx_impl.with_naconmax(
+        "FetchPush", {"physics": "fast", "impl": "warp"}, seeds * worlds
+    )
+    trainer = make_train(cfg, envs.make("FetchPush", **options))
+    _, metrics = jax.jit(jax.vmap(trainer.train))(jax.random.split(jax.random.key(0), seeds))
+    assert metrics["physics_overflow"].shape == (seeds, 1)
+    assert not metrics["physics_overflow"].any() and not metrics["nonfinite_resets"].any()
+    assert (metrics["buffer_size"] == worlds).all()
+    # the seeds differ (their rollouts are their own, though one Warp call steps them all)
+    assert float(metrics["critic_loss"][0, 0]) != float(metrics["critic_loss"][1, 0])
