@@ -102,14 +102,13 @@ def make_data(
     return mjx.make_data(m, impl="warp", naconmax=config.naconmax, njmax=njmax)
 
 
-def forward_kinematics(mjx_model: mjx.Model, d: mjx.Data, with_com: bool = True) -> mjx.Data:
-    """Positions (and with ``with_com`` the centres of mass the Jacobians read) for data
-    whose ``qpos`` was written: MJX's ``kinematics`` + ``com_pos``; ``com_pos`` has no Warp
-    entry point in MJX 3.11, so Warp runs its whole ``forward``."""
+def forward_kinematics(mjx_model: mjx.Model, d: mjx.Data) -> mjx.Data:
+    """Positions and the centres of mass the Jacobians read, for data whose ``qpos`` was
+    written: MJX's ``kinematics`` + ``com_pos``; ``com_pos`` has no Warp entry point in MJX
+    3.11, so Warp runs its whole ``forward``."""
     if mjx_model.impl == mjx.Impl.WARP:
-        return mjx.forward(mjx_model, d) if with_com else mjx.kinematics(mjx_model, d)
-    d = mjx.kinematics(mjx_model, d)
-    return mjx.com_pos(mjx_model, d) if with_com else d
+        return mjx.forward(mjx_model, d)
+    return mjx.com_pos(mjx_model, mjx.kinematics(mjx_model, d))
 
 
 def overflow(d: mjx.Data) -> jax.Array:
