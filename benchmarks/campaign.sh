@@ -24,9 +24,10 @@
 #   warp-physics FetchPush's physics of one env step, MJX JAX vs Warp, N = 1,536 / 16,384,
 #                fast preset, with the agreement of each with C MuJoCo
 #                (benchmarks/warp_physics.py; warp-lang from runs/wq, see parts)
-#   envs-warp    FetchPush at N = 16,384 on MuJoCo Warp beside MJX's JAX code (--impl jax
-#                warp: the env step and its raw physics, side by side; warp-lang from runs/wq;
-#                pass OUT=benchmarks/results to merge into the committed envs-<gpu>.json)
+#   envs-warp    FetchPush at N = 16,384 on MuJoCo Warp beside MJX's JAX code (--impl warp
+#                jax: the env step and its raw physics, side by side, Warp first so that a call
+#                cut short keeps it; warp-lang from runs/wq; OUT=benchmarks/results merges the
+#                rows into the committed envs-<gpu>.json)
 #   compile      FetchPush epoch program at the push stage's sizes (one seed), test episodes
 #                in a separate vs a shared rollout (benchmarks/compile.py; two compiles)
 #   pnp-her      FetchPickAndPlace, her, 3 seeds, the push stage's sizes (curve against
@@ -159,7 +160,7 @@ case $stage in
           $train_args --env FetchPush --env-option physics=fast --seeds 3 \
           --epochs 60 --time-budget 280 $big ;;
   envs-fetch) run $envs --tasks FetchPush --physics fast --sizes 1536 16384 ;;
-  envs-warp) run $envs --tasks FetchPush --physics fast --sizes 16384 --impl jax warp ;;
+  envs-warp) run $envs --tasks FetchPush --physics fast --sizes 16384 --impl warp jax ;;
   envs-hand) run $envs --tasks HandManipulateBlockRotateXYZ --physics reference fast --sizes 4096 16384 ;;
   dpp) run python3 benchmarks/dpp.py --out "$out" ;;
   warp-physics) run python3 benchmarks/warp_physics.py --out "$out" --tasks FetchPush --physics fast \

@@ -295,7 +295,7 @@ def test_campaign_stages_check_their_input_and_both_runs_two_resumable_stages(tm
     assert "--warp-box-box primitive ccd" in dry.stdout
     dry = campaign("envs-warp", str(tmp_path), DRY_RUN="1")
     assert dry.returncode == 0 and "benchmarks/envs.py" in dry.stdout
-    assert "--impl jax warp" in dry.stdout and "--append" in dry.stdout
+    assert "--impl warp jax" in dry.stdout and "--append" in dry.stdout
 
 
 def test_a_wheel_too_large_for_one_call_travels_in_parts_and_is_joined_checked(tmp_path):
