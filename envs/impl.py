@@ -20,6 +20,10 @@ A step that needs more sets the world's ``overflow`` flag and drops what did not
 Warp's ``Data`` is made per world inside the batching ``vmap`` and its shared leaves have
 no env axis, so batched tree operations on env states go through
 :func:`envs.base.select_envs`, which leaves them alone.
+
+The Fetch tasks take ``impl``; the Hand tasks do not yet: their reset retries in a
+``lax.while_loop`` whose predicate is batched under ``vmap``, and JAX then batches every
+carry, Warp's shared pool included, which MJX's Warp rule refuses.
 """
 
 from __future__ import annotations
