@@ -21,9 +21,10 @@ Warp's ``Data`` is made per world inside the batching ``vmap`` and its shared le
 no env axis, so batched tree operations on env states go through
 :func:`envs.base.select_envs`, which leaves them alone.
 
-The Fetch tasks take ``impl``; the Hand tasks do not yet: their reset retries in a
-``lax.while_loop`` whose predicate is batched under ``vmap``, and JAX then batches every
-carry, Warp's shared pool included, which MJX's Warp rule refuses.
+The Fetch tasks take ``impl``; the Hand tasks do not yet: their batched reset (10 settle
+steps inside a ``lax.while_loop`` of attempts, under ``vmap``) fails on Warp's ``Data`` in
+MJX 3.11 with an ``UnexpectedTracerError`` on one of its empty buffers (2026-12-16, CPU;
+the cause is not pinned down).
 """
 
 from __future__ import annotations
