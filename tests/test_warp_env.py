@@ -68,9 +68,12 @@ def test_naconmax_is_filled_from_the_worlds_stepped_together():
     assert mjx_impl.with_naconmax("PointReach", {"impl": "warp"}, 6) == {"impl": "warp"}
 
 
-def test_warp_envs_batch_by_vmap_on_every_backend():
+def test_warp_envs_batch_by_vmap_and_jax_data_never_overflows():
     assert env_base.default_batching(types.SimpleNamespace(backend="warp")) == "vmap"
-    assert mjx_impl.overflow(types.SimpleNamespace(_impl=object())).shape == ()
+    no_flag = mjx_impl.overflow(types.SimpleNamespace(_impl=object()))  # MJX JAX's Data
+    assert no_flag.shape == () and not bool(no_flag)
+    flagged = mjx_impl.overflow(types.SimpleNamespace(_impl=types.SimpleNamespace(overflow=2)))
+    assert bool(flagged)
 
 
 # --- on MuJoCo Warp (warp-lang installed; a CPU runs Warp's CPU kernels) -------------------
