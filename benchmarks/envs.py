@@ -39,7 +39,7 @@ from mujoco import mjx
 import envs
 from benchmarks import _common
 from envs import impl as mjx_impl
-from envs.base import over_envs
+from envs.base import default_batching, over_envs
 
 TASKS = ("FetchReach", "FetchPush", "FetchSlide", "FetchPickAndPlace")
 
@@ -59,8 +59,10 @@ def _compile(fn, *args):
     return compiled, time.perf_counter() - t0
 
 
-def bench_task(name: str, n: int, budget_s: float, overrides: dict, mode: str) -> dict:
+def bench_task(name: str, n: int, budget_s: float, overrides: dict, mode: str | None) -> dict:
     env = envs.make(name, **overrides)
+    if mode is None or env.backend == "warp":  # Warp batches by its own vmap rule
+        mode = default_batching(env)  # lax.map for MJX's JAX code on a CPU, else vmap
     keys = jax.random.split(jax.random.key(0), n)
     reset, t_reset = _compile(over_envs(env.reset, mode), keys)
     state = jax.block_until_ready(reset(keys))
@@ -229,7 +231,10 @@ def main(argv=None) -> None:
     parser.add_argument("--iterations", type=int, default=None, help="solver iterations")
     parser.add_argument("--ls-iterations", type=int, default=None, help="line-search iters")
     parser.add_argument(
-        "--batching", choices=["vmap", "map"], default=None, help="default: map on CPU"
+        "--batching",
+        choices=["vmap", "map"],
+        default=None,
+        help="MJX's JAX code only; default: map on CPU (envs.base.default_batching)",
     )
     parser.add_argument(
         "--impl", nargs="+", default=["jax"], choices=["jax", "warp"],
@@ -254,13 +259,11 @@ def main(argv=None) -> None:
         for physics in args.physics:
             for impl in args.impl:
                 envs.make_config(name, **options(name, physics, impl, 1))
-    cpu_mode = args.batching or ("map" if jax.default_backend() == "cpu" else "vmap")
     results = []
     for name in args.tasks:
         for physics in args.physics:
             for n, impl in ((n, i) for n in args.sizes for i in args.impl):
-                mode = cpu_mode if impl == "jax" else "vmap"  # Warp batches by its own rule
-                r = bench_task(name, n, args.budget, options(name, physics, impl, n), mode)
+                r = bench_task(name, n, args.budget, options(name, physics, impl, n), args.batching)
                 r["command"] = _common.command_line()
                 results.append(r)
                 print(

@@ -5,9 +5,10 @@
         [--push-steps 40] [--warp-box-box primitive ccd]
 
 MuJoCo Warp (``mjx.put_model(m, impl="warp")``, warp-lang installed) is the lever left for
-FetchPush's 150,000 env steps/s (``benchmarks/README.md``). Before the envs get a Warp
-backend, this measures what it would buy, for every task, physics preset and batch size N,
-in one process on ``jax.devices()[0]``:
+FetchPush's 150,000 env steps/s (``benchmarks/README.md``). The envs run on it with
+``impl="warp"`` (``envs/impl.py``; ``benchmarks/envs.py --impl`` times them); this measures
+the physics alone, and its agreement with C MuJoCo, for every task, physics preset and
+batch size N, in one process on ``jax.devices()[0]``:
   - the physics of one env step, ``fori_loop(n_substeps, mjx.step)``, batched over N, for
     the port's model under ``impl="jax"`` (what ``benchmarks/envs.py`` calls the raw loop)
     and ``impl="warp"``, both stepped from the same four sets of states the JAX env visited
@@ -41,12 +42,9 @@ sys.path.insert(0, str(pathlib.Path(__file__).resolve().parents[1]))  # checkout
 
 from benchmarks import _common
 
-# Warp's box-box collider. MJX-Warp 3.11 collides boxes by CCD unless NATIVECCD is
-# disabled; on the ported Fetch model (every geom a box but the floor) CCD makes one contact
-# where a tilted finger box rests on the table and C MuJoCo's box-box makes four, and the
-# arm then leaves C by 1e-2 rad within 10 env steps; with the flag Warp follows C to 7e-6
-# (C's own results do not change with it; 2026-12-16, this development machine's CPU).
-BOX_BOX = {"primitive": "mjDSBL_NATIVECCD", "ccd": None}
+# Warp's box-box collider: "primitive" is C MuJoCo's, as the envs use it
+# (envs.impl.impl_model sets mjDSBL_NATIVECCD; why, there); "ccd" MJX-Warp 3.11's default.
+BOX_BOX = ("primitive", "ccd")
 
 # Data fields copied from the JAX env's visited states into C MuJoCo and Warp: the state and
 # what the next steps read of the previous one (the constraint solver's warm start).
@@ -70,7 +68,7 @@ def _args(argv=None):
     p.add_argument(
         "--warp-box-box",
         nargs="+",
-        choices=sorted(BOX_BOX),
+        choices=BOX_BOX,
         default=["primitive"],
         help="Warp's box-box collider(s) to measure (default primitive: C MuJoCo's; see above)",
     )
@@ -210,13 +208,11 @@ def bench_case(
     env, visited: list[dict], pushed: dict | None, n: int, args, *, task: str, physics: str
 ) -> dict:
     """One task, preset and N: both implementations timed and checked (see the module)."""
-    import copy
-
     import jax
-    import mujoco
     import numpy as np
     from mujoco import mjx
 
+    from envs import impl as mjx_impl
     from envs.base import default_batching, over_envs
 
     m, substeps = env.mj_model, env.config.n_substeps
@@ -237,9 +233,7 @@ def bench_case(
     njmax = max(2 * ref["max_nefc"], 32)
     impls = {"jax": (env.mjx_model, _data_maker(m, "jax"))}
     for collider in args.warp_box_box:
-        mw = copy.copy(m)
-        if BOX_BOX[collider]:
-            mw.opt.disableflags |= int(getattr(mujoco.mjtDisableBit, BOX_BOX[collider]))
+        mw = mjx_impl.impl_model(m, "warp") if collider == "primitive" else m
         impls[f"warp-{collider}"] = (
             mjx.put_model(mw, impl="warp"),
             _data_maker(mw, "warp", naconmax, njmax),
