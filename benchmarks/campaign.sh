@@ -28,6 +28,7 @@
 #                jax: the env step and its raw physics, side by side, Warp first so that a call
 #                cut short keeps it; warp-lang from runs/wq; OUT=benchmarks/results merges the
 #                rows into the committed envs-<gpu>.json)
+#   envs-hand-warp  the same for HandManipulateBlockRotateXYZ, "fast" preset, N = 16,384
 #   compile      FetchPush epoch program at the push stage's sizes (one seed), test episodes
 #                in a separate vs a shared rollout (benchmarks/compile.py; two compiles)
 #   pnp-her      FetchPickAndPlace, her, 3 seeds, the push stage's sizes (curve against
@@ -54,7 +55,7 @@ stage=${1:?usage: campaign.sh STAGE [OUT]}
 out=${2:-${OUT:-benchmarks/results}}
 self="$(cd "$(dirname "$0")" && pwd)/$(basename "$0")"
 stages="reach reach-side push envs-fetch envs-hand dpp samplers compile pnp-her pnp-dtgsh hand-her
-  hand-dtgsh pnp-both hand-both parts warp-physics envs-warp"
+  hand-dtgsh pnp-both hand-both parts warp-physics envs-warp envs-hand-warp"
 stages=$(echo $stages)
 if [[ " $stages " != *" $stage "* ]]; then  # before any install or compile
   echo "unknown stage '$stage'; stages: $stages" >&2
@@ -125,7 +126,7 @@ install() {  # install TARGET WHEEL...: the wheels into TARGET, first on PYTHONP
 if [ -z "${DRY_RUN:-}" ] && [ -d .whl ] && ! python3 -c "import mujoco.mjx" 2>/dev/null; then
   install /tmp/site .whl/*.whl
 fi
-if [[ $stage == warp-physics || $stage == envs-warp ]] && [ -z "${DRY_RUN:-}" ] \
+if [[ $stage == warp-physics || $stage == envs-warp || $stage == envs-hand-warp ]] && [ -z "${DRY_RUN:-}" ] \
   && ! python3 -c "import warp" 2>/dev/null; then
   shipped=(runs/wq/*.whl)
   if [ ! -f "${shipped[0]}" ]; then
@@ -161,6 +162,8 @@ case $stage in
           --epochs 60 --time-budget 280 $big ;;
   envs-fetch) run $envs --tasks FetchPush --physics fast --sizes 1536 16384 ;;
   envs-warp) run $envs --tasks FetchPush --physics fast --sizes 16384 --impl warp jax ;;
+  envs-hand-warp) run $envs --tasks HandManipulateBlockRotateXYZ --physics fast --sizes 16384 \
+         --impl warp jax ;;
   envs-hand) run $envs --tasks HandManipulateBlockRotateXYZ --physics reference fast --sizes 4096 16384 ;;
   dpp) run python3 benchmarks/dpp.py --out "$out" ;;
   warp-physics) run python3 benchmarks/warp_physics.py --out "$out" --tasks FetchPush --physics fast \

@@ -290,19 +290,25 @@ def _write(args, results: list[dict]):
                 return r["task"], r["n"], json.dumps(r.get("overrides", {}), sort_keys=True)
 
             done = {case(r) for r in results}
-            earlier = json.loads(old.read_text())["results"]
+            before = json.loads(old.read_text())
+            # Rows keep the command, date and versions of the run that measured them.
+            earlier = [{"run": _provenance(before), **r} for r in before["results"]]
             results = [r for r in earlier if case(r) not in done] + results
 
     payload = _common.metadata(
         benchmark="envs",
         mjx_version=_common._version("mujoco-mjx"),
         memory=_common.device_memory(),
-        results=results,
     )
+    payload["results"] = [r if "run" in r else {"run": _provenance(payload), **r} for r in results]
     md = render(payload)
     json_path, md_path = _common.write_results(args.out, "envs", payload, md)
     plot(payload, json_path.with_suffix(".png"))
     return json_path, md_path
+
+
+def _provenance(payload: dict) -> dict:
+    return {k: payload.get(k) for k in ("command", "date", "versions", "mjx_version")}
 
 
 if __name__ == "__main__":

@@ -21,10 +21,10 @@ Warp's ``Data`` is made per world inside the batching ``vmap`` and its shared le
 no env axis, so batched tree operations on env states go through
 :func:`envs.base.select_envs`, which leaves them alone.
 
-The Fetch tasks take ``impl``; the Hand tasks do not yet: their batched reset (10 settle
-steps inside a ``lax.while_loop`` of attempts, under ``vmap``) fails on Warp's ``Data`` in
-MJX 3.11 with an ``UnexpectedTracerError`` on one of its empty buffers (2026-12-16, CPU;
-the cause is not pinned down).
+The Fetch and Hand tasks take ``impl``. A vmapped ``lax.while_loop`` must not carry Warp's
+``Data`` (MJX 3.11 leaks tracers of its empty buffers out of the loop: an
+``UnexpectedTracerError`` when the program runs); the Hand reset's loop of settle attempts
+carries the integration variables instead (:meth:`envs.hand.base.HandManipulateEnv.reset`).
 """
 
 from __future__ import annotations

@@ -296,6 +296,9 @@ def test_campaign_stages_check_their_input_and_both_runs_two_resumable_stages(tm
     dry = campaign("envs-warp", str(tmp_path), DRY_RUN="1")
     assert dry.returncode == 0 and "benchmarks/envs.py" in dry.stdout
     assert "--impl warp jax" in dry.stdout and "--append" in dry.stdout
+    dry = campaign("envs-hand-warp", str(tmp_path), DRY_RUN="1")
+    assert dry.returncode == 0 and "--tasks HandManipulateBlockRotateXYZ" in dry.stdout
+    assert "--impl warp jax" in dry.stdout and "--sizes 16384" in dry.stdout
 
 
 def test_a_wheel_too_large_for_one_call_travels_in_parts_and_is_joined_checked(tmp_path):
@@ -396,3 +399,28 @@ def test_curves_compare_runs_at_the_env_steps_all_reached_and_refuse_mixed_input
     (tmp_path / "e.json").write_text(json.dumps({"benchmark": "envs"}))
     with pytest.raises(SystemExit, match="benchmark is 'envs', expected 'train'"):
         curves.load([her, str(tmp_path / "e.json")])
+
+
+def test_envs_append_keeps_each_rows_own_command_and_date(tmp_path):
+    import copy
+    import types
+    from pathlib import Path
+
+    from benchmarks import envs as envs_bench
+
+    committed = json.loads(
+        (Path(__file__).parents[1] / "benchmarks/results/envs-cpu.json").read_text()
+    )
+    row = committed["results"][0]
+    earlier = {**committed, "command": "old command", "date": "2026-01-01T00:00:00+00:00"}
+    earlier["results"] = [row, {**copy.deepcopy(row), "n": 4}]
+    slug = envs_bench._common.device_info()["slug"]
+    (tmp_path / f"envs-{slug}.json").write_text(json.dumps(earlier))
+    remeasured = {**copy.deepcopy(row), "n": 4, "env_steps_per_s": 1.0}
+    args = types.SimpleNamespace(out=str(tmp_path), append=True)
+    json_path, _ = envs_bench._write(args, [remeasured])
+    got = {r["n"]: r for r in json.loads(json_path.read_text())["results"]}
+    assert sorted(got) == [2, 4] and got[4]["env_steps_per_s"] == 1.0  # the new row wins
+    assert got[2]["run"]["command"] == "old command"
+    assert got[2]["run"]["date"] == "2026-01-01T00:00:00+00:00"
+    assert got[4]["run"]["command"] != "old command"

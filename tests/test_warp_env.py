@@ -16,6 +16,7 @@ import envs
 from envs import base as env_base
 from envs import impl as mjx_impl
 from envs.fetch import base as fetch_base
+from envs.hand import base as hand_base
 
 
 @pytest.mark.parametrize(
@@ -29,9 +30,10 @@ from envs.fetch import base as fetch_base
         ({"impl": "warp", "naconmax": 64, "njmax": 2.5}, "njmax must be an int >= 1, got 2.5"),
     ],
 )
-def test_bad_impl_options_are_refused_when_the_config_is_made(overrides, match):
+@pytest.mark.parametrize("name", ["FetchPush", "HandManipulateBlock"])
+def test_bad_impl_options_are_refused_when_the_config_is_made(name, overrides, match):
     with pytest.raises(ValueError, match=match):
-        envs.make_config("FetchPush", **overrides)
+        envs.make_config(name, **overrides)
 
 
 def test_warp_without_warp_lang_is_refused_with_the_install_command(monkeypatch):
@@ -66,6 +68,8 @@ def test_naconmax_is_filled_from_the_worlds_stepped_together():
     assert mjx_impl.with_naconmax("FetchPush", kept, 6) == kept  # the user's value wins
     assert mjx_impl.with_naconmax("FetchPush", {"physics": "fast"}, 6) == {"physics": "fast"}
     assert mjx_impl.with_naconmax("PointReach", {"impl": "warp"}, 6) == {"impl": "warp"}
+    hand = mjx_impl.with_naconmax("HandManipulateEggFull", {"impl": "warp"}, 6)
+    assert hand == {"impl": "warp", "naconmax": 6 * hand_base.WARP_CONTACTS_PER_WORLD}
 
 
 def test_warp_envs_batch_by_vmap_and_jax_data_never_overflows():
@@ -201,24 +205,99 @@ def test_warp_scripted_success_matches_gymnasium_robotics(name):
 
 
 @pytest.mark.slow
-def test_training_on_warp_vmapped_over_seeds_runs_and_counts_no_overflow():
+@pytest.mark.parametrize("name", ["FetchPush", "HandManipulateBlockRotateXYZ"])
+def test_training_on_warp_vmapped_over_seeds_runs_and_counts_no_overflow(name):
     from jaxher.config import Config, with_overrides
     from jaxher.train import make_train
 
     _needs_warp()
     seeds, worlds = 2, 4  # num_envs = n_test_episodes = 4; seeds vmapped: one Warp call
     cfg = with_overrides(Config(), {
-        "train.env": "FetchPush", "ddpg.hidden_sizes": (16, 16), "replay.capacity": 400,
+        "train.env": name, "ddpg.hidden_sizes": (16, 16), "replay.capacity": 400,
         "train.num_envs": worlds, "train.n_test_episodes": worlds, "train.cycles_per_epoch": 1,
         "train.grad_steps_per_cycle": 2, "train.batch_size": 16, "train.epochs": 1,
     })  # fmt: skip
-    options = mjx_impl.with_naconmax(
-        "FetchPush", {"physics": "fast", "impl": "warp"}, seeds * worlds
-    )
-    trainer = make_train(cfg, envs.make("FetchPush", **options))
+    options = mjx_impl.with_naconmax(name, {"physics": "fast", "impl": "warp"}, seeds * worlds)
+    trainer = make_train(cfg, envs.make(name, **options))
     _, metrics = jax.jit(jax.vmap(trainer.train))(jax.random.split(jax.random.key(0), seeds))
     assert metrics["physics_overflow"].shape == (seeds, 1)
     assert not metrics["physics_overflow"].any() and not metrics["nonfinite_resets"].any()
     assert (metrics["buffer_size"] == worlds).all()
     # the seeds differ (their rollouts are their own, though one Warp call steps them all)
     assert float(metrics["critic_loss"][0, 0]) != float(metrics["critic_loss"][1, 0])
+
+
+# --- the Hand tasks on Warp --------------------------------------------------------------
+
+HAND_TASKS = {  # name: (its gymnasium-robotics id, object m / joints rad after 7 steps)
+    # 2026-12-16, CPU, fast preset, 7 random actions from a reference reset, max over the
+    # steps, against the port in C MuJoCo (float64) under the same preset: block 1.5e-3 m /
+    # 1.5e-2 rad on Warp (MJX JAX 1.6e-3 / 1.5e-2), pen 1.8e-3 / 1.6e-3 (5.5e-4 / 4.6e-4),
+    # egg 9.9e-4 / 1.1e-2 (5.9e-3 / 3.8e-2). Bounds: 2-3x the larger of the two.
+    "HandManipulateBlockRotateXYZ": ("HandManipulateBlockRotateXYZ-v1", 5e-3, 4e-2),
+    "HandManipulatePenRotate": ("HandManipulatePenRotate-v1", 5e-3, 5e-3),
+    "HandManipulateEggFull": ("HandManipulateEggFull-v1", 1.5e-2, 8e-2),
+}
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", list(HAND_TASKS))
+def test_hand_on_warp_follows_the_port_in_c(name):
+    import gymnasium as gym
+    import gymnasium_robotics
+    import mujoco
+
+    _needs_warp()
+    gym.register_envs(gymnasium_robotics)
+    gym_id, pos_atol, joint_atol = HAND_TASKS[name]
+    env = envs.make(name, physics="fast", impl="warp", naconmax=hand_base.WARP_CONTACTS_PER_WORLD)
+    from_state = jax.jit(lambda q, v, g: env.state_from_data(env.init_data(q, v), g))
+    step = jax.jit(env.step)
+    ref = gym.make(gym_id).unwrapped
+    ref.reset(seed=7)
+    qpos, qvel = hand_base.map_state(ref.model, ref.data.qpos, ref.data.qvel, env.mj_model)
+    state = from_state(qpos, qvel, jnp.asarray(ref.goal, jnp.float32))
+    m = env.mj_model
+    data = mujoco.MjData(m)
+    data.qpos[:], data.qvel[:] = qpos, qvel
+    lo, hi = m.actuator_ctrlrange.T
+    obj = m.jnt_qposadr[mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, "object:joint")]
+    joints = env._robot_qadr
+    errors = []
+    for action in np.random.default_rng(7).uniform(-1, 1, size=(7, 20)).astype(np.float32):
+        state = step(state, jnp.asarray(action))
+        data.ctrl[:] = np.clip((hi + lo) / 2 + action * (hi - lo) / 2, lo, hi)
+        mujoco.mj_step(m, data, nstep=env.config.n_substeps)
+        q = np.asarray(state.pipeline_state.qpos)
+        pos_error = np.abs(q[obj : obj + 3] - data.qpos[obj : obj + 3]).max()
+        errors.append((pos_error, np.abs(q[joints] - data.qpos[joints]).max()))
+        assert not bool(state.info["physics_overflow"])
+    errors = np.array(errors)
+    print(f"{name} on Warp vs the port in C, per step (object m, joints rad):\n{errors}")
+    assert errors[:, 0].max() <= pos_atol and errors[:, 1].max() <= joint_atol, errors
+
+
+@pytest.mark.slow
+def test_hand_resets_batch_on_warp_and_equal_the_integration_state_of_a_settle():
+    """The batched reset (settle attempts in a vmapped while_loop, which leaked tracers while
+    it carried Warp's whole Data) runs, and its state is the accepted attempt's settle."""
+    _needs_warp()
+    n = 3
+    env = envs.make(
+        "HandManipulateBlockRotateXYZ", physics="fast", impl="warp",
+        naconmax=hand_base.WARP_CONTACTS_PER_WORLD * n,
+    )  # fmt: skip
+    keys = jax.random.split(jax.random.key(7), n)
+    state = jax.jit(jax.vmap(env.reset))(keys)
+    assert not state.info["physics_overflow"].any()
+    assert np.isfinite(np.asarray(state.obs["observation"])).all()
+    z = np.asarray(state.pipeline_state.site_xpos[:, env._object_site, 2])
+    assert (z > 0.04).all()  # accepted: the object rests on the palm
+    first_attempt = jax.vmap(lambda k: jax.random.fold_in(jax.random.split(k)[0], 0))(keys)
+    # one program, as in reset (an eager pose sample rounds differently)
+    settled = jax.jit(jax.vmap(lambda k: env.settle(env.sample_object_qpos(k))))(first_attempt)
+    # attempt 0 is accepted (z above), so the reset's state is that settle's, bit for bit
+    for field in ("qpos", "qvel", "qacc_warmstart", "ctrl", "time"):
+        np.testing.assert_array_equal(
+            getattr(state.pipeline_state, field), getattr(settled, field), err_msg=field
+        )

@@ -30,6 +30,7 @@ import numpy as np
 from mujoco import mjx
 
 from envs import assets, rotations
+from envs import impl as mjx_impl
 from envs.base import GoalEnv, State, goal_obs
 
 __all__ = [
@@ -39,6 +40,8 @@ __all__ = [
     "REACH_INITIAL_QPOS",
     "TARGET_POSITIONS",
     "TARGET_ROTATIONS",
+    "WARP_CONTACTS_PER_WORLD",
+    "WARP_NJMAX",
     "HandConfig",
     "HandEnv",
     "HandManipulateEnv",
@@ -143,6 +146,9 @@ class HandConfig:
         object rests above z = 0.04); see :meth:`HandManipulateEnv.reset`.
       egg_rings: latitude rings of the convex mesh that replaces the egg ellipsoid.
       egg_segments: longitude segments of that mesh (vertices: ``rings * segments + 2``).
+      impl: MJX implementation, ``"jax"`` or ``"warp"`` (MuJoCo Warp; :mod:`envs.impl`).
+      naconmax: Warp only (required): contacts of all worlds stepped together.
+      njmax: Warp only: constraint rows per world; ``None``: :data:`WARP_NJMAX`.
     """
 
     dense: bool = False
@@ -156,6 +162,9 @@ class HandConfig:
     reset_attempts: int = 4
     egg_rings: int = 7
     egg_segments: int = 12
+    impl: str = "jax"
+    naconmax: int | None = None
+    njmax: int | None = None
 
     def __post_init__(self):
         if not isinstance(self.dense, bool):
@@ -173,6 +182,14 @@ class HandConfig:
             raise ValueError(f"egg_rings must be an int >= 3, got {self.egg_rings!r}")
         if not (isinstance(self.egg_segments, int) and self.egg_segments >= 6):
             raise ValueError(f"egg_segments must be an int >= 6, got {self.egg_segments!r}")
+        mjx_impl.check_options(self)
+
+
+WARP_NJMAX = 256
+"""MuJoCo Warp's constraint rows per world for the Hand tasks: 2.5x the most C MuJoCo met
+(104: the egg under random actions, 20 episodes of each preset; block 96, pen 70, reach 33)."""
+WARP_CONTACTS_PER_WORLD = 40
+"""Contacts per world to budget in ``naconmax`` (2.9x the 14 C MuJoCo met; block and egg)."""
 
 
 PHYSICS = {
@@ -287,6 +304,22 @@ def build_model(task: HandTask, config: HandConfig) -> mujoco.MjModel:
 map_state = assets.map_state  # re-exported: the tests start the port from reference states
 
 
+class _IntegrationState(NamedTuple):
+    """The part of ``mjx.Data`` the next step depends on, for the Hand models (no mocap
+    bodies, no applied forces): MuJoCo's ``mjSTATE_INTEGRATION`` less those."""
+
+    time: jax.Array  # ()
+    qpos: jax.Array  # (nq,)
+    qvel: jax.Array  # (nv,)
+    act: jax.Array  # (na,)
+    qacc_warmstart: jax.Array  # (nv,)
+    ctrl: jax.Array  # (nu,)
+
+
+def _integration_state(d: mjx.Data) -> _IntegrationState:
+    return _IntegrationState(d.time, d.qpos, d.qvel, d.act, d.qacc_warmstart, d.ctrl)
+
+
 class HandEnv(GoalEnv):
     """Model, control and physics shared by the Hand tasks (subclasses set :attr:`task`).
 
@@ -295,12 +328,14 @@ class HandEnv(GoalEnv):
 
     Config: ClassVar[type] = HandConfig
     PHYSICS: ClassVar[dict] = PHYSICS
+    WARP_CONTACTS_PER_WORLD: ClassVar[int] = WARP_CONTACTS_PER_WORLD
     task: ClassVar[HandTask]
 
     def __init__(self, config: HandConfig):
         super().__init__(config)
         self.mj_model = build_model(self.task, config)
-        self.mjx_model = mjx.put_model(self.mj_model)
+        self._impl_model = mjx_impl.impl_model(self.mj_model, config.impl)
+        self.mjx_model = mjx.put_model(self._impl_model, impl=config.impl)
         m = self.mj_model
         self._dt = config.n_substeps * config.timestep
         self._threshold = (
@@ -334,7 +369,7 @@ class HandEnv(GoalEnv):
 
     @property
     def backend(self) -> str:
-        return "mjx"
+        return "mjx" if self.config.impl == "jax" else "warp"
 
     @property
     def distance_threshold(self) -> float:
@@ -357,9 +392,13 @@ class HandEnv(GoalEnv):
 
     def init_data(self, qpos: jax.Array, qvel: jax.Array) -> mjx.Data:
         """MJX data at ``(qpos, qvel)`` with fresh kinematics (reference reset + mj_forward)."""
-        d = mjx.make_data(self.mjx_model)
+        d = mjx_impl.make_data(self._impl_model, self.mjx_model, self.config, WARP_NJMAX)
         d = d.replace(qpos=jnp.asarray(qpos, jnp.float32), qvel=jnp.asarray(qvel, jnp.float32))
-        return mjx.kinematics(self.mjx_model, d)
+        return self._kinematics(d)
+
+    def _kinematics(self, d: mjx.Data) -> mjx.Data:
+        # The site positions the observations and the on-palm test read.
+        return mjx_impl.forward_kinematics(self.mjx_model, d)
 
     def _check_action(self, action: jax.Array) -> jax.Array:
         action = jnp.asarray(action)
@@ -376,6 +415,8 @@ class HandEnv(GoalEnv):
         obs = self._obs(d, jnp.asarray(goal, jnp.float32))
         success = self.compute_success(obs["achieved_goal"], obs["desired_goal"])
         info = {"is_success": success, "steps": jnp.zeros((), jnp.int32)}
+        if self.config.impl == "warp":
+            info["physics_overflow"] = mjx_impl.overflow(d)
         zero = jnp.zeros((), jnp.float32)
         return State(d, obs, zero, zero, {}, info)
 
@@ -387,6 +428,8 @@ class HandEnv(GoalEnv):
         reward = self.compute_reward(obs["achieved_goal"], goal)
         success = self.compute_success(obs["achieved_goal"], goal)
         info = {**state.info, "is_success": success, "steps": state.info["steps"] + 1}
+        if self.config.impl == "warp":
+            info["physics_overflow"] = mjx_impl.overflow(d)
         return state.replace(pipeline_state=d, obs=obs, reward=reward, info=info)
 
 
@@ -544,7 +587,7 @@ class HandManipulateEnv(HandEnv):
         d = self.init_data(qpos, jnp.zeros(self.mj_model.nv, jnp.float32))
         zero = jnp.zeros(20, jnp.float32)
         d = jax.lax.fori_loop(0, _SETTLE_STEPS, lambda _, x: self.physics_step(x, zero), d)
-        return mjx.kinematics(self.mjx_model, d)
+        return self._kinematics(d)
 
     # --- brax API -------------------------------------------------------------------------
     def reset(self, rng: jax.Array) -> State:
@@ -559,20 +602,32 @@ class HandManipulateEnv(HandEnv):
         """
         k_obj, k_goal = jax.random.split(rng)
 
+        # The loop carries the settled state's integration variables (MuJoCo's
+        # mjSTATE_INTEGRATION less the inputs the hand leaves at zero), not the whole Data:
+        # the next step is a function of these alone, and MuJoCo Warp's Data leaks tracers
+        # out of a vmapped while_loop carry (MJX 3.11, UnexpectedTracerError).
         def attempt(carry):
             i, _, _ = carry
             d = self.settle(self.sample_object_qpos(jax.random.fold_in(k_obj, i)))
-            return i + 1, d, self.on_palm(d)
+            return i + 1, _integration_state(d), self.on_palm(d)
 
         def retry(carry):
             i, _, ok = carry
             return (~ok) & (i < self.config.reset_attempts)
 
-        # The first carry is a placeholder (ok = False forces one attempt): running an attempt
-        # outside the loop would put a second copy of the settle into the program.
-        placeholder = self.init_data(self._init_qpos, jnp.zeros(self.mj_model.nv, jnp.float32))
-        init = (jnp.int32(0), placeholder, jnp.array(False))
-        _, d, _ = jax.lax.while_loop(retry, attempt, init)
+        # ok = False forces one attempt; the placeholder's values are never read.
+        m = self.mj_model
+        placeholder = _IntegrationState(
+            time=jnp.zeros((), jnp.float32),
+            qpos=jnp.zeros(m.nq, jnp.float32),
+            qvel=jnp.zeros(m.nv, jnp.float32),
+            act=jnp.zeros(m.na, jnp.float32),
+            qacc_warmstart=jnp.zeros(m.nv, jnp.float32),
+            ctrl=jnp.zeros(m.nu, jnp.float32),
+        )
+        _, x, _ = jax.lax.while_loop(retry, attempt, (jnp.int32(0), placeholder, jnp.array(False)))
+        d = self.init_data(x.qpos, x.qvel)
+        d = d.replace(time=x.time, act=x.act, qacc_warmstart=x.qacc_warmstart, ctrl=x.ctrl)
         q = self._object_qadr
         goal = self.sample_goal(k_goal, d.qpos[q : q + 7])
         return self.state_from_data(d, goal)
