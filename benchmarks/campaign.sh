@@ -26,8 +26,8 @@
 #                (benchmarks/warp_physics.py; warp-lang from runs/wq, see parts)
 #   envs-warp    FetchPush at N = 16,384 on MuJoCo Warp beside MJX's JAX code (--impl warp
 #                jax: the env step and its raw physics, side by side, Warp first so that a call
-#                cut short keeps it; warp-lang from runs/wq; OUT=benchmarks/results merges the
-#                rows into the committed envs-<gpu>.json)
+#                cut short keeps it; warp-lang from runs/wq; merge the call's JSON into the
+#                committed envs-<gpu>.json with benchmarks/envs.py --merge)
 #   envs-hand-warp  the same for HandManipulateBlockRotateXYZ, "fast" preset, N = 16,384
 #   compile      FetchPush epoch program at the push stage's sizes (one seed), test episodes
 #                in a separate vs a shared rollout (benchmarks/compile.py; two compiles)

@@ -241,8 +241,17 @@ def main(argv=None) -> None:
         help="MJX implementations, side by side (warp: MuJoCo Warp, envs.impl; needs warp-lang)",
     )  # fmt: skip
     parser.add_argument("--append", action="store_true", help="merge into an existing JSON")
+    parser.add_argument(
+        "--merge", nargs="+", metavar="JSON", default=None,
+        help="measure nothing: merge these results files (a device call's) into --out's file "
+        "of their device, rows measured again replaced",
+    )  # fmt: skip
     parser.add_argument("--out", default=str(pathlib.Path(__file__).parent / "results"))
     args = parser.parse_args(argv)
+    if args.merge:
+        for path in merge_files(args.merge, args.out):
+            print(f"merged into {path}")
+        return
     if args.quick:
         args.tasks, args.sizes, args.budget = ["FetchReach"], [2], 0.5
     solver = {
@@ -279,36 +288,63 @@ def main(argv=None) -> None:
     print(f"wrote {json_path} and {md_path}")
 
 
-def _write(args, results: list[dict]):
-    if args.append:
-        # Keep earlier runs' rows (other tasks / sizes) from the same device's JSON.
-        slug = _common.device_info()["slug"]
-        old = pathlib.Path(args.out) / f"envs-{slug}.json"
-        if old.is_file():
-
-            def case(r):
-                return r["task"], r["n"], json.dumps(r.get("overrides", {}), sort_keys=True)
-
-            done = {case(r) for r in results}
-            before = json.loads(old.read_text())
-            # Rows keep the command, date and versions of the run that measured them.
-            earlier = [{"run": _provenance(before), **r} for r in before["results"]]
-            results = [r for r in earlier if case(r) not in done] + results
-
-    payload = _common.metadata(
-        benchmark="envs",
-        mjx_version=_common._version("mujoco-mjx"),
-        memory=_common.device_memory(),
-    )
-    payload["results"] = [r if "run" in r else {"run": _provenance(payload), **r} for r in results]
-    md = render(payload)
-    json_path, md_path = _common.write_results(args.out, "envs", payload, md)
-    plot(payload, json_path.with_suffix(".png"))
-    return json_path, md_path
+def _case(r: dict) -> tuple:
+    return r["task"], r["n"], json.dumps(r.get("overrides", {}), sort_keys=True)
 
 
 def _provenance(payload: dict) -> dict:
     return {k: payload.get(k) for k in ("command", "date", "versions", "mjx_version")}
+
+
+def merge_results(before: dict | None, after: dict) -> dict:
+    """``after`` (a results payload) with the rows of ``before`` (an earlier payload of the
+    same device, or None) that it did not measure again; every row keeps the command, date
+    and versions of the run that measured it (``row["run"]``)."""
+
+    def stamped(payload):
+        return [r if "run" in r else {"run": _provenance(payload), **r} for r in payload["results"]]
+
+    new = stamped(after)
+    done = {_case(r) for r in new}
+    old = [r for r in stamped(before) if _case(r) not in done] if before else []
+    return {**after, "results": old + new}
+
+
+def _save(out: str, payload: dict):
+    md = render(payload)
+    json_path, md_path = _common.write_results(out, "envs", payload, md)
+    plot(payload, json_path.with_suffix(".png"))
+    return json_path, md_path
+
+
+def _earlier(out: str, slug: str) -> dict | None:
+    path = pathlib.Path(out) / f"envs-{slug}.json"
+    return json.loads(path.read_text()) if path.is_file() else None
+
+
+def _write(args, results: list[dict]):
+    payload = _common.metadata(
+        benchmark="envs",
+        mjx_version=_common._version("mujoco-mjx"),
+        memory=_common.device_memory(),
+        results=results,
+    )
+    # --append keeps earlier runs' rows (other tasks / sizes) from the same device's JSON.
+    before = _earlier(args.out, payload["device"]["slug"]) if args.append else None
+    return _save(args.out, merge_results(before, payload))
+
+
+def merge_files(paths: list[str], out: str) -> list[pathlib.Path]:
+    """Merges results files (e.g. a device call's ``$OUT``) into ``out``'s file of their
+    device (``envs-<slug>.json``, re-rendered with its plot); returns the paths written."""
+    written = []
+    for path in paths:
+        after = json.loads(pathlib.Path(path).read_text())
+        if after.get("benchmark") != "envs":
+            raise SystemExit(f"{path}: benchmark is {after.get('benchmark')!r}, expected 'envs'")
+        merged = merge_results(_earlier(out, after["device"]["slug"]), after)
+        written.append(_save(out, merged)[0])
+    return written
 
 
 if __name__ == "__main__":

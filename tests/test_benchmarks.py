@@ -424,3 +424,35 @@ def test_envs_append_keeps_each_rows_own_command_and_date(tmp_path):
     assert got[2]["run"]["command"] == "old command"
     assert got[2]["run"]["date"] == "2026-01-01T00:00:00+00:00"
     assert got[4]["run"]["command"] != "old command"
+
+
+def test_envs_merge_puts_a_device_calls_rows_into_that_devices_file(tmp_path):
+    import copy
+    import shutil
+    from pathlib import Path
+
+    from benchmarks import envs as envs_bench
+
+    results = Path(__file__).parents[1] / "benchmarks/results"
+    shutil.copy(results / "envs-nvidia-h200.json", tmp_path / "envs-nvidia-h200.json")
+    committed = json.loads((results / "envs-nvidia-h200.json").read_text())
+    call = copy.deepcopy(committed)  # what a call's $OUT holds: its own rows only
+    row = call["results"][0]
+    warp = {**copy.deepcopy(row), "overrides": {**row["overrides"], "impl": "warp"}}
+    call["results"] = [{**row, "env_steps_per_s": 2.0}, warp]
+    call["command"], call["date"] = "new command", "2026-12-17T00:00:00+00:00"
+    (tmp_path / "call").mkdir()
+    (tmp_path / "call/envs-nvidia-h200.json").write_text(json.dumps(call))
+    with pytest.raises(SystemExit, match="benchmark is 'train', expected 'envs'"):
+        (tmp_path / "t.json").write_text(json.dumps({"benchmark": "train"}))
+        envs_bench.main(["--merge", str(tmp_path / "t.json"), "--out", str(tmp_path)])
+    envs_bench.main(
+        ["--merge", str(tmp_path / "call/envs-nvidia-h200.json"), "--out", str(tmp_path)]
+    )
+    merged = json.loads((tmp_path / "envs-nvidia-h200.json").read_text())
+    assert len(merged["results"]) == len(committed["results"]) + 1  # one case new, one again
+    impls = {r["overrides"].get("impl", "jax"): r for r in merged["results"] if r["n"] == row["n"]}
+    assert (
+        impls["jax"]["env_steps_per_s"] == 2.0 and impls["jax"]["run"]["command"] == "new command"
+    )
+    assert "warp" in impls and (tmp_path / "envs-nvidia-h200.md").read_text().count("FetchPush")
