@@ -273,7 +273,6 @@ def main(argv=None) -> None:
         for physics in args.physics:
             for n, impl in ((n, i) for n in args.sizes for i in args.impl):
                 r = bench_task(name, n, args.budget, options(name, physics, impl, n), args.batching)
-                r["command"] = _common.command_line()
                 results.append(r)
                 print(
                     f"{name} [{physics}, {impl}] N={n}: {r['env_steps_per_s']:,.0f} env steps/s, "

@@ -44,6 +44,7 @@ __all__ = [
     "impl_model",
     "make_data",
     "overflow",
+    "overflow_info",
     "with_naconmax",
 ]
 
@@ -123,6 +124,12 @@ def overflow(d: mjx.Data) -> jax.Array:
     if flag is None:
         return jnp.zeros((), bool)
     return jnp.asarray(flag) != 0
+
+
+def overflow_info(impl: str, d: mjx.Data) -> dict[str, jax.Array]:
+    """The env ``info`` entry of :func:`overflow` for ``impl``: ``{"physics_overflow": ...}``
+    on Warp, ``{}`` on MJX's JAX code (which has no buffers to overflow)."""
+    return {"physics_overflow": overflow(d)} if impl == "warp" else {}
 
 
 def with_naconmax(name: str, options: dict[str, Any], worlds: int) -> dict[str, Any]:

@@ -462,9 +462,11 @@ class FetchEnv(GoalEnv):
         """A fresh-episode State for data ``d`` (kinematics up to date) and ``goal``."""
         obs = self._obs(d, goal)
         success = self.compute_success(obs["achieved_goal"], goal)
-        info = {"is_success": success, "steps": jnp.zeros((), jnp.int32)}
-        if self.config.impl == "warp":
-            info["physics_overflow"] = mjx_impl.overflow(d)
+        info = {
+            "is_success": success,
+            "steps": jnp.zeros((), jnp.int32),
+            **mjx_impl.overflow_info(self.config.impl, d),
+        }
         zero = jnp.zeros((), jnp.float32)
         return State(d, obs, zero, zero, {}, info)
 
@@ -501,9 +503,12 @@ class FetchEnv(GoalEnv):
         obs = self._obs(d, goal)
         reward = self.compute_reward(obs["achieved_goal"], goal)
         success = self.compute_success(obs["achieved_goal"], goal)
-        info = {**state.info, "is_success": success, "steps": state.info["steps"] + 1}
-        if self.config.impl == "warp":
-            info["physics_overflow"] = mjx_impl.overflow(d)
+        info = {
+            **state.info,
+            "is_success": success,
+            "steps": state.info["steps"] + 1,
+            **mjx_impl.overflow_info(self.config.impl, d),
+        }
         return state.replace(pipeline_state=d, obs=obs, reward=reward, info=info)
 
 

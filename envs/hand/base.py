@@ -414,9 +414,11 @@ class HandEnv(GoalEnv):
         """A fresh-episode State for data ``d`` (kinematics up to date) and ``goal``."""
         obs = self._obs(d, jnp.asarray(goal, jnp.float32))
         success = self.compute_success(obs["achieved_goal"], obs["desired_goal"])
-        info = {"is_success": success, "steps": jnp.zeros((), jnp.int32)}
-        if self.config.impl == "warp":
-            info["physics_overflow"] = mjx_impl.overflow(d)
+        info = {
+            "is_success": success,
+            "steps": jnp.zeros((), jnp.int32),
+            **mjx_impl.overflow_info(self.config.impl, d),
+        }
         zero = jnp.zeros((), jnp.float32)
         return State(d, obs, zero, zero, {}, info)
 
@@ -427,9 +429,12 @@ class HandEnv(GoalEnv):
         obs = self._obs(d, goal)
         reward = self.compute_reward(obs["achieved_goal"], goal)
         success = self.compute_success(obs["achieved_goal"], goal)
-        info = {**state.info, "is_success": success, "steps": state.info["steps"] + 1}
-        if self.config.impl == "warp":
-            info["physics_overflow"] = mjx_impl.overflow(d)
+        info = {
+            **state.info,
+            "is_success": success,
+            "steps": state.info["steps"] + 1,
+            **mjx_impl.overflow_info(self.config.impl, d),
+        }
         return state.replace(pipeline_state=d, obs=obs, reward=reward, info=info)
 
 
