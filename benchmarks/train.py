@@ -161,7 +161,7 @@ def _gymnasium_eval(args, trainer, state, n_seeds: int) -> dict:
 def _config(args, backend, sampler):
     from envs import impl as mjx_impl
     from jaxher.cli import backend_defaults, parse_pairs
-    from jaxher.config import Config, with_overrides
+    from jaxher.config import Config, largest_env_batch, with_overrides
 
     overrides = {"train.env": args.env, "train.sampler": sampler}
     overrides.update(backend_defaults(backend, args.env))
@@ -170,7 +170,7 @@ def _config(args, backend, sampler):
     overrides.update(parse_pairs(args.overrides, "--set"))
     cfg = with_overrides(Config(), overrides)
     # impl=warp: one batched Warp call steps every seed's rollout (the seeds are vmapped).
-    worlds = args.seeds * max(cfg.train.num_envs, cfg.train.n_test_episodes)
+    worlds = args.seeds * largest_env_batch(cfg.train)
     options = parse_pairs(args.env_option, "--env-option")
     return cfg, mjx_impl.with_naconmax(args.env, options, worlds)
 

@@ -249,7 +249,7 @@ def _num_devices(text: str | None, available: int) -> int:
 
 def _resolve_new(args: argparse.Namespace, backend: str, devices: int = 1):
     from envs import impl as mjx_impl
-    from jaxher.config import Config, with_overrides
+    from jaxher.config import Config, largest_env_batch, with_overrides
 
     env_name = args.env or "PointReach"
     overrides: dict[str, Any] = {"train.env": env_name}
@@ -278,8 +278,7 @@ def _resolve_new(args: argparse.Namespace, backend: str, devices: int = 1):
             f"{cfg.train.shards} (pass --devices 1)"
         )
     # One batched Warp call steps the rollout's envs (the tests' too when they share it).
-    worlds = max(cfg.train.num_envs, cfg.train.n_test_episodes)
-    return cfg, seed, mjx_impl.with_naconmax(env_name, env_options, worlds)
+    return cfg, seed, mjx_impl.with_naconmax(env_name, env_options, largest_env_batch(cfg.train))
 
 
 def _positive(value: Any) -> bool:

@@ -286,6 +286,15 @@ class Config:
                 )
 
 
+def largest_env_batch(train: TrainConfig) -> int:
+    """The most envs one call of the env step runs in a seed's run: ``num_envs`` or
+    ``n_test_episodes``, whichever is more (the tests' own rollout is the larger when
+    separate, the shared rollout's size when shared). What a batched simulator sizes its
+    shared buffers for, e.g. MuJoCo Warp's contact pool (:func:`envs.impl.with_naconmax`).
+    """
+    return max(train.num_envs, train.n_test_episodes)
+
+
 class Derived(NamedTuple):
     """Values derived from a config and an env (Python scalars, static under jit)."""
 
@@ -350,7 +359,7 @@ def derive(cfg: Config, env: Any) -> Derived:
     test_rollout = t.test_rollout
     if test_rollout == "auto":
         test_rollout = "shared" if t.n_test_episodes <= t.num_envs else "separate"
-    rollout_envs = max(t.num_envs, t.n_test_episodes) if test_rollout == "shared" else t.num_envs
+    rollout_envs = largest_env_batch(t) if test_rollout == "shared" else t.num_envs
     return Derived(
         episode_length=T,
         gamma=gamma,

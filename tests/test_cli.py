@@ -110,6 +110,20 @@ def test_bad_input_is_rejected_with_a_clear_message(tmp_path, argv, needle):
     assert not (tmp_path / "r").exists(), "nothing may be written for a rejected command"
 
 
+@pytest.mark.parametrize(("num_envs", "n_test", "worlds"), [(8, 4, 8), (4, 12, 12)])
+def test_warp_contact_pool_covers_the_largest_env_batch(num_envs, n_test, worlds):
+    """naconmax is filled for whichever is more, the cycles' envs or the test episodes."""
+    from envs.fetch import base as fetch_base
+
+    argv = ["train", "--env", "FetchPush", "--env-option", "impl=warp", "--num-envs"]
+    args = cli._parser().parse_args(
+        [*argv, str(num_envs), "--set", f"train.n_test_episodes={n_test}"]
+    )
+    cfg, _, options = cli._resolve_new(args, "cpu")
+    assert (cfg.train.num_envs, cfg.train.n_test_episodes) == (num_envs, n_test)
+    assert options["naconmax"] == worlds * fetch_base.WARP_CONTACTS_PER_WORLD
+
+
 def test_resume_refuses_config_changes_and_existing_run_dir_is_kept(tmp_path):
     run = tmp_path / "run"
     assert cli.main(["train", *TINY, "--epochs", "1", "--run-dir", str(run)]) == 0
