@@ -6,7 +6,8 @@
 # Each stage is one measurement that fits a few minutes of an H100 (compiles included) and
 # writes its JSON + Markdown under OUT as it goes (benchmarks/train.py after every epoch), so a
 # machine taken back mid-call loses at most the stage in flight. Carry the wheels the GPU image
-# lacks as `.whl/` (see benchmarks/README.md); they are installed into /tmp/site here.
+# lacks as `.whl/`, or ship them once in parts (see benchmarks/README.md); they are installed
+# into /tmp/site here.
 #
 # Stages, in the order they are worth running:
 #   reach        FetchReach, her, fast physics: time to 0.95 test success (target: 1 min)
@@ -19,8 +20,10 @@
 #   envs-hand    HandManipulateBlockRotateXYZ throughput, reference and fast, N = 4k / 16k
 #   dpp          benchmarks/dpp.py (stages of the DTGSH selection, Jacobi eigh on GPU)
 #   samplers     benchmarks/samplers.py
-#   parts        keeps the wheel part carried in .wq/N (benchmarks/split_wheel.sh) in runs/wq
-#                and joins the wheel there once every part has come (one call per part)
+#   parts        keeps the part carried in .wq/N (benchmarks/pack_wheels.py, split_wheel.sh)
+#                in runs/wq and joins the file there once every part has come (one call per
+#                part); a bundle of wheels is unpacked there, and later stages install from it
+#                (no .whl carried)
 #   warp-physics FetchPush's physics of one env step, MJX JAX vs Warp, N = 1,536 / 16,384,
 #                fast preset, with the agreement of each with C MuJoCo
 #                (benchmarks/warp_physics.py; warp-lang from runs/wq, see parts)
@@ -106,6 +109,11 @@ if [ "$stage" = parts ]; then  # no install: this call only carries a part
   fi
   rm -f runs/wq/part-*
   echo "parts: runs/wq/$name joined from $count parts, SHA-256 checked"
+  if [[ $name == *.tar ]]; then  # wheels bundled by benchmarks/pack_wheels.py
+    tar -xf "runs/wq/$name" -C runs/wq
+    echo "parts: unpacked into runs/wq:" $(tar -tf "runs/wq/$name")
+    rm -f "runs/wq/$name"
+  fi
   exit 0
 fi
 run() {
@@ -123,8 +131,12 @@ install() {  # install TARGET WHEEL...: the wheels into TARGET, first on PYTHONP
     --target "$target" "$@"
   export PYTHONPATH=$target${PYTHONPATH:+:$PYTHONPATH}
 }
-if [ -z "${DRY_RUN:-}" ] && [ -d .whl ] && ! python3 -c "import mujoco.mjx" 2>/dev/null; then
-  install /tmp/site .whl/*.whl
+if [ -z "${DRY_RUN:-}" ] && ! python3 -c "import mujoco.mjx" 2>/dev/null; then
+  if [ -d .whl ]; then
+    install /tmp/site .whl/*.whl
+  elif compgen -G "runs/wq/mujoco_mjx-*.whl" >/dev/null; then  # shipped by parts, no carry
+    install /tmp/site runs/wq/*.whl
+  fi
 fi
 if [[ $stage == warp-physics || $stage == envs-warp || $stage == envs-hand-warp ]] && [ -z "${DRY_RUN:-}" ] \
   && ! python3 -c "import warp" 2>/dev/null; then

@@ -5,6 +5,8 @@
 #
 #   bash benchmarks/split_wheel.sh WHEEL [PART_MB]     # PART_MB defaults to 45
 #
+# (WHEEL may also be a .tar of wheels, as benchmarks/pack_wheels.py writes: `parts` unpacks it.)
+#
 # writes .wq/1/, .wq/2/, ... (git-ignored), each holding one part and MANIFEST (the wheel's
 # name, its SHA-256 and the number of parts). Then, one device call after the other on the
 # same warm machine (each within its idle release):
@@ -18,8 +20,8 @@
 set -euo pipefail
 wheel=${1:?usage: split_wheel.sh WHEEL [PART_MB]}
 part_mb=${2:-45}
-if [ ! -f "$wheel" ] || [[ $wheel != *.whl ]]; then
-  echo "not a wheel file: '$wheel'" >&2
+if [ ! -f "$wheel" ] || [[ $wheel != *.whl && $wheel != *.tar ]]; then
+  echo "not a wheel file (or a .tar of wheels): '$wheel'" >&2
   exit 2
 fi
 if ! [[ $part_mb =~ ^[1-9][0-9]*$ ]] || [ "$part_mb" -gt 60 ]; then

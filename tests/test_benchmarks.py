@@ -350,6 +350,86 @@ def test_a_wheel_too_large_for_one_call_travels_in_parts_and_is_joined_checked(t
     assert dry.returncode == 0 and dry.stdout.startswith("keep .wq/*/part-* in runs/wq")
 
 
+def _fake_wheel(path, name, files):
+    import zipfile
+
+    info = f"{name}-1.0.dist-info"
+    meta = {
+        f"{info}/METADATA": f"Metadata-Version: 2.1\nName: {name}\nVersion: 1.0\n",
+        f"{info}/WHEEL": "Wheel-Version: 1.0\nRoot-Is-Purelib: true\nTag: py3-none-any\n",
+    }
+    members = {**files, **meta}
+    record = "".join(f"{m},,\n" for m in members) + f"{info}/RECORD,,\n"
+    with zipfile.ZipFile(path, "w", zipfile.ZIP_DEFLATED) as z:
+        for member, data in {**members, f"{info}/RECORD": record}.items():
+            z.writestr(member, data)
+    return path
+
+
+def test_wheels_packed_for_the_device_lose_only_the_dropped_members_and_install(tmp_path):
+    import csv
+    import os
+    import shutil
+    import subprocess
+    import sys
+    import zipfile
+    from pathlib import Path
+
+    bench = tmp_path / "benchmarks"  # the scripts work on the checkout they sit in
+    bench.mkdir()
+    for name in ("campaign.sh", "split_wheel.sh", "pack_wheels.py"):
+        shutil.copy(Path(__file__).parents[1] / "benchmarks" / name, bench / name)
+    (tmp_path / ".git" / "info").mkdir(parents=True)
+    blob = os.urandom(1_500_000)  # incompressible: two parts of 1 MiB
+    kept = {
+        "gymnasium_robotics/__init__.py": "",
+        "gymnasium_robotics/envs/assets/fetch/push.xml": "<mujoco/>",
+        "gymnasium_robotics/envs/assets/blob.bin": blob,
+    }
+    dropped = {"gymnasium_robotics/envs/assets/adroit_hand/hand.xml": "<x/>"}
+    gym = tmp_path / "gymnasium_robotics-1.0-py3-none-any.whl"
+    _fake_wheel(gym, "gymnasium_robotics", {**kept, **dropped})
+    other = _fake_wheel(tmp_path / "other-1.0-py3-none-any.whl", "other", {"other.py": "X = 1\n"})
+
+    def sh(*argv, **kw):
+        return subprocess.run(argv, capture_output=True, text=True, cwd=tmp_path, timeout=120, **kw)
+
+    pack = [sys.executable, "benchmarks/pack_wheels.py"]
+    bad = sh(*pack, str(gym), str(gym))
+    assert bad.returncode == 2 and "more than one wheel of gymnasium_robotics" in bad.stderr
+    assert sh(*pack, str(gym), "--part-mb", "61").returncode == 2
+    done = sh(*pack, str(gym), str(other), "--part-mb", "1")
+    assert done.returncode == 0 and "2 parts" in done.stdout, done.stderr
+    assert "1 dropped" in done.stdout
+    parts = tmp_path / "parts"
+    shutil.move(tmp_path / ".wq", parts)
+    for i in (1, 2):  # one call each
+        shutil.rmtree(tmp_path / ".wq", ignore_errors=True)
+        shutil.copytree(parts / str(i), tmp_path / ".wq" / str(i))
+        out = sh("bash", "benchmarks/campaign.sh", "parts")
+        assert out.returncode == 0, out.stderr
+    assert "unpacked into runs/wq" in out.stdout
+    shipped = sorted(p.name for p in (tmp_path / "runs" / "wq").iterdir() if p.name != "MANIFEST")
+    assert shipped == sorted([gym.name, other.name])
+    slim = tmp_path / "runs" / "wq" / gym.name
+    with zipfile.ZipFile(slim) as z:
+        assert {i.compress_type for i in z.infolist()} == {zipfile.ZIP_LZMA}
+        record = z.read("gymnasium_robotics-1.0.dist-info/RECORD").decode()
+    assert "adroit_hand" not in record and "fetch/push.xml" in record
+    site = tmp_path / "site"
+    wheels = [str(slim), str(tmp_path / "runs" / "wq" / other.name)]
+    pip = sh(sys.executable, "-m", "pip", "install", "-q", "--no-index", "--no-deps",
+             "--target", str(site), *wheels)  # fmt: skip
+    assert pip.returncode == 0, pip.stderr
+    for member, data in kept.items():
+        got = (site / member).read_bytes()
+        assert got == (data if isinstance(data, bytes) else data.encode())
+    assert not (site / "gymnasium_robotics/envs/assets/adroit_hand").exists()
+    assert (site / "other.py").read_text() == "X = 1\n"
+    rows = list(csv.reader((site / "gymnasium_robotics-1.0.dist-info" / "RECORD").open()))
+    assert not any("adroit_hand" in r[0] for r in rows)
+
+
 def _train_file(path, env, sampler, device, successes, steps_per_epoch=1000, beside=()):
     curve = [
         {"epoch": i + 1, "env_steps_per_seed": (i + 1) * steps_per_epoch, "wall_s": 10.0 * (i + 1),
