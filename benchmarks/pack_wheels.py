@@ -35,8 +35,6 @@ import tempfile
 import zipfile
 from pathlib import Path
 
-REPO = Path(__file__).resolve().parents[1]
-
 # Members no device stage imports or reads: Warp's examples and tests, and the
 # gymnasium-robotics assets of tasks jaxher does not port (Fetch and Hand assets are kept).
 DROP = (
@@ -120,7 +118,7 @@ def main(argv=None) -> int:
         )
     with tempfile.TemporaryDirectory() as work:
         bundle = pack([w.resolve() for w in args.wheels], Path(work))
-        split = REPO / "benchmarks" / "split_wheel.sh"
+        split = Path(__file__).resolve().parent / "split_wheel.sh"
         return subprocess.run(["bash", str(split), str(bundle), str(args.part_mb)]).returncode
 
 

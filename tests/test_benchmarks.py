@@ -301,17 +301,32 @@ def test_campaign_stages_check_their_input_and_both_runs_two_resumable_stages(tm
     assert "--impl warp jax" in dry.stdout and "--sizes 16384" in dry.stdout
 
 
+def _checkout(root, *scripts):
+    """A fake checkout at ``root`` holding ``benchmarks/<scripts>`` (they work on the checkout
+    they sit in) and ``.git/info``, as the device machine's copy of the tree would."""
+    import shutil
+    from pathlib import Path
+
+    (root / "benchmarks").mkdir()
+    for name in scripts:
+        shutil.copy(Path(__file__).parents[1] / "benchmarks" / name, root / "benchmarks" / name)
+    (root / ".git" / "info").mkdir(parents=True)
+
+
+def _carry(root, parts, i):
+    """The tree of the call carrying part ``i``: only that part's folder under ``.wq``."""
+    import shutil
+
+    shutil.rmtree(root / ".wq", ignore_errors=True)
+    shutil.copytree(parts / str(i), root / ".wq" / str(i))
+
+
 def test_a_wheel_too_large_for_one_call_travels_in_parts_and_is_joined_checked(tmp_path):
     import os
     import shutil
     import subprocess
-    from pathlib import Path
 
-    bench = tmp_path / "benchmarks"  # the scripts work on the checkout they sit in
-    bench.mkdir()
-    for name in ("campaign.sh", "split_wheel.sh"):
-        shutil.copy(Path(__file__).parents[1] / "benchmarks" / name, bench / name)
-    (tmp_path / ".git" / "info").mkdir(parents=True)
+    _checkout(tmp_path, "campaign.sh", "split_wheel.sh")
     wheel = tmp_path / "big-1.0-py3-none-any.whl"
     wheel.write_bytes(os.urandom(2_500_000))
 
@@ -326,10 +341,8 @@ def test_a_wheel_too_large_for_one_call_travels_in_parts_and_is_joined_checked(t
     assert "/.wq/" in (tmp_path / ".git" / "info" / "exclude").read_text()
     parts = tmp_path / "parts"
     shutil.move(tmp_path / ".wq", parts)
-    for i in (1, 2, 3):  # one call each: only that part's folder is in the tree
-        shutil.rmtree(tmp_path / ".wq", ignore_errors=True)
-        (tmp_path / ".wq").mkdir()
-        shutil.copytree(parts / str(i), tmp_path / ".wq" / str(i))
+    for i in (1, 2, 3):  # one call each
+        _carry(tmp_path, parts, i)
         if i == 3:  # a part damaged on the way: refused, nothing joined
             damaged = next((tmp_path / ".wq" / "3").glob("part-*"))
             good = damaged.read_bytes()
@@ -373,13 +386,8 @@ def test_wheels_packed_for_the_device_lose_only_the_dropped_members_and_install(
     import subprocess
     import sys
     import zipfile
-    from pathlib import Path
 
-    bench = tmp_path / "benchmarks"  # the scripts work on the checkout they sit in
-    bench.mkdir()
-    for name in ("campaign.sh", "split_wheel.sh", "pack_wheels.py"):
-        shutil.copy(Path(__file__).parents[1] / "benchmarks" / name, bench / name)
-    (tmp_path / ".git" / "info").mkdir(parents=True)
+    _checkout(tmp_path, "campaign.sh", "split_wheel.sh", "pack_wheels.py")
     blob = os.urandom(1_500_000)  # incompressible: two parts of 1 MiB
     kept = {
         "gymnasium_robotics/__init__.py": "",
@@ -404,8 +412,7 @@ def test_wheels_packed_for_the_device_lose_only_the_dropped_members_and_install(
     parts = tmp_path / "parts"
     shutil.move(tmp_path / ".wq", parts)
     for i in (1, 2):  # one call each
-        shutil.rmtree(tmp_path / ".wq", ignore_errors=True)
-        shutil.copytree(parts / str(i), tmp_path / ".wq" / str(i))
+        _carry(tmp_path, parts, i)
         out = sh("bash", "benchmarks/campaign.sh", "parts")
         assert out.returncode == 0, out.stderr
     assert "unpacked into runs/wq" in out.stdout
