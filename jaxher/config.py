@@ -39,7 +39,6 @@ import typing
 from collections.abc import Mapping
 from typing import Any, NamedTuple
 
-from envs.base import BATCHING
 from jaxher import her
 from jaxher.replay import REPLACEMENTS
 
@@ -252,6 +251,10 @@ class TrainConfig:
             "shards",
         ):
             _check_positive_int("train", name, getattr(self, name))
+        # Deferred: `envs` pulls in brax and MuJoCo, which the learner's pieces (DDPG, replay,
+        # samplers) and their configs do without, e.g. on a GPU image that lacks them.
+        from envs.base import BATCHING
+
         _check_choice("train", "env_batching", self.env_batching, ("auto", *BATCHING))
         _check_choice("train", "test_rollout", self.test_rollout, ("auto", *TEST_ROLLOUTS))
         if self.target_update_every is not None:

@@ -693,3 +693,55 @@ def test_task_options_are_the_reference_tables_and_names_are_checked():
     assert samplers.task_options("her", "FetchPush") == {}
     with pytest.raises(ValueError, match="unknown sampler 'nope'; allowed: cher, dtgsh"):
         samplers.task_options("nope", "FetchPush")
+
+
+_WITHOUT_SIMULATORS = """
+import importlib.abc
+import sys
+
+BLOCKED = {"brax", "envs", "gymnasium", "gymnasium_robotics", "mujoco", "mujoco_warp", "warp"}
+
+
+class Refuse(importlib.abc.MetaPathFinder):
+    def find_spec(self, name, path, target=None):
+        if name.split(".")[0] in BLOCKED:
+            raise ImportError(f"{name} imported by the learner's pieces")
+
+
+sys.meta_path.insert(0, Refuse())
+import jax
+import jax.numpy as jnp
+
+from jaxher import dpp, samplers
+from jaxher.config import DDPGConfig, ReplayConfig
+from jaxher.ddpg import make_ddpg
+from jaxher.networks import make_networks
+from jaxher.normalizer import make_input_normalizer
+from jaxher.replay import make_episode_buffer
+
+reward = lambda ag, g, info=None: -(jnp.linalg.norm(ag - g, axis=-1) > 0.05).astype(jnp.float32)
+for name in samplers.registered():
+    samplers.make(name, compute_reward=reward)
+nets = make_networks(4, 2, 2, hidden_sizes=(8,))
+make_ddpg(nets, make_input_normalizer(4, 2), DDPGConfig(), gamma=0.98, clip_return=50.0)
+make_episode_buffer(capacity=10, episode_length=5, obs_size=4, goal_size=2, action_size=2)
+ReplayConfig()
+print(float(dpp.logdet_psd(jnp.eye(3))))
+"""
+
+
+def test_samplers_and_learner_pieces_import_without_the_simulators():
+    """Other JAX code (and the GPU image, which lacks MuJoCo and brax) imports the samplers,
+    the DPP toolkit, DDPG, replay and their configs with no env stack installed."""
+    import subprocess
+    import sys
+
+    out = subprocess.run(
+        [sys.executable, "-c", _WITHOUT_SIMULATORS],
+        capture_output=True,
+        text=True,
+        timeout=300,
+        env={**__import__("os").environ, "JAX_PLATFORMS": "cpu"},
+    )
+    assert out.returncode == 0, out.stderr[-3000:]
+    assert out.stdout.strip().splitlines()[-1] == "0.0"
