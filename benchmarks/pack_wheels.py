@@ -1,19 +1,21 @@
 """Packs the wheels a device call needs into as few calls as the tree limit allows.
 
-The device machine lacks mujoco, mujoco-mjx, warp-lang and gymnasium-robotics (for the
-assets); together their wheels are ~190 MB, three calls' worth of the 64 MiB a call carries,
-and the Warp stages need all of them. Most of that is deflate-compressed shared objects
-(warp.so alone is 278 MiB unpacked) and assets no jaxher env reads (gymnasium-robotics'
+The device machine lacks mujoco, mujoco-mjx, warp-lang, brax (``envs`` builds on its ``Env``),
+jaxopt (which brax imports), trimesh (MJX's meshes) and gymnasium-robotics (for the assets):
+``WARP_STAGES_NEED``, checked before anything is packed. Together their wheels are ~190 MB,
+three calls' worth of the 64 MiB a call carries. Most of that is deflate-compressed shared
+objects (warp.so alone is 278 MiB unpacked) and assets no jaxher env reads (gymnasium-robotics'
 Adroit and Kitchen models). This script rewrites each wheel with the members it lists in
 ``DROP`` left out (and their RECORD rows), LZMA-compressed (a zip method pip reads), bundles
 the wheels in one tar and splits that with ``benchmarks/split_wheel.sh`` into ``.wq/1``,
-``.wq/2``, ...: two calls for the Warp stages' wheels instead of four. The campaign's
-``parts`` stage joins the parts on the warm machine, checks the SHA-256 and unpacks the
-wheels into ``runs/wq``, from where every later stage of that machine installs them with no
-``carry`` at all::
+``.wq/2``, ...: two calls for the Warp stages' wheels instead of four. The campaign's ``parts``
+stage joins the parts on the warm machine, checks the SHA-256 and unpacks the wheels into
+``runs/wq``, from where every later stage of that machine installs them with no ``carry`` at
+all::
 
     python3 benchmarks/pack_wheels.py WHEEL... [--part-mb 60]
-    run(command="bash benchmarks/campaign.sh parts", carry=[".wq/1"])
+    run(command="bash benchmarks/campaign.sh parts && bash benchmarks/campaign.sh samplers $OUT",
+        carry=[".wq/1"])  # samplers: pure JAX, no wheels; the call measures something too
     run(command="bash benchmarks/campaign.sh parts && bash benchmarks/campaign.sh envs-warp $OUT",
         carry=[".wq/2"])
 
@@ -28,12 +30,26 @@ import fnmatch
 import hashlib
 import io
 import os
+import re
 import subprocess
 import sys
 import tarfile
 import tempfile
 import zipfile
 from pathlib import Path
+
+# Distributions the Warp stages (envs.py --impl warp, warp_physics.py) import that the GPU
+# image lacks (its list: benchmarks/gpu_image_packages.txt). A test imports those stages with
+# every distribution outside the two refused, so a name missing here fails it.
+WARP_STAGES_NEED = (
+    "brax",
+    "gymnasium_robotics",
+    "jaxopt",
+    "mujoco",
+    "mujoco_mjx",
+    "trimesh",
+    "warp_lang",
+)
 
 # Members no device stage imports or reads: Warp's examples and tests, and the
 # gymnasium-robotics assets of tasks jaxher does not port (Fetch and Hand assets are kept).
@@ -100,18 +116,34 @@ def pack(wheels: list[Path], work: Path, drop: tuple[str, ...] = DROP) -> Path:
     return bundle
 
 
+def _distribution(wheel: Path) -> str:
+    """The wheel's distribution name, normalised as ``WARP_STAGES_NEED`` spells it."""
+    return re.sub(r"[-_.]+", "_", wheel.name.split("-")[0]).lower()
+
+
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("wheels", nargs="+", type=Path, metavar="WHEEL")
     parser.add_argument("--part-mb", type=int, default=60, help="MiB a part (1 to 60)")
+    parser.add_argument(
+        "--partial",
+        action="store_true",
+        help="pack without some of WARP_STAGES_NEED (the Warp stages then fail to import)",
+    )
     args = parser.parse_args(argv)
     bad = [str(w) for w in args.wheels if w.suffix != ".whl" or not w.is_file()]
     if bad:
         parser.error(f"not wheel files: {', '.join(bad)}")
-    names = [w.name.split("-")[0].lower() for w in args.wheels]
+    names = [_distribution(w) for w in args.wheels]
     twice = sorted({n for n in names if names.count(n) > 1})
     if twice:  # pip refuses two versions of one distribution in one install
         parser.error(f"more than one wheel of {', '.join(twice)}")
+    missing = [n for n in WARP_STAGES_NEED if n not in names]
+    if missing and not args.partial:
+        parser.error(
+            f"the Warp stages also import {', '.join(missing)}, which the GPU image lacks: add "
+            "their wheels (benchmarks/README.md downloads them into .whl/) or pass --partial"
+        )
     if not 1 <= args.part_mb <= 60:
         parser.error(
             f"--part-mb must be from 1 to 60 (a call carries 64 MiB in all), got {args.part_mb}"

@@ -403,10 +403,14 @@ def test_wheels_packed_for_the_device_lose_only_the_dropped_members_and_install(
         return subprocess.run(argv, capture_output=True, text=True, cwd=tmp_path, timeout=120, **kw)
 
     pack = [sys.executable, "benchmarks/pack_wheels.py"]
-    bad = sh(*pack, str(gym), str(gym))
+    bad = sh(*pack, str(gym), str(gym), "--partial")
     assert bad.returncode == 2 and "more than one wheel of gymnasium_robotics" in bad.stderr
-    assert sh(*pack, str(gym), "--part-mb", "61").returncode == 2
-    done = sh(*pack, str(gym), str(other), "--part-mb", "1")
+    assert sh(*pack, str(gym), "--part-mb", "61", "--partial").returncode == 2
+    short = sh(*pack, str(gym), str(other))
+    assert short.returncode == 2 and "also import brax, jaxopt, mujoco," in short.stderr
+    assert "gymnasium_robotics" not in short.stderr.split("also import")[1]
+    assert not (tmp_path / ".wq").exists()
+    done = sh(*pack, str(gym), str(other), "--part-mb", "1", "--partial")
     assert done.returncode == 0 and "2 parts" in done.stdout, done.stderr
     assert "1 dropped" in done.stdout
     parts = tmp_path / "parts"
@@ -435,6 +439,65 @@ def test_wheels_packed_for_the_device_lose_only_the_dropped_members_and_install(
     assert (site / "other.py").read_text() == "X = 1\n"
     rows = list(csv.reader((site / "gymnasium_robotics-1.0.dist-info" / "RECORD").open()))
     assert not any("adroit_hand" in r[0] for r in rows)
+
+
+_ON_THE_GPU_IMAGE_ONLY = """
+import importlib.abc, importlib.metadata as md, pathlib, re, sys
+
+from benchmarks.pack_wheels import WARP_STAGES_NEED
+
+
+def norm(name):
+    return re.sub(r"[-_.]+", "_", name).lower()
+
+
+lines = pathlib.Path("benchmarks/gpu_image_packages.txt").read_text().splitlines()
+allowed = {norm(n) for n in lines if n and not n.startswith("#")} | set(WARP_STAGES_NEED)
+refused = {
+    top
+    for top, dists in md.packages_distributions().items()
+    if not {norm(d) for d in dists} & allowed and top not in ("benchmarks", "envs", "jaxher")
+}
+
+
+class Refuse(importlib.abc.MetaPathFinder):
+    def find_spec(self, name, path, target=None):
+        if name.split(".")[0] in refused:
+            raise ModuleNotFoundError(f"No module named {name!r} (not on the GPU image)")
+
+
+sys.meta_path.insert(0, Refuse())
+import benchmarks.envs, benchmarks.warp_physics, envs, envs.impl
+from envs.fetch import scripted
+
+envs.make("FetchPush", physics="fast")
+envs.make("HandManipulateBlockRotateXYZ", physics="fast")
+try:
+    import gymnasium  # installed here (gymnasium-robotics needs it), not on the image
+except ModuleNotFoundError:
+    print("gymnasium refused")
+"""
+
+
+def test_the_warp_stages_import_nothing_but_the_gpu_image_and_what_pack_wheels_ships():
+    """The Warp stages run on the GPU image from the wheels of pack_wheels.WARP_STAGES_NEED
+    alone: imported here with every other installed distribution refused, they build the
+    Fetch and Hand envs (a missing name, e.g. brax, under which ``envs`` is built, fails)."""
+    import os
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    out = subprocess.run(
+        [sys.executable, "-c", _ON_THE_GPU_IMAGE_ONLY],
+        capture_output=True,
+        text=True,
+        timeout=300,
+        cwd=Path(__file__).parents[1],
+        env={**os.environ, "JAX_PLATFORMS": "cpu"},
+    )
+    assert out.returncode == 0, out.stderr[-3000:]
+    assert out.stdout.splitlines()[-1] == "gymnasium refused"  # the refusal is in force
 
 
 def _train_file(path, env, sampler, device, successes, steps_per_epoch=1000, beside=()):
