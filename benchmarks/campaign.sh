@@ -23,7 +23,8 @@
 #   parts        keeps the part carried in .wq/N (benchmarks/pack_wheels.py, split_wheel.sh)
 #                in runs/wq and joins the file there once every part has come (one call per
 #                part); a bundle of wheels is unpacked there, and later stages install from it
-#                (no .whl carried)
+#                (no .whl carried); a pure-JAX stage (samplers, dpp) needs no wheels and can
+#                follow it in the same call, so a first part's call measures something too
 #   warp-physics FetchPush's physics of one env step, MJX JAX vs Warp, N = 1,536 / 16,384,
 #                fast preset, with the agreement of each with C MuJoCo
 #                (benchmarks/warp_physics.py; warp-lang from runs/wq, see parts)
