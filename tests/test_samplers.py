@@ -732,7 +732,8 @@ print(float(dpp.logdet_psd(jnp.eye(3))))
 
 def test_samplers_and_learner_pieces_import_without_the_simulators():
     """Other JAX code (and the GPU image, which lacks MuJoCo and brax) imports the samplers,
-    the DPP toolkit, DDPG, replay and their configs with no env stack installed."""
+    the DPP toolkit, DDPG, replay and their configs with the env stack refused."""
+    import os
     import subprocess
     import sys
 
@@ -741,7 +742,7 @@ def test_samplers_and_learner_pieces_import_without_the_simulators():
         capture_output=True,
         text=True,
         timeout=300,
-        env={**__import__("os").environ, "JAX_PLATFORMS": "cpu"},
+        env={**os.environ, "JAX_PLATFORMS": "cpu"},
     )
     assert out.returncode == 0, out.stderr[-3000:]
     assert out.stdout.strip().splitlines()[-1] == "0.0"
