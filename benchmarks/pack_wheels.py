@@ -116,9 +116,13 @@ def pack(wheels: list[Path], work: Path, drop: tuple[str, ...] = DROP) -> Path:
     return bundle
 
 
+def normalise(name: str) -> str:
+    """A distribution's name as ``WARP_STAGES_NEED`` spells it (PEP 503 runs, as ``_``)."""
+    return re.sub(r"[-_.]+", "_", name).lower()
+
+
 def _distribution(wheel: Path) -> str:
-    """The wheel's distribution name, normalised as ``WARP_STAGES_NEED`` spells it."""
-    return re.sub(r"[-_.]+", "_", wheel.name.split("-")[0]).lower()
+    return normalise(wheel.name.split("-")[0])
 
 
 def main(argv=None) -> int:

@@ -1,14 +1,17 @@
-"""Helpers for testing jitted code: trace counting (no-retrace checks)."""
+"""Helpers for testing: trace counting (no-retrace checks) and refused imports (checks that
+code runs without a package that is installed here)."""
 
 from __future__ import annotations
 
 import functools
-from collections.abc import Callable
+import importlib.abc
+import sys
+from collections.abc import Callable, Iterable
 from typing import Any
 
 import jax
 
-__all__ = ["TraceCounter", "count_traces"]
+__all__ = ["TraceCounter", "count_traces", "refuse_imports"]
 
 
 class TraceCounter:
@@ -40,3 +43,25 @@ def count_traces(fn: Callable[..., Any], *calls: tuple, **jit_kwargs: Any) -> in
     for args in calls:
         jax.block_until_ready(jitted(*args))
     return counter.count
+
+
+class _Refuse(importlib.abc.MetaPathFinder):
+    def __init__(self, top_level: frozenset[str], reason: str):
+        self.top_level, self.reason = top_level, reason
+
+    def find_spec(self, name, path, target=None):
+        if name.split(".")[0] in self.top_level:
+            raise ModuleNotFoundError(f"No module named {name!r} ({self.reason})", name=name)
+        return None
+
+
+def refuse_imports(top_level: Iterable[str], reason: str = "refused") -> None:
+    """Makes every later import of the named top-level packages (and their submodules) raise
+    ``ModuleNotFoundError``, as on a machine without them; for a fresh process (a subprocess
+    test), since modules imported already stay importable.
+
+    Args:
+      top_level: top-level module names, e.g. ``{"mujoco", "brax"}``.
+      reason: said in the error after the module's name.
+    """
+    sys.meta_path.insert(0, _Refuse(frozenset(top_level), reason))

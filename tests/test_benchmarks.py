@@ -442,31 +442,19 @@ def test_wheels_packed_for_the_device_lose_only_the_dropped_members_and_install(
 
 
 _ON_THE_GPU_IMAGE_ONLY = """
-import importlib.abc, importlib.metadata as md, pathlib, re, sys
+import importlib.metadata as md, pathlib
 
-from benchmarks.pack_wheels import WARP_STAGES_NEED
-
-
-def norm(name):
-    return re.sub(r"[-_.]+", "_", name).lower()
-
+from benchmarks.pack_wheels import WARP_STAGES_NEED, normalise
+from jaxher.testing import refuse_imports
 
 lines = pathlib.Path("benchmarks/gpu_image_packages.txt").read_text().splitlines()
-allowed = {norm(n) for n in lines if n and not n.startswith("#")} | set(WARP_STAGES_NEED)
+allowed = {normalise(n) for n in lines if n and not n.startswith("#")} | set(WARP_STAGES_NEED)
 refused = {
     top
     for top, dists in md.packages_distributions().items()
-    if not {norm(d) for d in dists} & allowed and top not in ("benchmarks", "envs", "jaxher")
+    if not {normalise(d) for d in dists} & allowed and top not in ("benchmarks", "envs", "jaxher")
 }
-
-
-class Refuse(importlib.abc.MetaPathFinder):
-    def find_spec(self, name, path, target=None):
-        if name.split(".")[0] in refused:
-            raise ModuleNotFoundError(f"No module named {name!r} (not on the GPU image)")
-
-
-sys.meta_path.insert(0, Refuse())
+refuse_imports(refused, "not on the GPU image")
 import benchmarks.envs, benchmarks.warp_physics, envs, envs.impl
 from envs.fetch import scripted
 

@@ -696,19 +696,12 @@ def test_task_options_are_the_reference_tables_and_names_are_checked():
 
 
 _WITHOUT_SIMULATORS = """
-import importlib.abc
-import sys
+from jaxher.testing import refuse_imports
 
-BLOCKED = {"brax", "envs", "gymnasium", "gymnasium_robotics", "mujoco", "mujoco_warp", "warp"}
-
-
-class Refuse(importlib.abc.MetaPathFinder):
-    def find_spec(self, name, path, target=None):
-        if name.split(".")[0] in BLOCKED:
-            raise ImportError(f"{name} imported by the learner's pieces")
-
-
-sys.meta_path.insert(0, Refuse())
+refuse_imports(
+    {"brax", "envs", "gymnasium", "gymnasium_robotics", "mujoco", "mujoco_warp", "warp"},
+    "imported by the learner's pieces",
+)
 import jax
 import jax.numpy as jnp
 
