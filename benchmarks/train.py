@@ -336,6 +336,8 @@ def _run_one(args, backend, sampler, on_epoch=lambda record: None):
             "test_success_median": float(np.median(success)),
             "test_success_per_seed": success.tolist(),
             "critic_loss_median": float(np.median(m["critic_loss"])),
+            # the sampler's checks of its approximations, e.g. dtgsh's low-rank certificate
+            **{k: np.asarray(v, float).tolist() for k, v in m.items() if k.startswith("sampler_")},
         }
         curve.append(row)
         print(

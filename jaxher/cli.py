@@ -447,6 +447,7 @@ def _train(args: argparse.Namespace) -> int:
     prior = run.read_metrics()
     wall = float(prior[-1]["wall_s"]) if prior else 0.0
     status = 0
+    warned_certificate = False
     with _StopFlag() as stop:
         for epoch in range(start, cfg.train.epochs):
             t_epoch = time.perf_counter()
@@ -469,6 +470,22 @@ def _train(args: argparse.Namespace) -> int:
                     f"{int(metrics['physics_overflow'])} training episodes of epoch {epoch + 1} "
                     f"(kept out of the replay buffer); raise --env-option naconmax (now "
                     f"{env_options.get('naconmax')}) or njmax",
+                    file=sys.stderr,
+                )
+            certificate = metrics.get("sampler_dpp_certificate")
+            if certificate is not None and float(certificate) > 1 and not warned_certificate:
+                warned_certificate = True  # once a run: the row of every epoch keeps it
+                from jaxher.samplers.dtgsh import DTGSHConfig
+
+                options = dict(cfg.train.sampler_options)
+                rank = options.get("rank", DTGSHConfig.rank)
+                m = options.get("num_candidates", DTGSHConfig.num_candidates)
+                print(
+                    f"jaxher: dtgsh's low-rank k-DPP is not exact on this run's goals in epoch "
+                    f"{epoch + 1}: trace(E) / floor = {float(certificate):.3g} > 1 at rank "
+                    f"{rank} (its Nystrom kernel is off by that many floors); raise the "
+                    f"sampler option 'rank' (at most num_candidates = {m}) in "
+                    f"train.sampler_options, or use kernel 'exact'",
                     file=sys.stderr,
                 )
             state = new_state

@@ -122,7 +122,16 @@ training episodes collected (dropped ones included), is the exact int32 count.
 a physics overflow; ``physics_overflow`` the training episodes among them whose MuJoCo Warp
 buffers overflowed (always 0 on other backends; raise the env's ``naconmax`` / ``njmax``);
 ``nonfinite_loss`` is True if any loss of the epoch was NaN or inf (stop the run then).
+A sampler with checks of its approximations (``Sampler.diagnose``) adds one
+``sampler_<name>`` metric each, the worst over the shards, checked on a fresh draw from the
+epoch's final buffer: DTGSH with ``kernel="lowrank"`` adds ``sampler_dpp_certificate``
+(``<= 1``: its k-DPP draws are as exact as the exact kernel's; raise ``dtgsh.rank`` or use
+``kernel="exact"`` otherwise).
 """
+
+_DIAGNOSE_STREAM = 0x5A3D
+"""``fold_in`` constant of the key of an epoch's sampler checks (the epoch's other draws
+keep the keys they had without them)."""
 
 
 class TrainState(NamedTuple):
@@ -178,6 +187,11 @@ def _psum(p: _Parts, x: Any) -> Any:
 def _pmean(p: _Parts, x: Any) -> Any:
     """Mean over all shards (identity when unsharded)."""
     return x if p.axes is None else jax.lax.pmean(x, p.axes)
+
+
+def _pmax(p: _Parts, x: Any) -> Any:
+    """Max over all shards (identity when unsharded)."""
+    return x if p.axes is None else jax.lax.pmax(x, p.axes)
 
 
 def _shard_config(cfg: Config, episode_length: int) -> Config:
@@ -474,7 +488,14 @@ def _run_epoch(p: _Parts, state: TrainState, key: jax.Array):
         "physics_overflow": m.overflow.sum(),
         **test,
     }
-    return state, {k: metrics[k] for k in METRICS}
+    checks = p.sampler.diagnose(
+        jax.random.fold_in(key, _DIAGNOSE_STREAM),
+        state.buffer,
+        state.sampler,
+        p.cfg.train.batch_size,
+    )
+    checks = {f"sampler_{k}": _pmax(p, v) for k, v in checks.items()}
+    return state, {**{k: metrics[k] for k in METRICS}, **checks}
 
 
 def _epoch_loop(init: Callable, run_epoch: Callable, epochs: int, key: jax.Array):

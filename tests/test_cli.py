@@ -236,6 +236,18 @@ def test_every_sampler_trains_through_the_cli(tmp_path, sampler):
     assert int(row["grad_steps"]) == 4 and math.isfinite(float(row["critic_loss"]))
 
 
+def test_an_uncertified_low_rank_dpp_is_logged_and_warned_about_once(tmp_path, capsys):
+    options = '{"kernel": "lowrank", "rank": 1, "num_candidates": 16, "k": 8}'
+    argv = ["train", *TINY, "--sampler", "dtgsh", "--epochs", "2", "--set"]
+    run = tmp_path / "lowrank"
+    assert cli.main([*argv, f"train.sampler_options={options}", "--run-dir", str(run)]) == 0
+    rows = _rows(run)
+    assert len(rows) == 2 and all(float(r["sampler_dpp_certificate"]) > 1 for r in rows)
+    err = capsys.readouterr().err
+    assert err.count("low-rank k-DPP is not exact") == 1, err
+    assert "at rank 1" in err and "num_candidates = 16" in err and "kernel 'exact'" in err
+
+
 def test_compile_cache_dir_resolution():
     default = os.path.join(os.path.expanduser("~"), ".cache", "jaxher", "xla")
     assert cli.compile_cache_dir(None, {}) == default

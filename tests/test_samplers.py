@@ -254,6 +254,43 @@ def test_dtgsh_batch_is_groups_of_k_dpp_selected_candidates():
     assert_no_repeated_candidate(b, groups=2, k=4)
 
 
+def test_dtgsh_lowrank_diagnose_certifies_the_rank_of_the_candidates_goals():
+    """Every goal (achieved and desired) is one of 3 points 10 sigma apart, so each group's
+    RBF kernel has rank <= 3: rank 3 is certified (<= 1), rank 2 leaves a whole point's
+    items in the residual (trace(E) >= 1 against a floor of 1e-5 x the largest eigenvalue)."""
+    points = np.array([[0.0, 0.0], [5.0, 0.0], [0.0, 5.0]], np.float32)
+    pick = np.random.default_rng(1).integers(3, size=(E, T + 2))
+    episodes = make_episodes(points[pick[:, : T + 1]])._replace(
+        desired_goal=jnp.asarray(points[pick[:, T + 1]])
+    )
+    options = dict(num_candidates=24, k=4, clip=None, sigma=0.5, kernel="lowrank")
+    make = lambda **kw: samplers.make("dtgsh", compute_reward=ENV.compute_reward, **kw)
+    _, state, s_state = fill(make(**options, rank=3), episodes)
+    keys = [(jax.random.key(i), state, s_state) for i in range(2)]
+    for rank, certified in ((3, True), (2, False)):
+        sampler = make(**options, rank=rank)
+        diagnose = lambda key, b, s, sampler=sampler: sampler.diagnose(key, b, s, 16)
+        assert count_traces(diagnose, *keys) == 1
+        for call in keys:
+            (name, value), *others = jax.jit(diagnose)(*call).items()
+            assert name == "dpp_certificate" and not others and value.shape == ()
+            assert (float(value) <= 1) == certified, (rank, float(value))
+    with pytest.raises(ValueError, match=r"batch_size must be a multiple of k = 4.*got 6"):
+        make(**options, rank=3).diagnose(jax.random.key(0), state, s_state, 6)
+
+
+@pytest.mark.parametrize("name", [*samplers.registered(), "dtgsh-rff"])
+def test_samplers_without_an_approximation_to_check_diagnose_nothing(name):
+    options = {"dtgsh-rff": {**SMALL["dtgsh"], "kernel": "rff", "num_features": 16}}
+    sampler = samplers.make(
+        name.split("-")[0],
+        compute_reward=ENV.compute_reward,
+        **options.get(name, SMALL.get(name, {})),
+    )
+    _, state, s_state = fill(sampler, make_episodes(turning_goals([0.1, 0.3])))
+    assert sampler.diagnose(jax.random.key(0), state, s_state, 8) == {}
+
+
 def test_dtgsh_relabel_probability_option():
     sampler = samplers.make("dtgsh", compute_reward=ENV.compute_reward, **DTGSH_ALL)
     _, state, s_state = fill(sampler, make_episodes(turning_goals([0.2, 0.4])))

@@ -13,7 +13,7 @@ from scipy import stats
 
 import envs
 from envs.point import PointReach
-from jaxher import acting
+from jaxher import acting, samplers
 from jaxher import train as train_mod
 from jaxher.config import (
     Config,
@@ -569,3 +569,36 @@ def test_shared_rollout_shards_agree_with_one_shard():
         np.testing.assert_array_equal(runs[0][k], runs[1][k])
     assert np.all(np.isfinite(runs[1]["critic_loss"]))
     assert runs[1]["test_success_rate"].shape == (TINY["train.epochs"],)
+
+
+@pytest.mark.parametrize("shards", [1, 2])
+def test_sampler_checks_are_epoch_metrics_the_worst_over_the_shards(shards):
+    """DTGSH's low-rank certificate reaches the metrics as ``sampler_dpp_certificate``: each
+    shard's ``diagnose`` on its own final buffer with the epoch's diagnose key, the max."""
+    options = {"num_candidates": 16, "k": 8, "kernel": "lowrank", "rank": 1}
+    over = {
+        **TINY,
+        "train.shards": shards,
+        "train.sampler": "dtgsh",
+        "train.sampler_options": options,
+    }
+    trainer = make_train(with_overrides(Config(), over), TINY_ENV)
+    key = jax.random.key(3)
+    state, metrics = jax.jit(trainer.run_epoch)(jax.jit(trainer.init)(key), key)
+    assert set(metrics) == {*METRICS, "sampler_dpp_certificate"}
+    sampler = samplers.make("dtgsh", compute_reward=TINY_ENV.compute_reward, **options)
+    batch = TINY["train.batch_size"] // shards
+    want = []
+    for i in range(shards):
+        shard = (lambda x, i=i: x[i]) if shards > 1 else (lambda x: x)
+        shard_key = jax.random.fold_in(key, i) if shards > 1 else key
+        check = sampler.diagnose(
+            jax.random.fold_in(shard_key, train_mod._DIAGNOSE_STREAM),
+            jax.tree.map(shard, state.buffer),
+            jax.tree.map(shard, state.sampler),
+            batch,
+        )
+        want.append(float(check["dpp_certificate"]))
+    np.testing.assert_allclose(float(metrics["sampler_dpp_certificate"]), max(want), rtol=1e-5)
+    # PointReach goals spread over the arena: one pivot leaves most of the kernel's trace
+    assert float(metrics["sampler_dpp_certificate"]) > 1

@@ -19,6 +19,12 @@ learner never changes when a new sampler is added:
   step with the batch it was given and the critic's TD errors ``y - Q`` (B,), for
   prioritised samplers (HGR, PER); schedules (annealed beta, CHER's lambda) count their
   steps in the state.
+- ``diagnose(key, buffer_state, sampler_state, batch_size) -> dict[str, Array]``
+  (optional; default: none): scalar checks of a sampler's approximations, each a worst case
+  (larger is worse), on a fresh draw like ``sample``'s. The training loop calls it once an
+  epoch and reports each as the metric ``sampler_<name>``, the max over shards. DTGSH with
+  ``kernel="lowrank"`` reports ``dpp_certificate`` there (``<= 1``: its k-DPP draws are as
+  exact as the exact kernel's).
 
 Buffer rows ``[0, buffer_state.size)`` are the valid episodes. Per-episode scores belong
 in the sampler state (indexed by buffer slot), not in the buffer, because their shape is
@@ -36,9 +42,17 @@ import jax
 from jaxher.replay import BufferSpec, BufferState
 from jaxher.types import Batch, Episode
 
-__all__ = ["Sampler", "SamplerState"]
+__all__ = ["Sampler", "SamplerState", "no_diagnostics"]
 
 SamplerState = Any  # a pytree of arrays (no PRNG keys, no Python objects)
+
+
+def no_diagnostics(
+    key: jax.Array, buffer: BufferState, state: SamplerState, batch_size: int
+) -> dict[str, jax.Array]:
+    """The default ``Sampler.diagnose``: a sampler with nothing approximate to check."""
+    del key, buffer, state, batch_size
+    return {}
 
 
 class Sampler(NamedTuple):
@@ -48,3 +62,6 @@ class Sampler(NamedTuple):
     on_add: Callable[[SamplerState, BufferState, jax.Array, Episode], SamplerState]
     sample: Callable[[jax.Array, BufferState, SamplerState, int], Batch]
     update: Callable[[SamplerState, Batch, jax.Array], SamplerState]
+    diagnose: Callable[[jax.Array, BufferState, SamplerState, int], dict[str, jax.Array]] = (
+        no_diagnostics
+    )

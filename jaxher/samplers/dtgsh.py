@@ -22,7 +22,8 @@ Differences from the reference, on purpose:
   (:func:`jaxher.dpp.sample_kdpp_lowrank`): as exact as ``"exact"`` where the kernel's
   numerical rank is at most ``rank`` (Fetch goals at sigma 0.5: 11 to 13 of 100), with
   no m x m ``eigh`` and ``rank`` instead of k sequential chain-rule steps; a Nystrom
-  approximation otherwise;
+  approximation otherwise. Its ``diagnose`` checks which on a fresh draw of candidates
+  (:func:`lowrank_certificate`; the training loop logs it as ``sampler_dpp_certificate``);
 - ``kernel="rff"`` offers a cheaper approximate RBF k-DPP through random Fourier features
   and the dual sampler :func:`jaxher.dpp.sample_kdpp_dual`.
 """
@@ -49,6 +50,7 @@ __all__ = [
     "DTGSHConfig",
     "DTGSHState",
     "diversity",
+    "lowrank_certificate",
     "make_dtgsh_sampler",
     "options_for",
     "select_goals",
@@ -172,6 +174,26 @@ def select_goals(key: jax.Array, goals: jax.Array, config: DTGSHConfig) -> jax.A
     return dpp.sample_kdpp_dual(k_dpp, features, config.k)
 
 
+def lowrank_certificate(goals: jax.Array, config: DTGSHConfig) -> jax.Array:
+    """trace(E) / floor of ``kernel="lowrank"``'s k-DPP on m candidate goals.
+
+    :func:`jaxher.dpp.lowrank_certificate` of the RBF kernel :func:`select_goals` draws
+    from, at ``config.rank``: <= 1 certifies that the low-rank draw is as exact as the
+    exact kernel's (the derivation in :func:`jaxher.dpp.sample_kdpp_lowrank`); larger says
+    by how many floors its Nystrom kernel is off. The sampler's ``diagnose`` reports the
+    largest over a minibatch's groups, and the training loop logs it each epoch as
+    ``sampler_dpp_certificate``.
+
+    Args:
+      goals: (m, goal_size) relabelled goals of the candidates.
+      config: the sampler's config (``sigma``, ``rank``).
+
+    Returns:
+      Scalar ratio >= 0.
+    """
+    return dpp.lowrank_certificate(dpp.rbf_kernel(goals, config.sigma), config.rank)
+
+
 def make_dtgsh_sampler(
     *,
     compute_reward: Callable[[jax.Array, jax.Array], jax.Array],
@@ -236,38 +258,62 @@ def make_dtgsh_sampler(
         d = diversity(episodes.achieved_goal, cfg).astype(jnp.float32)
         return state._replace(diversity=state.diversity.at[slots].set(d, mode="drop"))
 
-    def sample(key: jax.Array, buffer: BufferState, state: DTGSHState, batch_size: int) -> Batch:
+    def check_batch(batch_size: int) -> int:
         if batch_size % cfg.k:
             raise ValueError(
                 f"dtgsh batch_size must be a multiple of k = {cfg.k} (one k-DPP per {cfg.k} "
                 f"transitions), got {batch_size}"
             )
+        return batch_size // cfg.k
+
+    def candidates(keys: jax.Array, buffer: BufferState, state: DTGSHState, groups: int):
+        """``groups * m`` candidate transitions by diversity and their (relabelled) goals;
+        ``keys``: (4,) keys for the episodes, times, random episodes and relabelling."""
         eps = buffer.episodes
         T = eps.action.shape[1]
         check_goals(eps.achieved_goal.shape[-1], T)
-        groups, m = batch_size // cfg.k, cfg.num_candidates
-        k_ep, k_t, k_rand, k_goal, k_dpp = jax.random.split(key, 5)
+        n = groups * cfg.num_candidates
+        k_ep, k_t, k_rand, k_goal = keys
         mask = _common.stored_mask(buffer)
-        episode_idx, _ = _common.sample_proportional(k_ep, state.diversity, mask, (groups * m,))
-        t_idx = jax.random.randint(k_t, (groups * m,), 0, T, jnp.int32)
-        random_idx, _ = _common.sample_proportional(k_rand, state.diversity, mask, (groups * m,))
+        episode_idx, _ = _common.sample_proportional(k_ep, state.diversity, mask, (n,))
+        t_idx = jax.random.randint(k_t, (n,), 0, T, jnp.int32)
+        random_idx, _ = _common.sample_proportional(k_rand, state.diversity, mask, (n,))
         goal = her.relabel(k_goal, strategy, p_relabel, episode_idx, t_idx, T, random_idx)
         goals = jnp.where(
             goal.relabelled[:, None],
             eps.achieved_goal[goal.episode_idx, goal.t_idx],
             eps.desired_goal[episode_idx],
-        ).reshape(groups, m, -1)
+        ).reshape(groups, cfg.num_candidates, -1)
+        return episode_idx, t_idx, goal, goals
+
+    def sample(key: jax.Array, buffer: BufferState, state: DTGSHState, batch_size: int) -> Batch:
+        groups, m = check_batch(batch_size), cfg.num_candidates
+        keys = jax.random.split(key, 5)  # the last for the k-DPPs
+        episode_idx, t_idx, goal, goals = candidates(keys[:4], buffer, state, groups)
         chosen = jax.vmap(lambda kk, g: select_goals(kk, g, cfg))(
-            jax.random.split(k_dpp, groups), goals
+            jax.random.split(keys[4], groups), goals
         )  # (groups, k)
         flat = (chosen + m * jnp.arange(groups)[:, None]).reshape(-1)
         pick = lambda x: x[flat]
         return her.gather(
-            eps, pick(episode_idx), pick(t_idx), jax.tree.map(pick, goal), compute_reward
+            buffer.episodes,
+            pick(episode_idx),
+            pick(t_idx),
+            jax.tree.map(pick, goal),
+            compute_reward,
         )
+
+    def diagnose(
+        key: jax.Array, buffer: BufferState, state: DTGSHState, batch_size: int
+    ) -> dict[str, jax.Array]:
+        if cfg.kernel != "lowrank":
+            return {}
+        keys = jax.random.split(key, 5)  # as sample's: the same key checks its candidates
+        goals = candidates(keys[:4], buffer, state, check_batch(batch_size))[3]
+        return {"dpp_certificate": jax.vmap(lambda g: lowrank_certificate(g, cfg))(goals).max()}
 
     def update(state: DTGSHState, batch: Batch, td_error: jax.Array) -> DTGSHState:
         del batch, td_error
         return state._replace(num_updates=state.num_updates + 1)
 
-    return Sampler(init=init, on_add=on_add, sample=sample, update=update)
+    return Sampler(init=init, on_add=on_add, sample=sample, update=update, diagnose=diagnose)
