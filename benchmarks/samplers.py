@@ -1,6 +1,7 @@
 """Cost of one minibatch of every registered replay sampler, on the default JAX device.
 
     PYTHONPATH=. python benchmarks/samplers.py [--out benchmarks/results] [--quick]
+        [--samplers her,dtgsh,dtgsh-lowrank]
 
 For each sampler of :func:`jaxher.samplers.registered` (default options, plus the
 ``VARIANTS`` below, e.g. DTGSH with its low-rank k-DPP; Fetch-like
@@ -14,7 +15,11 @@ ReLU, Adam; :mod:`jaxher.ddpg`) at the same batch size. The buffer holds 20,000 
 (the reference's 1e6 transitions) or 2,000 with ``--quick``, which also uses a smaller
 timing budget.
 
-Writes ``<out>/samplers-<device>.json`` (raw numbers, metadata) and ``.md``.
+Writes ``<out>/samplers-<device>.json`` (raw numbers, metadata) and ``.md`` after each
+sampler, so a run cut short (a device call taken back or timed out) keeps the samplers it
+finished (``complete`` false, the ones measured listed). ``her``, the ratios' baseline,
+runs first, then the ``VARIANTS`` (the options measured on fewest cards), then the rest;
+``--samplers`` runs a subset (``her`` is always added).
 """
 
 from __future__ import annotations
@@ -100,16 +105,123 @@ def ddpg_step():
     return learner, step
 
 
+def write(
+    out: str,
+    meta: dict,
+    names: list[str],
+    results: dict[str, dict],
+    ddpg_times: dict[int, dict],
+    capacity: int,
+) -> tuple[str, str, str]:
+    """Writes the JSON and Markdown of the samplers measured so far (``results``, in the
+    order of ``names``); returns both paths and the Markdown."""
+    done = [n for n in names if n in results]
+    rows = []
+    for name in done:
+        for batch_size in BATCHES:
+            t = results[name][batch_size]["sample_update"]["median_s"]
+            her_t = results["her"][batch_size]["sample_update"]["median_s"]
+            d = ddpg_times[batch_size]["median_s"]
+            rows.append(
+                [
+                    name,
+                    batch_size,
+                    _common.fmt_time(results[name][batch_size]["sample"]["median_s"]),
+                    _common.fmt_time(t),
+                    f"{t / her_t:.2f}",
+                    f"{t / d:.2f}",
+                ]
+            )
+    complete = len(done) == len(names)
+    payload = {
+        **meta,
+        "sizes": {"obs": OBS, "goal": GOAL, "action": ACT, "T": T},
+        "complete": complete,
+        "samplers_requested": names,
+        "ddpg_step": {str(b): v for b, v in ddpg_times.items()},
+        "samplers": {n: {str(b): v for b, v in results[n].items()} for n in done},
+    }
+    dev = meta["device"]
+    status = (
+        []
+        if complete
+        else [
+            f"**Partial**: {len(done)} of the {len(names)} samplers requested were measured "
+            f"({', '.join(done)}); the run stopped before "
+            f"{', '.join(n for n in names if n not in results)}.",
+            "",
+        ]
+    )
+    md = "\n".join(
+        [
+            f"# Replay samplers: cost of one minibatch ({dev['device_kind']})",
+            "",
+            f"Command: `{meta['command']}`  ",
+            f"Date: {meta['date']}; jax {meta['versions']['jax']}; buffer {capacity} episodes of "
+            f"T = {T} (obs {OBS}, goal {GOAL}, action {ACT}); default sampler options, and "
+            + ", ".join(f"{k} = {b} with {o}" for k, (b, o) in VARIANTS.items())
+            + ".",
+            "",
+            *status,
+            "`sample`: median wall time of one jitted call. `sample + update`: per step of a",
+            f"jitted lax.scan of {SCAN_STEPS} steps carrying the sampler state (what the learner",
+            "pays per gradient step). Ratios use the latter; `x ddpg step` is relative to one",
+            "jitted DDPG gradient step (3 x 256 actor and critic, Adam) at the same batch",
+            "size: "
+            + ", ".join(
+                f"B = {b}: {_common.fmt_time(v['median_s'])}" for b, v in ddpg_times.items()
+            )
+            + ".",
+            "",
+            _common.markdown_table(
+                ["sampler", "batch", "sample", "sample + update", "x her", "x ddpg step"], rows
+            ),
+        ]
+    )
+    json_path, md_path = _common.write_results(out, "samplers", payload, md)
+    return str(json_path), str(md_path), md
+
+
+def order(selected: str | None) -> list[str]:
+    """The samplers to time, ``her`` first, then the variants, then the registered rest.
+
+    Raises:
+      ValueError: for a name that is neither registered nor a variant (listing both).
+    """
+    rest = [n for n in samplers.registered() if n != "her"]
+    allowed = ["her", *VARIANTS, *rest]
+    if selected is None:
+        return allowed
+    names = [n.strip() for n in selected.split(",") if n.strip()]
+    unknown = [n for n in names if n not in allowed]
+    if unknown or not names:
+        raise ValueError(
+            f"--samplers: unknown {', '.join(map(repr, unknown)) or 'empty list'}; "
+            f"allowed: {', '.join(allowed)}"
+        )
+    return [n for n in allowed if n == "her" or n in names]
+
+
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--out", default=str(_common.REPO_ROOT / "benchmarks" / "results"))
     parser.add_argument("--quick", action="store_true", help="2,000-episode buffer, short budget")
+    parser.add_argument(
+        "--samplers",
+        default=None,
+        metavar="A,B",
+        help="comma-separated subset (registered samplers and variants); her always runs",
+    )
     args = parser.parse_args(argv)
+    try:
+        names = order(args.samplers)
+    except ValueError as e:
+        parser.error(str(e))
     capacity = 2_000 if args.quick else 20_000
     budget = 0.5 if args.quick else 2.0
     rng = np.random.default_rng(0)
-    names = [*samplers.registered(), *VARIANTS]
     learner, step = ddpg_step()
+    meta = _common.metadata(quick=args.quick, capacity_episodes=capacity, episode_length=T)
     results: dict[str, dict] = {}
     ddpg_times: dict[int, dict] = {}
     keys = [jax.random.key(i) for i in range(8)]
@@ -150,56 +262,7 @@ def main(argv=None) -> int:
                 flush=True,
             )
         del state, s_state
-    rows = []
-    for name in names:
-        for batch_size in BATCHES:
-            t = results[name][batch_size]["sample_update"]["median_s"]
-            her_t = results["her"][batch_size]["sample_update"]["median_s"]
-            d = ddpg_times[batch_size]["median_s"]
-            rows.append(
-                [
-                    name,
-                    batch_size,
-                    _common.fmt_time(results[name][batch_size]["sample"]["median_s"]),
-                    _common.fmt_time(t),
-                    f"{t / her_t:.2f}",
-                    f"{t / d:.2f}",
-                ]
-            )
-    meta = _common.metadata(quick=args.quick, capacity_episodes=capacity, episode_length=T)
-    payload = {
-        **meta,
-        "sizes": {"obs": OBS, "goal": GOAL, "action": ACT, "T": T},
-        "ddpg_step": {str(b): v for b, v in ddpg_times.items()},
-        "samplers": {n: {str(b): v for b, v in r.items()} for n, r in results.items()},
-    }
-    dev = meta["device"]
-    md = "\n".join(
-        [
-            f"# Replay samplers: cost of one minibatch ({dev['device_kind']})",
-            "",
-            f"Command: `{meta['command']}`  ",
-            f"Date: {meta['date']}; jax {meta['versions']['jax']}; buffer {capacity} episodes of "
-            f"T = {T} (obs {OBS}, goal {GOAL}, action {ACT}); default sampler options, and "
-            + ", ".join(f"{k} = {b} with {o}" for k, (b, o) in VARIANTS.items())
-            + ".",
-            "",
-            "`sample`: median wall time of one jitted call. `sample + update`: per step of a",
-            f"jitted lax.scan of {SCAN_STEPS} steps carrying the sampler state (what the learner",
-            "pays per gradient step). Ratios use the latter; `x ddpg step` is relative to one",
-            "jitted DDPG gradient step (3 x 256 actor and critic, Adam) at the same batch",
-            "size: "
-            + ", ".join(
-                f"B = {b}: {_common.fmt_time(v['median_s'])}" for b, v in ddpg_times.items()
-            )
-            + ".",
-            "",
-            _common.markdown_table(
-                ["sampler", "batch", "sample", "sample + update", "x her", "x ddpg step"], rows
-            ),
-        ]
-    )
-    json_path, md_path = _common.write_results(args.out, "samplers", payload, md)
+        json_path, md_path, md = write(args.out, meta, names, results, ddpg_times, capacity)
     print(md)
     print(f"wrote {json_path} and {md_path}")
     return 0

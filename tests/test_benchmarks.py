@@ -594,3 +594,48 @@ def test_envs_merge_puts_a_device_calls_rows_into_that_devices_file(tmp_path):
         impls["jax"]["env_steps_per_s"] == 2.0 and impls["jax"]["run"]["command"] == "new command"
     )
     assert "warp" in impls and (tmp_path / "envs-nvidia-h200.md").read_text().count("FetchPush")
+
+
+def test_samplers_benchmark_keeps_what_it_finished_when_cut_short(tmp_path, monkeypatch, capsys):
+    from benchmarks import _common
+    from benchmarks import samplers as bench
+
+    assert bench.order(None)[:2] == ["her", "dtgsh-lowrank"]
+    assert bench.order("per, dtgsh-lowrank") == ["her", "dtgsh-lowrank", "per"]
+    for bad in ("her,dtgsh-fast", ","):
+        with pytest.raises(SystemExit):
+            bench.main(["--samplers", bad])
+        assert "allowed: her, dtgsh-lowrank" in capsys.readouterr().err
+    # one call per timing and a small buffer: the test is of what is written, not of speed
+    monkeypatch.setattr(_common, "time_call", lambda fn, args, **kw: _timed_once(fn, args))
+    monkeypatch.setattr(bench, "BATCHES", (64,))
+    filled, calls = bench.filled, []
+
+    def filled_then_cut(sampler, capacity, rng):
+        calls.append(capacity)
+        if len(calls) == 3:  # the third sampler's buffer: the call is taken back
+            raise KeyboardInterrupt
+        return filled(sampler, 500, rng)
+
+    monkeypatch.setattr(bench, "filled", filled_then_cut)
+    with pytest.raises(KeyboardInterrupt):
+        bench.main(["--quick", "--out", str(tmp_path), "--samplers", "dtgsh-lowrank,hebp"])
+    (path,) = tmp_path.glob("samplers-*.json")
+    payload = json.loads(path.read_text())
+    assert payload["complete"] is False
+    assert payload["samplers_requested"] == ["her", "dtgsh-lowrank", "hebp"]
+    assert list(payload["samplers"]) == ["her", "dtgsh-lowrank"]
+    md = path.with_suffix(".md").read_text()
+    assert "**Partial**: 2 of the 3" in md and "before hebp" in md
+    assert "| dtgsh-lowrank | 64 |" in md
+
+
+def _timed_once(fn, args_list):
+    import time
+
+    import jax
+
+    t0 = time.perf_counter()
+    jax.block_until_ready(fn(*args_list[0]))
+    t = time.perf_counter() - t0
+    return {"median_s": t, "p10_s": t, "p90_s": t, "repeats": 1}
