@@ -13,7 +13,9 @@ program ``benchmarks/train.py`` runs), and with ``--rollout`` those of the cycle
 alone. Sizes come from ``jaxher.cli.backend_defaults`` for the backend, under ``--set``.
 Every program is compiled from scratch: the persistent compilation cache is switched off.
 
-Writes ``<out>/compile-<env>[-<physics>][-<tag>]-<device>.json`` / ``.md``.
+Writes ``<out>/compile-<env>[-<physics>][-<tag>]-<device>.json`` / ``.md`` after each mode
+(a FetchPush epoch compiles for minutes on an H100: a call that times out in the second
+keeps the first, ``complete`` false).
 """
 
 from __future__ import annotations
@@ -95,8 +97,20 @@ def _markdown(payload) -> str:
         ]
         for r in payload["modes"]
     ]
-    sep, shared = (payload["modes"][i]["epoch"] for i in (0, 1))
     total = lambda e: e["lower_s"] + e["compile_s"]
+    if len(payload["modes"]) == len(MODES):
+        sep, shared = (payload["modes"][i]["epoch"] for i in (0, 1))
+        summary = (
+            f"Shared / separate: XLA compile {shared['compile_s'] / sep['compile_s']:.2f}, "
+            f"lower + compile {total(shared) / total(sep):.2f}. Each program is compiled once, "
+            "from scratch (no persistent cache), in this one run."
+        )
+    else:
+        done = [r["test_rollout"] for r in payload["modes"]]
+        summary = (
+            f"**Partial**: only {', '.join(done)} was compiled; the run stopped before "
+            f"{', '.join(m for m in MODES if m not in done)}, so there is no ratio."
+        )
     return "\n".join(
         [
             f"# Epoch compile time: {payload['env_name']} on {payload['device']['device_kind']}",
@@ -121,9 +135,7 @@ def _markdown(payload) -> str:
                 rows,
             ),
             "",
-            f"Shared / separate: XLA compile {shared['compile_s'] / sep['compile_s']:.2f}, "
-            f"lower + compile {total(shared) / total(sep):.2f}. Each program is compiled once, "
-            "from scratch (no persistent cache), in this one run.",
+            summary,
             *(["", payload["note"]] if payload.get("note") else []),
         ]
     )
@@ -160,6 +172,10 @@ def _run(args) -> int:
             **overrides,
         },
     )
+    t = base.train
+    fields = ("num_envs", "n_test_episodes", "cycles_per_epoch", "grad_steps_per_cycle")
+    sizes = {k: getattr(t, k) for k in (*fields, "batch_size")}
+    name = _common.run_name("compile", args.env, env_options.get("physics"), tag=args.tag)
     modes = []
     for mode in MODES:
         cfg = with_overrides(base, {"train.test_rollout": mode})
@@ -173,28 +189,18 @@ def _run(args) -> int:
             flush=True,
         )
         modes.append(row)
-    t = base.train
-    payload = _common.metadata(
-        benchmark="compile",
-        env_name=args.env,
-        env_options=env_options,
-        seeds=args.seeds,
-        sizes={
-            k: getattr(t, k)
-            for k in (
-                "num_envs",
-                "n_test_episodes",
-                "cycles_per_epoch",
-                "grad_steps_per_cycle",
-                "batch_size",
-            )
-        },
-        modes=modes,
-    )
-    payload["versions"].update(_common.versions(("mujoco-mjx",)))
-    name = _common.run_name("compile", args.env, env_options.get("physics"), tag=args.tag)
-    md = _markdown(payload)
-    path, _ = _common.write_results(args.out, name, payload, md)
+        payload = _common.metadata(
+            benchmark="compile",
+            env_name=args.env,
+            env_options=env_options,
+            seeds=args.seeds,
+            sizes=sizes,
+            modes=modes,
+            complete=len(modes) == len(MODES),
+        )
+        payload["versions"].update(_common.versions(("mujoco-mjx",)))
+        md = _markdown(payload)
+        path, _ = _common.write_results(args.out, name, payload, md)
     print(md)
     print(f"wrote {path}")
     return 0

@@ -113,10 +113,37 @@ def test_compile_benchmark_measures_both_modes_and_writes_its_files(tmp_path):
     (path,) = tmp_path.glob("compile-pointreach-t-*.json")
     payload = json.loads(path.read_text())
     assert [m["test_rollout"] for m in payload["modes"]] == ["separate", "shared"]
+    assert payload["complete"] is True
     assert all(m["epoch"]["compile_s"] > 0 and m["rollout"] is None for m in payload["modes"])
     assert "| shared | 4 |" in path.with_suffix(".md").read_text()
     with pytest.raises(SystemExit):
         compile_bench._args(["--seeds", "0"])
+
+
+def test_compile_benchmark_keeps_the_first_mode_when_the_second_is_cut(tmp_path, monkeypatch):
+    from benchmarks import compile as compile_bench
+
+    def measure(cfg, env, seeds, rollout):
+        if cfg.train.test_rollout == "shared":
+            raise KeyboardInterrupt  # the call's time ran out in the second compile
+        return {
+            "test_rollout": "separate",
+            "rollout_envs": cfg.train.num_envs,
+            "epoch": {"lower_s": 1.5, "compile_s": 2.5},
+            "rollout": None,
+        }
+
+    monkeypatch.setattr(compile_bench, "measure", measure)
+    with pytest.raises(KeyboardInterrupt):
+        compile_bench.main(["--env", "PointReach", "--out", str(tmp_path), "--tag", "cut"])
+    (path,) = tmp_path.glob("compile-pointreach-cut-*.json")
+    payload = json.loads(path.read_text())
+    assert payload["complete"] is False and [m["test_rollout"] for m in payload["modes"]] == [
+        "separate"
+    ]
+    md = path.with_suffix(".md").read_text()
+    assert "**Partial**: only separate was compiled" in md and "before shared" in md
+    assert "| separate |" in md and "Shared / separate" not in md
 
 
 TRAIN_TINY = [
