@@ -130,6 +130,11 @@ def write(
                     _common.fmt_time(t),
                     f"{t / her_t:.2f}",
                     f"{t / d:.2f}",
+                    ", ".join(
+                        f"{c} {v:.3g}"
+                        for c, v in results[name][batch_size].get("checks", {}).items()
+                    )
+                    or "-",
                 ]
             )
     complete = len(done) == len(names)
@@ -167,14 +172,25 @@ def write(
             f"jitted lax.scan of {SCAN_STEPS} steps carrying the sampler state (what the learner",
             "pays per gradient step). Ratios use the latter; `x ddpg step` is relative to one",
             "jitted DDPG gradient step (3 x 256 actor and critic, Adam) at the same batch",
-            "size: "
+            "size. `checks`: the sampler's own checks of its approximations on these goals",
+            "(`Sampler.diagnose`; `dpp_certificate` <= 1: the low-rank k-DPP draws as exactly",
+            "as the exact kernel). DDPG step: "
             + ", ".join(
                 f"B = {b}: {_common.fmt_time(v['median_s'])}" for b, v in ddpg_times.items()
             )
             + ".",
             "",
             _common.markdown_table(
-                ["sampler", "batch", "sample", "sample + update", "x her", "x ddpg step"], rows
+                [
+                    "sampler",
+                    "batch",
+                    "sample",
+                    "sample + update",
+                    "x her",
+                    "x ddpg step",
+                    "checks",
+                ],
+                rows,
             ),
         ]
     )
@@ -250,7 +266,16 @@ def main(argv=None) -> int:
             r_sample = _common.time_call(sample, args_list, budget_s=budget)
             r_full = _common.time_call(sample_update, args_list, budget_s=budget)
             r_full = {key: v / SCAN_STEPS if key.endswith("_s") else v for key, v in r_full.items()}
-            results[name][batch_size] = {"sample": r_sample, "sample_update": r_full}
+            # the sampler's own checks of its approximations on these goals (Sampler.diagnose;
+            # dtgsh-lowrank: its certificate, <= 1 when the draw is as exact as dtgsh's)
+            checks = jax.jit(lambda k, b, s, n=batch_size, smp=sampler: smp.diagnose(k, b, s, n))(
+                keys[0], state, s_state
+            )
+            results[name][batch_size] = {
+                "sample": r_sample,
+                "sample_update": r_full,
+                "checks": {c: float(v) for c, v in checks.items()},
+            }
             if batch_size not in ddpg_times:
                 batches = [sample(k, state, s_state) for k in keys[:2]]
                 ddpg_times[batch_size] = _common.time_call(

@@ -652,6 +652,10 @@ def test_samplers_benchmark_keeps_what_it_finished_when_cut_short(tmp_path, monk
     assert payload["complete"] is False
     assert payload["samplers_requested"] == ["her", "dtgsh-lowrank", "hebp"]
     assert list(payload["samplers"]) == ["her", "dtgsh-lowrank"]
+    assert payload["samplers"]["her"]["64"]["checks"] == {}
+    # Fetch-like goals (a 0.3 m box) at sigma 0.5: rank 24 is enough, as benchmarks/dpp.py found
+    (cert,) = payload["samplers"]["dtgsh-lowrank"]["64"]["checks"].values()
+    assert 0 <= cert <= 1
     md = path.with_suffix(".md").read_text()
     assert "**Partial**: 2 of the 3" in md and "before hebp" in md
     assert "| dtgsh-lowrank | 64 |" in md
