@@ -22,7 +22,8 @@ Measures, in one run on ``jax.devices()[0]``:
       ``eigh``) for one DTGSH minibatch, per call and amortised, as a ratio to the DDPG
       step, with its certificate trace(E) / floor per goal type (<= 1: the draw is as
       exact as ``sample_kdpp``'s; above: a Nystrom approximation).
-Writes ``<out>/dpp-<device>.json`` (raw numbers and metadata) and ``<out>/dpp-<device>.md``.
+Writes ``<out>/dpp-<device>.json`` (raw numbers and metadata) and ``<out>/dpp-<device>.md``
+after each part (``SECTIONS``), so a call that times out keeps the parts it finished.
 """
 
 from __future__ import annotations
@@ -431,6 +432,10 @@ def main(argv=None) -> None:
     print(f"device: {info['device_kind']} ({info['platform']}); quick={quick}", flush=True)
     results: dict = {"m": NUM_CANDIDATES, "k": NUM_SELECTED}
 
+    def save():  # after each part: a call that times out keeps the parts it finished
+        payload = _common.metadata(benchmark="dpp", quick=quick, results=results)
+        return _common.write_results(args.out, "dpp", payload, to_markdown(payload))
+
     # (a) exact k-DPP throughput, and the numerical rank that explains its behaviour.
     results["exact_kdpp"] = []
     for kind, (_, sigma) in GOALS.items():
@@ -449,6 +454,7 @@ def main(argv=None) -> None:
         kind: numerical_rank(make_goals(rng, kind, (8, NUM_CANDIDATES)), sigma)
         for kind, (_, sigma) in GOALS.items()
     }
+    save()
 
     # (b) one DTGSH minibatch (4 x k-DPP) vs one DDPG step, per call and amortised in a scan.
     init, step, make_batch = make_ddpg_step()
@@ -477,6 +483,7 @@ def main(argv=None) -> None:
         )
     )
     results["minibatch"] = minibatch
+    save()
 
     # (c) + (d) trajectory diversity, JAX vs the NumPy reference.
     num_episodes = 2_000 if quick else 20_000
@@ -502,6 +509,7 @@ def main(argv=None) -> None:
         "speedup": div_np["median_s"] / div_jax["median_s"],
     }
     print(f"  trajectory diversity: {results['trajectory_diversity']['speedup']:.1f}x NumPy")
+    save()
 
     # (d) NumPy reference k-DPP: one Python loop per sample, kernel construction included.
     reference = {}
@@ -528,6 +536,7 @@ def main(argv=None) -> None:
         }
         print(f"  NumPy reference k-DPP {kind}: {_common.fmt_time(per_sample)} per sample")
     results["numpy_reference_kdpp"] = reference
+    save()
 
     # (e) dual sampler on random Fourier features, next to the exact sampler.
     results["dual_rff"] = []
@@ -561,6 +570,7 @@ def main(argv=None) -> None:
         for kind in GOALS
         for m, k in ((8, 3),) + (() if quick else ((10, 5),))
     ]
+    save()
 
     # (f) the low-rank sampler for one minibatch, against the same DDPG step.
     results["lowrank"] = []
@@ -583,9 +593,19 @@ def main(argv=None) -> None:
                 f" a DDPG step amortised; trace(E)/floor max {max(cert):.2g}"
             )
     results["total_runtime_s"] = time.perf_counter() - t_start
-    payload = _common.metadata(benchmark="dpp", quick=quick, results=results)
-    json_path, md_path = _common.write_results(args.out, "dpp", payload, to_markdown(payload))
+    json_path, md_path = save()
     print(f"wrote {json_path} and {md_path} in {results['total_runtime_s']:.0f} s")
+
+
+SECTIONS = (
+    ("exact_kdpp", "(a) exact k-DPP"),
+    ("minibatch", "(b) DTGSH minibatch"),
+    ("trajectory_diversity", "(c) trajectory diversity"),
+    ("numpy_reference_kdpp", "(d) NumPy reference"),
+    ("rff_tv", "(e) random features"),
+    ("lowrank", "(f) low-rank"),
+)
+"""The parts of a run, in order, by the results key that completes each."""
 
 
 def to_markdown(payload: dict) -> str:
@@ -601,6 +621,17 @@ def to_markdown(payload: dict) -> str:
         f"m = {res['m']} candidates, k = {res['k']} selected; times are medians of"
         " block_until_ready'd jitted calls (fresh inputs per call, compile excluded).",
         "",
+    ]
+    if "total_runtime_s" not in res:
+        done = [name for key, name in SECTIONS if key in res]
+        lines += [
+            f"**Partial**: the run stopped after {len(done)} of {len(SECTIONS)} parts"
+            + (f" (done: {', '.join(done)})." if done else "."),
+            "",
+        ]
+    if "exact_kdpp" not in res:
+        return "\n".join(lines)
+    lines += [
         "## (a) Exact k-DPP(64 of 100), RBF kernel construction included",
         "",
         _common.markdown_table(
@@ -616,6 +647,10 @@ def to_markdown(payload: dict) -> str:
         + ". Where this is below k = 64, the floor decides the rest of the draw (see"
         " jaxher/dpp.py).",
         "",
+    ]
+    if "minibatch" not in res:
+        return "\n".join(lines)
+    lines += [
         "## (b) One DTGSH minibatch (4 x k-DPP(64 of 100)) vs one DDPG step (batch 256)",
         "",
     ]
@@ -661,6 +696,8 @@ def to_markdown(payload: dict) -> str:
             ),
             "",
         ]
+    if "trajectory_diversity" not in res:
+        return "\n".join(lines)
     lines += [
         "## (c, d) Trajectory diversity and the NumPy reference",
         "",
@@ -674,7 +711,7 @@ def to_markdown(payload: dict) -> str:
             f"{td['speedup']:.1f}x",
         ]
     ]
-    for kind in GOALS:
+    for kind in GOALS if "numpy_reference_kdpp" in res else ():
         r = res["numpy_reference_kdpp"][kind]
         rows.append(
             [
@@ -687,6 +724,10 @@ def to_markdown(payload: dict) -> str:
     lines += [
         _common.markdown_table(["work", "jaxher (JAX)", "NumPy reference", "speed-up"], rows),
         "",
+    ]
+    if "numpy_reference_kdpp" not in res:
+        return "\n".join(lines)
+    lines += [
         "NumPy reference port, per goal type: sizes returned (k = 64 asked; the reference"
         " code pads a short draw with uniform picks) and how many of its float64 linear-space"
         " ESP tables underflowed to e_64 = 0 (which makes its eigenvector selection"
@@ -698,6 +739,10 @@ def to_markdown(payload: dict) -> str:
         )
         + ".",
         "",
+    ]
+    if "rff_tv" not in res:  # written with dual_rff
+        return "\n".join(lines)
+    lines += [
         "## (e) Dual sampler on random Fourier features",
         "",
         _common.markdown_table(
@@ -777,7 +822,8 @@ def to_markdown(payload: dict) -> str:
             ),
             "",
         ]
-    lines.append(f"Total benchmark runtime {res['total_runtime_s']:.0f} s.")
+    if "total_runtime_s" in res:
+        lines.append(f"Total benchmark runtime {res['total_runtime_s']:.0f} s.")
     return "\n".join(lines)
 
 

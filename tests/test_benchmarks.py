@@ -670,3 +670,21 @@ def _timed_once(fn, args_list):
     jax.block_until_ready(fn(*args_list[0]))
     t = time.perf_counter() - t0
     return {"median_s": t, "p10_s": t, "p90_s": t, "repeats": 1}
+
+
+def test_dpp_benchmark_renders_the_parts_a_cut_run_finished():
+    from benchmarks import _common
+    from benchmarks import dpp as bench
+
+    payload = json.loads((_common.REPO_ROOT / "benchmarks/results/dpp-cpu.json").read_text())
+    full = payload["results"]
+    assert "Total benchmark runtime" in bench.to_markdown(payload)
+    # each part's keys, as main() holds them when it saves after that part
+    with_part = {"exact_kdpp": ["numerical_rank"], "rff_tv": ["dual_rff"]}
+    kept = {"m": full["m"], "k": full["k"]}
+    headings = ["## (a)", "## (b)", "## (c, d)", "NumPy reference port", "## (e)", "## (f)"]
+    for i, (key, name) in enumerate(bench.SECTIONS):
+        md = bench.to_markdown({**payload, "results": dict(kept)})
+        assert f"stopped after {i} of {len(bench.SECTIONS)} parts" in md
+        assert [h in md for h in headings] == [j < i for j in range(len(headings))], name
+        kept.update({k: full[k] for k in (key, *with_part.get(key, ()))})
