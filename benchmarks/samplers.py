@@ -16,7 +16,7 @@ ReLU, Adam; :mod:`jaxher.ddpg`) at the same batch size. The buffer holds 20,000 
 timing budget.
 
 Writes ``<out>/samplers-<device>.json`` (raw numbers, metadata) and ``.md`` after each
-sampler, so a run cut short (a device call taken back or timed out) keeps the samplers it
+sampler, so a run cut short (a device call that times out) keeps the samplers it
 finished (``complete`` false, the ones measured listed). ``her``, the ratios' baseline,
 runs first, then the ``VARIANTS`` (the options measured on fewest cards), then the rest;
 ``--samplers`` runs a subset (``her`` is always added).
@@ -211,10 +211,8 @@ def order(selected: str | None) -> list[str]:
     names = [n.strip() for n in selected.split(",") if n.strip()]
     unknown = [n for n in names if n not in allowed]
     if unknown or not names:
-        raise ValueError(
-            f"--samplers: unknown {', '.join(map(repr, unknown)) or 'empty list'}; "
-            f"allowed: {', '.join(allowed)}"
-        )
+        what = f"unknown {', '.join(map(repr, unknown))}" if unknown else "no names given"
+        raise ValueError(f"--samplers: {what}; allowed: {', '.join(allowed)}")
     return [n for n in allowed if n == "her" or n in names]
 
 
