@@ -20,6 +20,8 @@
 #   envs-hand    HandManipulateBlockRotateXYZ throughput, reference and fast, N = 4k / 16k
 #   dpp          benchmarks/dpp.py (stages of the DTGSH selection, Jacobi eigh on GPU)
 #   samplers     benchmarks/samplers.py
+#   short        for a session's last ~400 s: samplers.py for her, dtgsh and dtgsh-lowrank (at
+#                most 150 s), then HandManipulateBlockRotateXYZ "fast" at N = 16,384 (carry .whl)
 #   parts        keeps the part carried in .wq/N (benchmarks/pack_wheels.py, split_wheel.sh)
 #                in runs/wq and joins the file there once every part has come (one call per
 #                part); a bundle of wheels is unpacked there, and later stages install from it
@@ -59,7 +61,7 @@ stage=${1:?usage: campaign.sh STAGE [OUT]}
 out=${2:-${OUT:-benchmarks/results}}
 self="$(cd "$(dirname "$0")" && pwd)/$(basename "$0")"
 stages="reach reach-side push envs-fetch envs-hand dpp samplers compile pnp-her pnp-dtgsh hand-her
-  hand-dtgsh pnp-both hand-both parts warp-physics envs-warp envs-hand-warp"
+  hand-dtgsh pnp-both hand-both parts warp-physics envs-warp envs-hand-warp short"
 stages=$(echo $stages)
 if [[ " $stages " != *" $stage "* ]]; then  # before any install or compile
   echo "unknown stage '$stage'; stages: $stages" >&2
@@ -182,6 +184,12 @@ case $stage in
   warp-physics) run python3 benchmarks/warp_physics.py --out "$out" --tasks FetchPush --physics fast \
          --sizes 1536 16384 --warp-box-box primitive ccd ;;
   samplers) run python3 benchmarks/samplers.py --out "$out" ;;
+  # For a session's last ~400 s of device time: the samplers never measured on a GPU
+  # (pure JAX; files written after each, so the timeout keeps what finished), then the
+  # Hand env at the N not yet measured.
+  short) run timeout 150 python3 benchmarks/samplers.py --out "$out" --samplers her,dtgsh,dtgsh-lowrank \
+           || echo "short: samplers.py stopped at 150 s; its files hold the samplers that finished"
+         run $envs --tasks HandManipulateBlockRotateXYZ --physics fast --sizes 16384 ;;
   compile) run python3 benchmarks/compile.py --out "$out" --env FetchPush --env-option physics=fast \
          $big ;;
   # Repeated calls on one warm machine continue the run (runs/ is git-ignored, so it stays

@@ -326,6 +326,10 @@ def test_campaign_stages_check_their_input_and_both_runs_two_resumable_stages(tm
     dry = campaign("envs-hand-warp", str(tmp_path), DRY_RUN="1")
     assert dry.returncode == 0 and "--tasks HandManipulateBlockRotateXYZ" in dry.stdout
     assert "--impl warp jax" in dry.stdout and "--sizes 16384" in dry.stdout
+    dry = campaign("short", str(tmp_path), DRY_RUN="1")
+    samplers_line, envs_line = dry.stdout.splitlines()
+    assert samplers_line.startswith("timeout 150 python3 benchmarks/samplers.py")
+    assert "dtgsh-lowrank" in samplers_line and "--sizes 16384" in envs_line
 
 
 def _checkout(root, *scripts):
