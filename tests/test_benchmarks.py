@@ -644,7 +644,7 @@ def test_samplers_benchmark_keeps_what_it_finished_when_cut_short(tmp_path, monk
 
     def filled_then_cut(sampler, capacity, rng):
         calls.append(capacity)
-        if len(calls) == 3:  # the third sampler's buffer: the call is taken back
+        if len(calls) == 3:  # the third sampler's buffer: the call's time runs out
             raise KeyboardInterrupt
         return filled(sampler, 500, rng)
 
