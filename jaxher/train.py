@@ -125,8 +125,8 @@ buffers overflowed (always 0 on other backends; raise the env's ``naconmax`` / `
 A sampler with checks of its approximations (``Sampler.diagnose``) adds one
 ``sampler_<name>`` metric each, the worst over the shards, checked on a fresh draw from the
 epoch's final buffer: DTGSH with ``kernel="lowrank"`` adds ``sampler_dpp_certificate``
-(``<= 1``: its k-DPP draws are as exact as the exact kernel's; raise ``dtgsh.rank`` or use
-``kernel="exact"`` otherwise).
+(``<= 1``: its k-DPP draws are as exact as the exact kernel's; otherwise raise the sampler
+option ``rank`` in ``train.sampler_options`` or use ``kernel="exact"``).
 """
 
 _DIAGNOSE_STREAM = 0x5A3D
