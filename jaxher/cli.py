@@ -381,7 +381,7 @@ def _train(args: argparse.Namespace) -> int:
     import envs
     from jaxher.checkpoint import CheckpointStore
     from jaxher.rundir import RunDir
-    from jaxher.train import make_train
+    from jaxher.train import make_train, sampler_options
 
     if args.checkpoint_every < 1:
         raise SystemExit(f"jaxher: --checkpoint-every must be >= 1, got {args.checkpoint_every}")
@@ -477,7 +477,7 @@ def _train(args: argparse.Namespace) -> int:
                 warned_certificate = True  # once a run: the row of every epoch keeps it
                 from jaxher.samplers.dtgsh import DTGSHConfig
 
-                options = dict(cfg.train.sampler_options)
+                options = sampler_options(cfg)  # as the run's sampler has them
                 rank = options.get("rank", DTGSHConfig.rank)
                 m = options.get("num_candidates", DTGSHConfig.num_candidates)
                 print(

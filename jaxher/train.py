@@ -266,16 +266,30 @@ def _build(cfg: Config, env: Any, axes: tuple[str, ...] | None = None) -> _Parts
         compute_reward=env.compute_reward,
         strategy=cfg.replay.strategy,
         replay_k=cfg.replay.replay_k,
-        # the reference's per-task settings (e.g. DTGSH's sigma), under the user's options
-        **{
-            **samplers.task_options(cfg.train.sampler, cfg.train.env),
-            **dict(cfg.train.sampler_options),
-        },
+        **sampler_options(cfg),
     )
     ddpg = make_ddpg(
         networks, normalizer, cfg.ddpg, gamma=d.gamma, clip_return=d.clip_return, axis_name=axes
     )
     return _Parts(cfg, d, env, normalizer, ddpg, buffer, sampler, shards, axes)
+
+
+def sampler_options(cfg: Config) -> dict:
+    """The options the run's sampler is made with.
+
+    The reference's per-task settings (e.g. DTGSH's sigma for the Hand tasks,
+    ``samplers.task_options``) under the user's ``train.sampler_options``, which win.
+
+    Args:
+      cfg: the run's config.
+
+    Returns:
+      The keyword options passed to ``samplers.make`` for ``cfg.train.sampler``.
+    """
+    return {
+        **samplers.task_options(cfg.train.sampler, cfg.train.env),
+        **dict(cfg.train.sampler_options),
+    }
 
 
 def _init(p: _Parts, key: jax.Array) -> TrainState:

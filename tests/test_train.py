@@ -182,6 +182,18 @@ def test_derive_gamma_clip_capacity_and_replay_ratio():
     assert derive(with_overrides(Config(), {"replay.strategy": "none"}), env).relabel_p == 0.0
 
 
+def test_sampler_options_are_the_task_table_under_the_users_options():
+    cfg = with_overrides(
+        Config(),
+        {"train.env": "HandManipulateBlockRotateXYZ", "train.sampler": "dtgsh"},
+    )
+    table = samplers.task_options("dtgsh", "HandManipulateBlockRotateXYZ")
+    assert table and train_mod.sampler_options(cfg) == table
+    mine = with_overrides(cfg, {"train.sampler_options": {"sigma": 0.3, "rank": 12}})
+    assert train_mod.sampler_options(mine) == {**table, "sigma": 0.3, "rank": 12}
+    assert train_mod.sampler_options(Config()) == {}  # PointReach her: no table
+
+
 def test_with_overrides_returns_a_validated_copy():
     cfg = Config()
     new = with_overrides(
