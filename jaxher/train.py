@@ -91,6 +91,7 @@ __all__ = [
     "host_policy",
     "make_cycle_pieces",
     "make_train",
+    "sampler_options",
 ]
 
 SHARD_AXIS = "shards"
