@@ -266,14 +266,14 @@ def make_dtgsh_sampler(
             )
         return batch_size // cfg.k
 
-    def candidates(keys: jax.Array, buffer: BufferState, state: DTGSHState, groups: int):
-        """``groups * m`` candidate transitions by diversity and their (relabelled) goals;
-        ``keys``: (4,) keys for the episodes, times, random episodes and relabelling."""
+    def candidates(key: jax.Array, buffer: BufferState, state: DTGSHState, groups: int):
+        """``groups * m`` candidate transitions by diversity and their (relabelled) goals,
+        and the key left for the k-DPPs (``sample`` and ``diagnose`` draw the same ones)."""
         eps = buffer.episodes
         T = eps.action.shape[1]
         check_goals(eps.achieved_goal.shape[-1], T)
         n = groups * cfg.num_candidates
-        k_ep, k_t, k_rand, k_goal = keys
+        k_ep, k_t, k_rand, k_goal, k_dpp = jax.random.split(key, 5)
         mask = _common.stored_mask(buffer)
         episode_idx, _ = _common.sample_proportional(k_ep, state.diversity, mask, (n,))
         t_idx = jax.random.randint(k_t, (n,), 0, T, jnp.int32)
@@ -284,14 +284,13 @@ def make_dtgsh_sampler(
             eps.achieved_goal[goal.episode_idx, goal.t_idx],
             eps.desired_goal[episode_idx],
         ).reshape(groups, cfg.num_candidates, -1)
-        return episode_idx, t_idx, goal, goals
+        return episode_idx, t_idx, goal, goals, k_dpp
 
     def sample(key: jax.Array, buffer: BufferState, state: DTGSHState, batch_size: int) -> Batch:
         groups, m = check_batch(batch_size), cfg.num_candidates
-        keys = jax.random.split(key, 5)  # the last for the k-DPPs
-        episode_idx, t_idx, goal, goals = candidates(keys[:4], buffer, state, groups)
+        episode_idx, t_idx, goal, goals, k_dpp = candidates(key, buffer, state, groups)
         chosen = jax.vmap(lambda kk, g: select_goals(kk, g, cfg))(
-            jax.random.split(keys[4], groups), goals
+            jax.random.split(k_dpp, groups), goals
         )  # (groups, k)
         flat = (chosen + m * jnp.arange(groups)[:, None]).reshape(-1)
         pick = lambda x: x[flat]
@@ -308,8 +307,7 @@ def make_dtgsh_sampler(
     ) -> dict[str, jax.Array]:
         if cfg.kernel != "lowrank":
             return {}
-        keys = jax.random.split(key, 5)  # as sample's: the same key checks its candidates
-        goals = candidates(keys[:4], buffer, state, check_batch(batch_size))[3]
+        goals = candidates(key, buffer, state, check_batch(batch_size))[3]
         return {"dpp_certificate": jax.vmap(lambda g: lowrank_certificate(g, cfg))(goals).max()}
 
     def update(state: DTGSHState, batch: Batch, td_error: jax.Array) -> DTGSHState:
