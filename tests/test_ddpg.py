@@ -153,13 +153,12 @@ def test_update_targets_polyak_averages_once():
     ddpg, _, state, stats, batch = _setup()
     new, _ = UPDATE(state, stats, batch)
     updated = jax.jit(ddpg.update_targets)(new)
-    for t, o, u in zip(
-        jax.tree.leaves(new.target_actor),
-        jax.tree.leaves(new.actor),
-        jax.tree.leaves(updated.target_actor),
-        strict=True,
-    ):
-        np.testing.assert_allclose(u, 0.95 * t + 0.05 * o, rtol=1e-6, atol=1e-7)
+    for target, online in (("target_actor", "actor"), ("target_critic", "critic")):
+        ts, os_ = jax.tree.leaves(getattr(new, target)), jax.tree.leaves(getattr(new, online))
+        # informative: the update moved the online nets away from their targets
+        assert any(not np.allclose(t, o) for t, o in zip(ts, os_, strict=True)), online
+        for t, o, u in zip(ts, os_, jax.tree.leaves(getattr(updated, target)), strict=True):
+            np.testing.assert_allclose(u, 0.95 * t + 0.05 * o, rtol=1e-6, atol=1e-7)
     for a, b in zip(jax.tree.leaves(updated.critic), jax.tree.leaves(new.critic), strict=True):
         np.testing.assert_array_equal(a, b)
 

@@ -439,15 +439,20 @@ def test_sample_dpp_exact_distribution():
 # ------------------------------------------------------------------------------------
 
 
-@pytest.mark.parametrize("name", ["random_psd_a", "near_singular_rbf", "duplicate_item"])
-def test_kdpp_log_prob_matches_exact_and_sums_to_one(name):
+# float32 against float64 brute force: ~1e-6 relative on the well-conditioned kernels, 1.6e-3
+# on the near-singular RBF (its small eigenvalues lose digits), each with ~6x room.
+@pytest.mark.parametrize(
+    ("name", "rtol"),
+    [("random_psd_a", 1e-5), ("near_singular_rbf", 1e-2), ("duplicate_item", 1e-5)],
+)
+def test_kdpp_log_prob_matches_exact_and_sums_to_one(name, rtol):
     L, k = KDPP_CASES[name]
     subsets = np.array(list(itertools.combinations(range(6), k)), np.int32)
     log_p = np.asarray(kdpp_log_prob_all(jnp.asarray(L, jnp.float32), jnp.asarray(subsets)))
     assert np.all(np.isfinite(log_p))
     np.testing.assert_allclose(np.exp(log_p).sum(), 1.0, rtol=2e-4)
     _, probs = kdpp_exact(L, k)
-    np.testing.assert_allclose(np.exp(log_p), probs, rtol=2e-2, atol=1e-6)
+    np.testing.assert_allclose(np.exp(log_p), probs, rtol=rtol, atol=1e-7)
 
 
 def test_kdpp_log_prob_repeated_index_and_grad():

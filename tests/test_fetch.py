@@ -176,8 +176,10 @@ def test_reward_and_success_match_reference(name):
     success_ref = ref._is_success(achieved, desired)
     np.testing.assert_array_equal(np.asarray(success)[clear], success_ref[clear])
     # Broadcasting over extra leading dims, per-example maths.
-    r2 = env.compute_reward(jnp.asarray(achieved).reshape(20, 20, 3), jnp.asarray(desired)[0])
-    assert r2.shape == (20, 20)
+    a32, d32 = jnp.asarray(achieved, jnp.float32), jnp.asarray(desired, jnp.float32)
+    r2 = env.compute_reward(a32.reshape(20, 20, 3), d32[0])
+    want_r2 = env.compute_reward(a32, jnp.broadcast_to(d32[0], a32.shape)).reshape(20, 20)
+    np.testing.assert_array_equal(r2, want_r2)
     with pytest.raises(ValueError, match="dimension 3"):
         env.compute_reward(jnp.zeros((5, 2)), jnp.zeros((5, 2)))
 

@@ -299,8 +299,9 @@ def test_manipulate_reward_and_success_match_reference(name):
         np.testing.assert_allclose(reward, want_r, atol=1e-3)
     else:
         np.testing.assert_array_equal(np.asarray(reward)[clear], want_r[clear])
-    r2 = env.compute_reward(a32.reshape(20, 20, 7), d32[0])  # broadcasting
-    assert r2.shape == (20, 20)
+    r2 = env.compute_reward(a32.reshape(20, 20, 7), d32[0])  # broadcasting, per-example maths
+    want_r2 = env.compute_reward(a32, jnp.broadcast_to(d32[0], a32.shape)).reshape(20, 20)
+    np.testing.assert_array_equal(r2, want_r2)
     with pytest.raises(ValueError, match="dimension 7"):
         env.compute_reward(jnp.zeros((5, 3)), jnp.zeros((5, 3)))
 
@@ -514,8 +515,9 @@ def test_trajectory_matches_reference(model):
         assert np.all(np.isfinite(got))
         errors.append((np.abs(got[pos] - want[pos]).max(), np.abs(got[:24] - want[:24]).max()))
         assert int(state.info["steps"]) == t + 1
-        if abs(ref_reward - float(state.reward)) > 0:  # sparse: equal unless at a threshold
-            assert ref_info["is_success"] == float(state.info["is_success"]) == 0.0, t
+        # the goal is far from a random-action state: no threshold case, so both exactly
+        assert float(state.reward) == ref_reward, t
+        assert float(state.info["is_success"]) == ref_info["is_success"], t
     errors = np.array(errors)
     print(f"{model}: MJX vs reference per step, position m / joints rad:\n{errors}")
     assert np.all(errors[:, 0] <= pos_atol) and np.all(errors[:, 1] <= joint_atol), errors

@@ -95,7 +95,10 @@ def test_input_normalizer_keeps_separate_statistics():
     np.testing.assert_allclose(stats.obs.mean, 0.8)
     np.testing.assert_allclose(stats.goal.mean, -1.6)
     o, g = norm.normalize(stats, jnp.ones((3,)), jnp.zeros((2,)))
-    assert o.shape == (3,) and g.shape == (2,)
+    # count 5 (the reference's prior 1 + 4): obs std sqrt(4/5 - 0.8^2) = 0.4, goal's
+    # sqrt(16/5 - 1.6^2) = 0.8; each input normalised by its own statistics
+    np.testing.assert_allclose(o, np.full(3, (1 - 0.8) / 0.4), rtol=1e-5)
+    np.testing.assert_allclose(g, np.full(2, (0 + 1.6) / 0.8), rtol=1e-5)
 
 
 def test_traced_once_and_shape_errors():

@@ -19,7 +19,7 @@ import envs
 from jaxher import samplers
 from jaxher.replay import make_episode_buffer
 from jaxher.samplers import dtgsh
-from jaxher.testing import count_traces
+from jaxher.testing import TraceCounter, count_traces
 from jaxher.types import Episode
 
 ALPHA = 0.001  # significance level of the statistical tests
@@ -89,8 +89,10 @@ def test_samplers_are_usable_outside_the_learner():
 SMALL = {"dtgsh": {"num_candidates": 8, "k": 4}, "cher": {"num_candidates": 8, "k": 4}}
 
 
-@pytest.mark.parametrize("name", ["dtgsh", "hebp", "per", "hgr", "cher"])
+@pytest.mark.parametrize("name", ["her", "dtgsh", "hebp", "per", "hgr", "cher"])
 def test_sampler_step_is_traced_once_and_state_is_arrays(name):
+    """A training loop's round trip: the states one step returns go into the next without a
+    retrace (a dtype, weak type or structure that drifts would retrace here)."""
     sampler = samplers.make(name, compute_reward=ENV.compute_reward, **SMALL.get(name, {}))
     buf, state, s_state = fill(sampler, make_episodes(turning_goals([0.1, 0.3, 0.5])))
     new = make_episodes(turning_goals([0.2, 0.4]))
@@ -99,15 +101,21 @@ def test_sampler_step_is_traced_once_and_state_is_arrays(name):
         b_state, slots = buf.add(b_state, new, key)
         smp_state = sampler.on_add(smp_state, b_state, slots, new)
         batch = sampler.sample(key, b_state, smp_state, 8)
-        return sampler.update(smp_state, batch, batch.reward), batch
+        return b_state, sampler.update(smp_state, batch, batch.reward), batch
 
-    calls = [(jax.random.key(0), state, s_state), (jax.random.key(1), state, s_state)]
-    assert count_traces(step, *calls) == 1
-    out, batch = jax.jit(step)(*calls[0])
-    assert jax.tree.structure(out) == jax.tree.structure(s_state)
-    assert all(isinstance(x, jax.Array) for x in jax.tree.leaves(out))
+    counter = TraceCounter(step)
+    jitted = jax.jit(counter)
+    b1, out, batch = jitted(jax.random.key(0), state, s_state)
+    b2, out2, _ = jitted(jax.random.key(1), b1, out)
+    jax.block_until_ready(out2)
+    assert counter.count == 1
+    for before, after in ((state, b2), (s_state, out2)):
+        assert jax.tree.structure(after) == jax.tree.structure(before)
+        for x, y in zip(jax.tree.leaves(before), jax.tree.leaves(after), strict=True):
+            assert isinstance(y, jax.Array) and (y.dtype, y.shape) == (x.dtype, x.shape)
     assert np.isfinite(np.asarray(batch.weight)).all() and (np.asarray(batch.weight) <= 1).all()
-    assert int(out.num_updates) == 1
+    assert int(out.num_updates) == 1 and int(out2.num_updates) == 2
+    assert int(b2.size) == int(state.size) + 2 * 2
     assert np.asarray(batch.episode_idx).max() < 5, "only stored episodes are drawn"
 
 
@@ -399,6 +407,13 @@ def test_hebp_samples_episodes_by_energy_power():
     assert gtest(counts, probs) > ALPHA
     assert gtest(counts[1:6], np.ones(5)) < ALPHA  # power check: uniform
     assert gtest(counts[1:6], np.arange(1, 6)) < ALPHA  # power check: rank based
+    # the exponent itself: temperature 0.49 gives E^2, told apart from E^1
+    hot = samplers.make("hebp", compute_reward=ENV.compute_reward, temperature=0.49)
+    _, h_state, h_s = fill(hot, make_episodes(ag))
+    h_batch = jax.jit(hot.sample, static_argnums=3)(jax.random.key(7), h_state, h_s, 16384)
+    h_counts = np.bincount(np.asarray(h_batch.episode_idx), minlength=E)
+    assert gtest(h_counts[1:6], energy[1:6] ** 2) > ALPHA
+    assert gtest(h_counts[1:6], energy[1:6]) < ALPHA  # power check: exponent 1
     assert np.asarray(batch.relabelled).mean() == pytest.approx(0.8, abs=0.02)
     fut = np.asarray(batch.relabelled)
     assert (np.asarray(batch.goal_t_idx)[fut] > np.asarray(batch.t_idx)[fut]).all()

@@ -335,13 +335,18 @@ def test_train_is_the_epoch_loop_and_vmaps_over_seeds(tiny):
     assert float(metrics["critic_loss"][0, 1]) != float(metrics["critic_loss"][1, 1])
 
 
-def test_evaluate_is_deterministic_given_the_key(tiny):
-    trainer, _, _, init = tiny
-    state = init(jax.random.key(0))
+def test_evaluate_is_deterministic_given_the_key():
+    """Same state and key: the same rate; the key is used (another key, another rate). On
+    EASY_ENV an untrained policy meets some goals, so equal rates are not both 0."""
+    trainer = make_train(with_overrides(Config(), {**TINY, "train.n_test_episodes": 16}), EASY_ENV)
+    state = jax.jit(trainer.init)(jax.random.key(0))
     evaluate = jax.jit(trainer.evaluate)
-    a, b = evaluate(state, jax.random.key(1)), evaluate(state, jax.random.key(1))
+    a, b = evaluate(state, jax.random.key(0)), evaluate(state, jax.random.key(0))
     assert set(a) == {"test_success_rate", "test_nonfinite_resets"}
-    np.testing.assert_array_equal(a["test_success_rate"], b["test_success_rate"])
+    jax.tree.map(np.testing.assert_array_equal, a, b)
+    assert 0 < float(a["test_success_rate"]) < 1, a
+    others = [float(evaluate(state, jax.random.key(k))["test_success_rate"]) for k in (1, 2)]
+    assert any(r != float(a["test_success_rate"]) for r in others), (a, others)
 
 
 def test_nonfinite_episodes_are_counted_and_kept_out_of_replay():
@@ -569,18 +574,26 @@ def test_a_shared_rollout_larger_than_the_cycles_stores_num_envs_episodes():
         np.testing.assert_array_equal(m[k], alone[k])
 
 
-def test_shared_rollout_shards_agree_with_one_shard():
-    cfg = {**TINY, "train.num_envs": 4, "train.n_test_episodes": 4, "train.batch_size": 32}
-    runs = []
-    for shards in (1, 2):
-        over = {**cfg, "train.shards": shards, "train.test_rollout": "shared"}
-        trainer = make_train(with_overrides(Config(), over), EASY_ENV)
-        assert trainer.derived.test_rollout == "shared"
-        runs.append(jax.jit(trainer.train)(jax.random.key(12))[1])
-    for k in ("episodes", "grad_steps", "buffer_size", "test_nonfinite_resets"):
-        np.testing.assert_array_equal(runs[0][k], runs[1][k])
-    assert np.all(np.isfinite(runs[1]["critic_loss"]))
-    assert runs[1]["test_success_rate"].shape == (TINY["train.epochs"],)
+def test_a_shared_rollout_gives_the_separate_rollouts_result_over_shards():
+    """Two shards, each with 2 envs and 2 test episodes: sharing the rollout changes nothing,
+    as with one shard (buffer, learner and every metric of a 2-epoch run)."""
+    cfg = {**TINY, "train.shards": 2}
+    runs = {}
+    for mode in TEST_MODES:
+        trainer = make_train(
+            with_overrides(Config(), {**cfg, "train.test_rollout": mode}), EASY_ENV
+        )
+        assert trainer.derived.test_rollout == mode
+        runs[mode] = jax.jit(trainer.train)(jax.random.key(12))
+    (sep_state, sep_m), (sh_state, sh_m) = runs["separate"], runs["shared"]
+    jax.tree.map(np.testing.assert_array_equal, sep_state.buffer, sh_state.buffer)
+    jax.tree.map(
+        lambda a, b: np.testing.assert_allclose(a, b, rtol=1e-6, atol=1e-7),
+        (sep_state.learner, sep_m),
+        (sh_state.learner, sh_m),
+    )
+    assert np.isfinite(sh_m["critic_loss"]).all() and sh_m["test_success_rate"].shape == (2,)
+    assert float(np.max(sh_m["test_success_rate"])) > 0, "informative: not all 0"
 
 
 @pytest.mark.parametrize("shards", [1, 2])
