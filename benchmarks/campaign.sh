@@ -202,6 +202,17 @@ case $stage in
          ${BESIDE:+--beside "$BESIDE"} ${NO_PLOT:+--no-plot} ;;
   pnp-both|hand-both)
     task=${stage%-both} pids=() rc=0
+    if [ -n "${DRY_RUN:-}" ]; then  # each child's commands, in turn; no logs written
+      for s in her dtgsh; do
+        other=$([ "$s" = her ] && echo dtgsh || echo her)
+        echo "== $task-$s (in the background, log: $out/log-$task-$s.txt)"
+        XLA_PYTHON_CLIENT_MEM_FRACTION=0.45 BESIDE="$task-$other (campaign.sh $stage)" NO_PLOT=1 \
+          bash "$self" "$task-$s" "$out"
+      done
+      env=$([ "$task" = pnp ] && echo fetchpickandplace || echo handmanipulateblockrotatexyz)
+      run python3 benchmarks/curves.py "$out"/train-$env-*-n512-*.json --out runs/curves
+      exit 0
+    fi
     for s in her dtgsh; do  # PYTHONPATH is exported, so the children skip the install
       other=$([ "$s" = her ] && echo dtgsh || echo her)
       XLA_PYTHON_CLIENT_MEM_FRACTION=0.45 BESIDE="$task-$other (campaign.sh $stage)" NO_PLOT=1 \

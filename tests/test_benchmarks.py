@@ -309,8 +309,11 @@ def test_campaign_stages_check_their_input_and_both_runs_two_resumable_stages(tm
     assert bad.returncode == 2 and "BUDGET" in bad.stderr and "'5m'" in bad.stderr
     dry = campaign("hand-both", str(tmp_path), DRY_RUN="1", BUDGET="60", GYM_EVAL="4")
     assert dry.returncode == 0, dry.stderr
-    for mine, other in (("her", "dtgsh"), ("dtgsh", "her")):
-        log = (tmp_path / f"log-hand-{mine}.txt").read_text()
+    assert not list(tmp_path.iterdir()), "a dry run writes nothing"
+    children = dry.stdout.split("== hand-")[1:]
+    assert [c.split(" ", 1)[0] for c in children] == ["her", "dtgsh"]
+    for (mine, other), log in zip((("her", "dtgsh"), ("dtgsh", "her")), children, strict=True):
+        log = log.split("\n", 1)[1]
         assert log.startswith("XLA_PYTHON_CLIENT_MEM_FRACTION=0.45 python3 benchmarks/train.py")
         assert f"--sampler {mine} " in log and f"--resume runs/campaign/hand-{mine} " in log
         assert "--time-budget 60 " in log and "--gymnasium-eval 4 " in log
