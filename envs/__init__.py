@@ -114,7 +114,7 @@ def make_config(name: str, **overrides: Any) -> Any:
         overrides = dict(overrides)
         choice = overrides.pop("physics")
         presets = getattr(cls, "PHYSICS", {})
-        if choice not in presets:
+        if not isinstance(choice, str) or choice not in presets:
             allowed = ", ".join(map(repr, sorted(presets))) or "none (this env has no presets)"
             raise ValueError(f"physics must be one of {allowed} for env {name!r}, got {choice!r}")
         preset = dict(presets[choice])
@@ -125,7 +125,13 @@ def make_config(name: str, **overrides: Any) -> Any:
             f"unknown option(s) {', '.join(map(repr, unknown))} for env {name!r}; "
             f"allowed: {', '.join(sorted(fields))}"
         )
-    return cls.Config(**values)
+    try:
+        return cls.Config(**values)
+    except ValueError as err:  # the Config validators; name the env unless they already do
+        message = str(err)
+        if message.startswith(f"{cls.__name__}."):
+            raise
+        raise ValueError(f"{name}: {message}") from None
 
 
 def make(name: str, **overrides: Any) -> GoalEnv:
@@ -140,8 +146,9 @@ def make(name: str, **overrides: Any) -> GoalEnv:
       The environment, ready to ``jax.jit(env.reset)`` / ``jax.jit(env.step)``.
 
     Raises:
-      ValueError: for an unknown name, an unknown option or an invalid option value; the
-        message names the bad value and the allowed ones.
+      ValueError: for an unknown name, an unknown option or an invalid option value
+        (e.g. ``"FetchPush: distance_threshold must be a finite number > 0, got 'abc'"``),
+        before any model is built; the message names the bad value and the allowed ones.
     """
     cls = spec(name).resolve()
     return cls(make_config(name, **overrides))

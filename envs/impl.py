@@ -37,6 +37,8 @@ import jax.numpy as jnp
 import mujoco
 from mujoco import mjx
 
+from envs._checks import is_int
+
 __all__ = [
     "IMPLS",
     "check_options",
@@ -70,7 +72,7 @@ def check_options(config: Any) -> None:
             "(e.g. 32 x num_envs x seeds for Fetch); see envs.impl"
         )
     for name, value in (("naconmax", naconmax), ("njmax", njmax)):
-        if value is not None and not (isinstance(value, int) and value >= 1):
+        if value is not None and not (is_int(value) and value >= 1):
             raise ValueError(f"{name} must be an int >= 1, got {value!r}")
     from mujoco.mjx import warp as mjx_warp
 

@@ -24,6 +24,7 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
+from envs._checks import is_finite_number, is_int
 from envs.base import GoalEnv, State, goal_obs
 
 __all__ = ["PointPush", "PointReach"]
@@ -31,17 +32,15 @@ __all__ = ["PointPush", "PointReach"]
 
 def _check_config(owner: str, episode_length: int, dense: bool, **positive: float) -> None:
     """Validates the options every point task has; raises ValueError naming the bad one."""
-    if (
-        isinstance(episode_length, bool)
-        or not isinstance(episode_length, int)
-        or episode_length < 1
-    ):
+    if not (is_int(episode_length) and episode_length >= 1):
         raise ValueError(f"{owner}.episode_length must be a positive int, got {episode_length!r}")
     if not isinstance(dense, bool):
         raise ValueError(f"{owner}.dense must be a bool, got {dense!r}")
     for name, value in positive.items():
-        if isinstance(value, bool) or not isinstance(value, int | float) or not value > 0:
-            raise ValueError(f"{owner}.{name} must be a number > 0, got {value!r}")
+        if not (is_finite_number(value) and value > 0):
+            raise ValueError(
+                f"{owner}.{name} must be a number > 0, got {value!r} (finite, not a bool)"
+            )
 
 
 class _PointState(NamedTuple):

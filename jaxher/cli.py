@@ -49,24 +49,29 @@ def compile_cache_dir(flag: str | None, environ: Any = os.environ) -> str | None
     return None if value.lower() == "none" else value
 
 
-def _enable_compile_cache(directory: str | None) -> None:
-    """Points JAX's persistent cache at ``directory`` (created), before anything compiles."""
+def _enable_compile_cache(directory: str | None, flag: str | None = None) -> None:
+    """Points JAX's persistent cache at ``directory`` (created), before anything compiles.
+
+    ``flag`` is the ``--compile-cache`` value given, if any: errors name where the directory
+    came from (the flag, else ``$JAXHER_COMPILE_CACHE`` or the default).
+    """
     if directory is None:
         return
     import jax
 
+    if flag is not None:
+        source = f"--compile-cache {directory!r}"
+    elif os.environ.get(COMPILE_CACHE_ENV) is not None:
+        source = f"${COMPILE_CACHE_ENV} = {directory!r}"
+    else:
+        source = f"the default compile cache {directory!r}"
+    fix = "give a writable directory or 'none' (--compile-cache or $" + COMPILE_CACHE_ENV + ")"
     try:
         os.makedirs(directory, exist_ok=True)
     except OSError as err:
-        raise SystemExit(
-            f"jaxher: --compile-cache {directory!r} cannot be created ({err.strerror}); give "
-            "a writable directory or 'none'"
-        ) from None
+        raise SystemExit(f"jaxher: {source} cannot be created ({err.strerror}); {fix}") from None
     if not os.access(directory, os.W_OK):
-        raise SystemExit(
-            f"jaxher: --compile-cache {directory!r} is not writable; give a writable "
-            "directory or 'none'"
-        )
+        raise SystemExit(f"jaxher: {source} is not writable; {fix}")
     jax.config.update("jax_compilation_cache_dir", directory)
 
 
@@ -158,7 +163,7 @@ def _parser() -> argparse.ArgumentParser:
         help="env config override, e.g. dense=true (repeatable)",
     )
     t.add_argument("--sampler", default=None, help="replay sampler (default her)")
-    t.add_argument("--seed", type=int, default=None, help="PRNG seed (default 0)")
+    t.add_argument("--seed", type=_seed, default=None, help="PRNG seed (default 0)")
     t.add_argument("--epochs", type=int, default=None)
     t.add_argument("--num-envs", type=int, default=None)
     t.add_argument("--batch-size", type=int, default=None)
@@ -205,7 +210,7 @@ def _parser() -> argparse.ArgumentParser:
         )
     e.add_argument("run_dir")
     e.add_argument("--episodes", type=int, default=100)
-    e.add_argument("--seed", type=int, default=12345)
+    e.add_argument("--seed", type=_seed, default=12345)
     e.add_argument(
         "--gymnasium",
         action="store_true",
@@ -281,6 +286,50 @@ def _resolve_new(args: argparse.Namespace, backend: str, devices: int = 1):
     return cfg, seed, mjx_impl.with_naconmax(env_name, env_options, largest_env_batch(cfg.train))
 
 
+def _has_checkpoint(run) -> bool:
+    from jaxher.checkpoint import CheckpointStore
+
+    if not os.path.isdir(run.checkpoint_dir):
+        return False
+    store = CheckpointStore(run.checkpoint_dir)
+    try:
+        return store.latest_step() is not None
+    finally:
+        store.close()
+
+
+def _check_new_run_dir(run) -> None:
+    """A new run goes into a fresh or empty directory: never over a run or other files."""
+    if run.exists():
+        if _has_checkpoint(run):
+            raise SystemExit(
+                f"jaxher: {run.path} already holds a run; pass --resume {run.path} to "
+                "continue it or --run-dir to start another"
+            )
+        raise SystemExit(
+            f"jaxher: {run.path} holds a run that saved no checkpoint (it stopped before its "
+            "first epoch); remove the directory to start it again, or pass --run-dir"
+        )
+    if os.path.exists(run.path) and not os.path.isdir(run.path):
+        raise SystemExit(f"jaxher: --run-dir {run.path} is a file, not a directory")
+    if os.path.isdir(run.path) and os.listdir(run.path):
+        raise SystemExit(
+            f"jaxher: --run-dir {run.path} is not empty and holds no jaxher run; give a new "
+            "or empty directory"
+        )
+
+
+def _seed(text: str) -> int:
+    """``--seed``: an int that ``jax.random.key`` takes (64 bits)."""
+    try:
+        seed = int(text)
+    except ValueError:
+        seed = None
+    if seed is None or not -(2**63) <= seed < 2**63:
+        raise argparse.ArgumentTypeError(f"must be an int in [-2**63, 2**63), got {text!r}")
+    return seed
+
+
 def _positive(value: Any) -> bool:
     return isinstance(value, int) and not isinstance(value, bool) and value > 0
 
@@ -299,12 +348,19 @@ def _resolve_resume(args: argparse.Namespace):
         "--batch-size": args.batch_size,
         "--grad-steps": args.grad_steps,
         "--cycles": args.cycles,
+        "--run-dir": args.run_dir,
     }
     given = [k for k, v in fixed.items() if v is not None]
-    if given or args.overrides or args.env_option:
+    given += ["--set"] * bool(args.overrides) + ["--env-option"] * bool(args.env_option)
+    if given:
         raise SystemExit(
             f"jaxher: --resume continues {run.path} with its own config; only --epochs and "
-            f"--devices may change, got {', '.join(given + ['--set'] * bool(args.overrides))}"
+            f"--devices may change, got {', '.join(given)}"
+        )
+    if not _has_checkpoint(run):
+        raise SystemExit(
+            f"jaxher: {run.path} holds no checkpoint (the run stopped before its first "
+            "epoch was saved): nothing to resume; remove the directory to start it again"
         )
     if args.epochs is not None:
         cfg = with_overrides(cfg, {"train.epochs": args.epochs})
@@ -386,7 +442,7 @@ def _train(args: argparse.Namespace) -> int:
     if args.checkpoint_every < 1:
         raise SystemExit(f"jaxher: --checkpoint-every must be >= 1, got {args.checkpoint_every}")
     cache = compile_cache_dir(args.compile_cache)
-    _enable_compile_cache(cache)
+    _enable_compile_cache(cache, args.compile_cache)
     backend = jax.default_backend()
     devices = _num_devices(args.devices, jax.local_device_count())
     try:
@@ -396,27 +452,22 @@ def _train(args: argparse.Namespace) -> int:
             cfg, seed, env_options = _resolve_new(args, backend, devices)
             default = f"runs/{cfg.train.env}-{cfg.train.sampler}-s{seed}"
             run = RunDir(args.run_dir or default)
-            if run.exists():
-                raise SystemExit(
-                    f"jaxher: {run.path} already holds a run; pass --resume {run.path} to "
-                    "continue it or --run-dir to start another"
-                )
+            _check_new_run_dir(run)
         env = envs.make(cfg.train.env, **env_options)
         trainer = make_train(cfg, env, devices=devices)
-    except ValueError as err:  # config / env / sampler / devices validation, before tracing
+    except (ValueError, FileNotFoundError) as err:  # validation and a missing run, untraced
         raise SystemExit(f"jaxher: {err}") from None
 
     print(_summary(cfg, trainer.derived, env_options, backend, run.path, devices), flush=True)
     print(f"  compile cache {cache or 'off'}", flush=True)
     k_init, k_run = jax.random.split(jax.random.key(seed))
-    store = CheckpointStore(run.checkpoint_dir)
     if args.resume:
+        store = CheckpointStore(run.checkpoint_dir)
         state = store.restore(_template(trainer, k_init))
         start = int(state.epoch)
         run.truncate_metrics(start)
         print(f"  resumed at epoch {start} from {store.directory}", flush=True)
-    else:
-        run.write_config(cfg, seed=seed, env_options=env_options, backend=backend)
+    else:  # the run directory is written once its epoch program has compiled (below)
         state = jax.jit(trainer.init)(k_init)
         start = 0
     last_saved = start
@@ -432,6 +483,9 @@ def _train(args: argparse.Namespace) -> int:
     )
     compile_s = time.perf_counter() - t0
     print(f"  compiled one epoch in {compile_s:.1f} s", flush=True)
+    if not args.resume:
+        run.write_config(cfg, seed=seed, env_options=env_options, backend=backend)
+        store = CheckpointStore(run.checkpoint_dir)
 
     from tensorboardX import SummaryWriter
     from tqdm import tqdm
@@ -560,12 +614,17 @@ def _eval(args: argparse.Namespace) -> int:
         raise SystemExit(f"jaxher: --episodes must be >= 1, got {args.episodes}")
     if args.physics is not None and not args.gymnasium:
         raise SystemExit("jaxher: --physics applies to --gymnasium evaluations only")
-    _enable_compile_cache(compile_cache_dir(args.compile_cache))
+    _enable_compile_cache(compile_cache_dir(args.compile_cache), args.compile_cache)
     run = RunDir(args.run_dir)
     try:
         cfg, seed, env_options, _ = run.read_config()
     except FileNotFoundError as err:
         raise SystemExit(f"jaxher: {err}") from None
+    if not _has_checkpoint(run):  # before the env is built
+        raise SystemExit(
+            f"jaxher: {run.path} holds no checkpoint (the run stopped before its first "
+            "epoch was saved): nothing to evaluate"
+        )
     if args.gymnasium:
         from envs import reference
 

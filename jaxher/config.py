@@ -169,6 +169,41 @@ class ReplayConfig:
         _check_number("replay", "replay_k", self.replay_k, 0, math.inf)
 
 
+_SET_ELSEWHERE = {
+    "compute_reward": "the env's compute_reward",
+    "strategy": "replay.strategy",
+    "replay_k": "replay.replay_k",
+}
+
+
+def _unused_reward(achieved_goal: Any, desired_goal: Any) -> Any:
+    raise AssertionError("only the options are checked with this sampler")
+
+
+def _check_sampler_options(sampler: str, env: str, options: dict[str, Any]) -> None:
+    """The sampler's options, checked as its factory checks them, without an env: a bad
+    one fails when the config is made, before any env is built (MJX models take a while)."""
+    from jaxher import samplers  # deferred: samplers import nothing from config
+
+    for name in options:
+        if name in _SET_ELSEWHERE:
+            raise ValueError(
+                f"train.sampler_options cannot set {name!r}: it comes from {_SET_ELSEWHERE[name]}"
+            )
+    own = samplers.options(sampler)[len(samplers.COMMON_OPTIONS) :]
+    unknown = sorted(set(options) - set(own))
+    if unknown:
+        raise ValueError(
+            f"unknown train.sampler_options {', '.join(map(repr, unknown))} for sampler "
+            f"{sampler!r}; allowed: {', '.join(own) or 'none'}"
+        )
+    samplers.make(
+        sampler,
+        compute_reward=_unused_reward,
+        **{**samplers.task_options(sampler, env), **options},
+    )
+
+
 @dataclasses.dataclass(frozen=True)
 class TrainConfig:
     """Schedule of a run (one reference worker by default; see the module docstring).
@@ -241,6 +276,7 @@ class TrainConfig:
                 "train.sampler_options must be a tuple of (name, value) pairs, "
                 f"got {self.sampler_options!r}"
             )
+        _check_sampler_options(self.sampler, self.env, dict(self.sampler_options))
         for name in (
             "num_envs",
             "cycles_per_epoch",
@@ -417,6 +453,12 @@ def _coerce(key: str, value: Any, hint: Any) -> Any:
             if args[:1] == (int,) and not all(_is_int(v) for v in value):
                 raise ValueError(f"{key} must be a tuple of ints, got {value!r}")
             return tuple(tuple(v) if isinstance(v, list) else v for v in value)
+        pairs = typing.get_origin(typing.get_args(hint)[0]) is tuple
+        type_name = "tuple (on the command line a JSON " + (
+            'object, e.g. {"k": 32})' if pairs else "list, e.g. [256, 256])"
+        )
+        if isinstance(value, str):  # the CLI passes on text that does not parse as JSON
+            type_name += "; the text given is not valid JSON"
     else:  # pragma: no cover - every field has one of the types above
         return value
     raise ValueError(f"{key} must be of type {type_name}, got {value!r} ({type(value).__name__})")

@@ -269,10 +269,25 @@ def _build(cfg: Config, env: Any, axes: tuple[str, ...] | None = None) -> _Parts
         replay_k=cfg.replay.replay_k,
         **sampler_options(cfg),
     )
+    _check_sampler(sampler, buffer, cfg.train.batch_size)
     ddpg = make_ddpg(
         networks, normalizer, cfg.ddpg, gamma=d.gamma, clip_return=d.clip_return, axis_name=axes
     )
     return _Parts(cfg, d, env, normalizer, ddpg, buffer, sampler, shards, axes)
+
+
+def _check_sampler(sampler: samplers.Sampler, buffer: Any, batch_size: int) -> None:
+    """Runs the sampler's checks against the buffer's sizes (goal size, horizon, batch size)
+    on abstract values: a bad option fails here, not while an epoch is traced."""
+
+    def one_step():
+        key = jax.random.key(0)
+        buffer_state, state = buffer.init(), sampler.init(buffer.spec)
+        batch = sampler.sample(key, buffer_state, state, batch_size)
+        sampler.diagnose(key, buffer_state, state, batch_size)
+        return sampler.update(state, batch, jnp.zeros(batch.t_idx.shape, jnp.float32))
+
+    jax.eval_shape(one_step)
 
 
 def sampler_options(cfg: Config) -> dict:

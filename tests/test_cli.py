@@ -101,6 +101,10 @@ def test_same_seed_same_metrics(tmp_path):
             "impl=warp runs on one device; got train.shards = 2",
         ),
         (["eval", "/no/such/run"], "not a jaxher run directory"),
+        (["train", "--resume", "/no/such/run"], "not a jaxher run directory"),
+        (["train", "--sampler", "dtgsh", "--batch-size", "100"], "multiple of k = 64"),
+        (["train", "--set", 'train.sampler_options={"replay_k": 2}'], "replay.replay_k"),
+        (["train", "--set", "ddpg.hidden_sizes=(64,64)"], "is not valid JSON"),
     ],
 )
 def test_bad_input_is_rejected_with_a_clear_message(tmp_path, argv, needle):
@@ -124,12 +128,81 @@ def test_warp_contact_pool_covers_the_largest_env_batch(num_envs, n_test, worlds
     assert options["naconmax"] == worlds * fetch_base.WARP_CONTACTS_PER_WORLD
 
 
+def test_a_seed_out_of_range_is_an_argument_error(capsys):
+    for argv in (["train", "--seed", str(2**64)], ["eval", "run", "--seed", "x"]):
+        with pytest.raises(SystemExit) as err:
+            cli.main(argv)
+        assert err.value.code == 2
+        assert "--seed: must be an int in [-2**63, 2**63)" in capsys.readouterr().err
+
+
+def test_a_run_dir_that_is_a_file_or_holds_other_files_is_refused(tmp_path):
+    afile = tmp_path / "afile"
+    afile.write_text("mine")
+    with pytest.raises(SystemExit, match=r"--run-dir .*afile is a file, not a directory"):
+        cli.main(["train", *TINY, "--run-dir", str(afile)])
+    other = tmp_path / "other"
+    other.mkdir()
+    (other / "metrics.csv").write_text("mine")
+    with pytest.raises(SystemExit, match=r"is not empty and holds no jaxher run"):
+        cli.main(["train", *TINY, "--run-dir", str(other)])
+    assert afile.read_text() == "mine" and os.listdir(other) == ["metrics.csv"]
+    assert (other / "metrics.csv").read_text() == "mine"
+
+
+def test_a_run_without_a_checkpoint_is_named_so_before_any_env_is_built(tmp_path, monkeypatch):
+    """A run directory whose first epoch never saved (config.json only, as an older version
+    or a killed process left it): resume, eval and a new run there each say what it is."""
+    import envs
+    from jaxher.config import Config
+    from jaxher.rundir import RunDir
+
+    run = tmp_path / "run"
+    RunDir(run).write_config(Config(), seed=0, env_options={}, backend="cpu")
+    monkeypatch.setattr(envs, "make", lambda *a, **k: pytest.fail("an env was built"))
+    with pytest.raises(SystemExit, match=r"holds no checkpoint .*nothing to resume"):
+        cli.main(["train", "--resume", str(run)])
+    with pytest.raises(SystemExit, match=r"holds no checkpoint .*nothing to evaluate"):
+        cli.main(["eval", str(run)])
+    with pytest.raises(SystemExit, match=r"holds a run that saved no checkpoint"):
+        cli.main(["train", *TINY, "--run-dir", str(run)])
+    assert sorted(os.listdir(run)) == ["config.json"]
+
+
+def test_a_rejected_epoch_program_leaves_no_run_dir(tmp_path, monkeypatch):
+    """The run directory is written once the epoch has compiled: a failure before that
+    (here a compile error) leaves nothing that would later pass for a run."""
+    import jax
+
+    real_jit = jax.jit
+
+    class Fails:
+        def __init__(self, fn, **kw):
+            self.lowered = real_jit(fn, **kw)
+
+        def __call__(self, *args):
+            return self.lowered(*args)
+
+        def lower(self, *args):
+            raise RuntimeError("compile failed")
+
+    monkeypatch.setattr(jax, "jit", Fails)
+    run = tmp_path / "run"
+    with pytest.raises(RuntimeError, match="compile failed"):
+        cli.main(["train", *TINY, "--run-dir", str(run)])
+    assert not run.exists()
+
+
 def test_resume_refuses_config_changes_and_existing_run_dir_is_kept(tmp_path):
     run = tmp_path / "run"
     assert cli.main(["train", *TINY, "--epochs", "1", "--run-dir", str(run)]) == 0
     before = (run / "config.json").read_text()
     with pytest.raises(SystemExit, match="--seed"):
         cli.main(["train", "--resume", str(run), "--seed", "3"])
+    with pytest.raises(SystemExit, match=r"may change, got --env-option$"):
+        cli.main(["train", "--resume", str(run), "--env-option", "dense=true"])
+    with pytest.raises(SystemExit, match=r"may change, got --run-dir$"):
+        cli.main(["train", "--resume", str(run), "--run-dir", str(tmp_path / "elsewhere")])
     with pytest.raises(SystemExit, match="already holds a run"):
         cli.main(["train", *TINY, "--run-dir", str(run)])
     assert (run / "config.json").read_text() == before
@@ -257,10 +330,14 @@ def test_compile_cache_dir_resolution():
     assert cli.compile_cache_dir(None, {"JAXHER_COMPILE_CACHE": "None"}) is None
 
 
-def test_an_unusable_compile_cache_is_rejected_before_anything_runs(tmp_path):
+def test_an_unusable_compile_cache_is_rejected_before_anything_runs(tmp_path, monkeypatch):
     blocker = tmp_path / "a-file"
     blocker.write_text("")
     with pytest.raises(SystemExit, match=r"--compile-cache '.*a-file/xla' cannot be created"):
         cli.main(["train", *TINY, "--compile-cache", str(blocker / "xla"), "--run-dir",
                   str(tmp_path / "run")])  # fmt: skip
+    assert not (tmp_path / "run").exists()
+    with pytest.raises(SystemExit, match=r"\$JAXHER_COMPILE_CACHE = '.*a-file/xla' cannot be"):
+        monkeypatch.setenv("JAXHER_COMPILE_CACHE", str(blocker / "xla"))
+        cli.main(["train", *TINY, "--run-dir", str(tmp_path / "run")])
     assert not (tmp_path / "run").exists()

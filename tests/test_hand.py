@@ -149,11 +149,19 @@ def test_every_hand_name_is_registered():
         ("HandManipulateEgg", {"iterations": 0}, "iterations must be None or an int >= 1"),
         ("HandManipulatePen", {"ls_iterations": 2.5}, "ls_iterations must be None"),
         ("HandManipulatePen", {"reset_attempts": 0}, "reset_attempts must be an int >= 1"),
-        ("HandReach", {"distance_threshold": -1.0}, "distance_threshold must be None or > 0"),
-        ("HandReach", {"rotation_threshold": 0.0}, "rotation_threshold must be > 0"),
+        (
+            "HandReach",
+            {"distance_threshold": -1.0},
+            "distance_threshold must be None or a finite number > 0",
+        ),
+        (
+            "HandReach",
+            {"rotation_threshold": 0.0},
+            "rotation_threshold must be a finite number > 0",
+        ),
         ("HandManipulateEgg", {"egg_segments": 3}, "egg_segments must be an int >= 6, got 3"),
         ("HandManipulateEgg", {"egg_rings": 1}, "egg_rings must be an int >= 3, got 1"),
-        ("HandManipulateBlock", {"timestep": 0}, "timestep must be > 0, got 0"),
+        ("HandManipulateBlock", {"timestep": 0}, "timestep must be a finite number > 0, got 0"),
     ],
 )
 def test_bad_names_and_options_raise(name, overrides, match):

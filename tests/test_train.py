@@ -264,11 +264,71 @@ def test_make_train_rejects_what_does_not_fit_before_tracing():
     small = with_overrides(Config(), {"replay.capacity": 40, "train.num_envs": 4})
     with pytest.raises(ValueError, match=r"holds 1 episodes of 25 steps, fewer than one cycle"):
         make_train(small)
-    odd = with_overrides(Config(), {"train.sampler_options": {"m": 100}})
-    with pytest.raises(ValueError, match=r"unknown option.*'m' for sampler 'her'"):
-        make_train(odd)
+    with pytest.raises(ValueError, match=r"unknown train.sampler_options 'm' for sampler 'her'"):
+        with_overrides(Config(), {"train.sampler_options": {"m": 100}})  # before any env
     with pytest.raises(ValueError, match=r"cfg must be a jaxher.config.Config"):
         make_train(TrainConfig())
+
+
+@pytest.mark.parametrize(
+    ("overrides", "message"),
+    [
+        ({"train.sampler_options": {"replay_k": 2}}, r"cannot set 'replay_k': .*replay.replay_k"),
+        ({"train.sampler_options": {"strategy": "final"}}, r"'strategy': .*replay.strategy"),
+        (
+            {"train.sampler": "dtgsh", "train.sampler_options": {"foo": 1}},
+            r"unknown train.sampler_options 'foo' for sampler 'dtgsh'; allowed: window, ",
+        ),
+        (
+            {"train.sampler": "dtgsh", "train.sampler_options": {"kernel": "nope"}},
+            r"dtgsh.kernel must be one of 'exact', 'lowrank', 'rff', got 'nope'",
+        ),
+        (
+            {"train.sampler": "hebp", "train.sampler_options": {"rotational": 1}},
+            r"hebp.rotational must be one of False, True, got 1",
+        ),
+    ],
+)
+def test_sampler_options_are_checked_when_the_config_is_made(overrides, message):
+    with pytest.raises(ValueError, match=message):
+        with_overrides(Config(), overrides)
+
+
+@pytest.mark.parametrize(
+    ("overrides", "message"),
+    [
+        (
+            {"train.sampler": "dtgsh", "train.batch_size": 100},
+            r"dtgsh batch_size must be a multiple of k = 64 .*got 100",
+        ),
+        (
+            {"train.sampler": "cher", "train.batch_size": 100},
+            r"cher batch_size must be a multiple of k = 64 .*got 100",
+        ),
+        (
+            {"train.sampler": "dtgsh", "train.sampler_options": {"goal_type": "rotation"}},
+            r"goal_type='rotation' needs goals longer than 3 .*got goal_size 2",
+        ),
+        (
+            {"train.sampler": "dtgsh", "train.sampler_options": {"window": 7}},
+            r"dtgsh.window must be <= T \+ 1 = 6, got 7",
+        ),
+        (
+            {"train.sampler": "hebp", "train.sampler_options": {"rotational": True}},
+            r"hebp rotational=True needs position \+ quaternion goals .*got goal_size 2",
+        ),
+    ],
+)
+def test_make_train_runs_the_samplers_checks_against_the_env_before_tracing(overrides, message):
+    """Checks that need the env's sizes (goal size, horizon) or the batch fail in make_train,
+    not while an epoch is traced; each shard's batch is what the sampler is checked with."""
+    cfg = with_overrides(Config(), {**TINY, "train.batch_size": 64, **overrides})
+    with pytest.raises(ValueError, match=message):
+        make_train(cfg, TINY_ENV)
+    if overrides.get("train.batch_size") == 100:  # 2 shards of 64 fit k = 64, of 50 do not
+        make_train(with_overrides(cfg, {"train.batch_size": 128, "train.shards": 2}), TINY_ENV)
+        with pytest.raises(ValueError, match=r"multiple of k = 64 .*got 50"):
+            make_train(with_overrides(cfg, {"train.shards": 2}), TINY_ENV)
 
 
 # --- the training loop ---------------------------------------------------------------------

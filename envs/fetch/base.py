@@ -26,6 +26,7 @@ from mujoco import mjx
 
 from envs import assets, rotations
 from envs import impl as mjx_impl
+from envs._checks import check_positive, is_int
 from envs.base import GoalEnv, State, goal_obs
 
 __all__ = [
@@ -127,14 +128,13 @@ class FetchConfig:
     def __post_init__(self):
         if not isinstance(self.dense, bool):
             raise ValueError(f"dense must be a bool, got {self.dense!r}")
-        if not self.distance_threshold > 0:
-            raise ValueError(f"distance_threshold must be > 0, got {self.distance_threshold!r}")
+        check_positive("distance_threshold", self.distance_threshold)
         assets.check_physics_options(self)
-        if not (isinstance(self.object_candidates, int) and self.object_candidates >= 1):
+        if not (is_int(self.object_candidates) and self.object_candidates >= 1):
             raise ValueError(
                 f"object_candidates must be an int >= 1, got {self.object_candidates!r}"
             )
-        if not (isinstance(self.puck_sides, int) and self.puck_sides >= 6):
+        if not (is_int(self.puck_sides) and self.puck_sides >= 6):
             raise ValueError(f"puck_sides must be an int >= 6, got {self.puck_sides!r}")
         mjx_impl.check_options(self)
 

@@ -31,6 +31,7 @@ from mujoco import mjx
 
 from envs import assets, rotations
 from envs import impl as mjx_impl
+from envs._checks import check_positive, is_int
 from envs.base import GoalEnv, State, goal_obs
 
 __all__ = [
@@ -169,18 +170,14 @@ class HandConfig:
     def __post_init__(self):
         if not isinstance(self.dense, bool):
             raise ValueError(f"dense must be a bool, got {self.dense!r}")
-        if self.distance_threshold is not None and not self.distance_threshold > 0:
-            raise ValueError(
-                f"distance_threshold must be None or > 0, got {self.distance_threshold!r}"
-            )
-        if not self.rotation_threshold > 0:
-            raise ValueError(f"rotation_threshold must be > 0, got {self.rotation_threshold!r}")
+        check_positive("distance_threshold", self.distance_threshold, optional=True)
+        check_positive("rotation_threshold", self.rotation_threshold)
         assets.check_physics_options(self)
-        if not (isinstance(self.reset_attempts, int) and self.reset_attempts >= 1):
+        if not (is_int(self.reset_attempts) and self.reset_attempts >= 1):
             raise ValueError(f"reset_attempts must be an int >= 1, got {self.reset_attempts!r}")
-        if not (isinstance(self.egg_rings, int) and self.egg_rings >= 3):
+        if not (is_int(self.egg_rings) and self.egg_rings >= 3):
             raise ValueError(f"egg_rings must be an int >= 3, got {self.egg_rings!r}")
-        if not (isinstance(self.egg_segments, int) and self.egg_segments >= 6):
+        if not (is_int(self.egg_segments) and self.egg_segments >= 6):
             raise ValueError(f"egg_segments must be an int >= 6, got {self.egg_segments!r}")
         mjx_impl.check_options(self)
 

@@ -22,7 +22,16 @@ from jaxher.samplers.her import make_her_sampler
 from jaxher.samplers.hgr import make_hgr_sampler
 from jaxher.samplers.per import make_per_sampler
 
-__all__ = ["SAMPLERS", "Sampler", "SamplerState", "make", "registered", "task_options"]
+__all__ = [
+    "COMMON_OPTIONS",
+    "SAMPLERS",
+    "Sampler",
+    "SamplerState",
+    "make",
+    "options",
+    "registered",
+    "task_options",
+]
 
 SAMPLERS: dict[str, Callable[..., Sampler]] = {
     "her": make_her_sampler,
@@ -55,24 +64,37 @@ def registered() -> tuple[str, ...]:
     return tuple(sorted(SAMPLERS))
 
 
-def make(name: str, **options: Any) -> Sampler:
-    """Builds the sampler registered as ``name`` with keyword ``options``.
+COMMON_OPTIONS = ("compute_reward", "strategy", "replay_k")  # every sampler's, first
 
-    Raises:
-      ValueError: for an unknown name or option (naming the allowed ones) or a bad value.
-    """
+
+def options(name: str) -> tuple[str, ...]:
+    """The keyword options of sampler ``name``: :data:`COMMON_OPTIONS`, then its own."""
     if name not in SAMPLERS:
         raise ValueError(f"unknown sampler {name!r}; allowed: {', '.join(registered())}")
-    factory = SAMPLERS[name]
-    allowed = [
+    return tuple(
         p.name
-        for p in inspect.signature(factory).parameters.values()
+        for p in inspect.signature(SAMPLERS[name]).parameters.values()
         if p.kind is inspect.Parameter.KEYWORD_ONLY
-    ]
-    unknown = sorted(set(options) - set(allowed))
+    )
+
+
+def make(name: str, **options_: Any) -> Sampler:
+    """Builds the sampler registered as ``name`` with keyword ``options_``.
+
+    Raises:
+      ValueError: for an unknown name or option (naming the allowed ones), a
+        ``compute_reward`` that is not callable, or a bad value.
+    """
+    allowed = options(name)
+    unknown = sorted(set(options_) - set(allowed))
     if unknown:
         raise ValueError(
             f"unknown option(s) {', '.join(map(repr, unknown))} for sampler {name!r}; "
             f"allowed: {', '.join(allowed)}"
         )
-    return factory(**options)
+    if not callable(options_.get("compute_reward")):
+        raise ValueError(
+            f"sampler {name!r} needs compute_reward=env.compute_reward (a callable), got "
+            f"{options_.get('compute_reward')!r}"
+        )
+    return SAMPLERS[name](**options_)

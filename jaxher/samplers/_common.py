@@ -73,8 +73,9 @@ def check_int(owner: str, name: str, value: Any, *, lo: int, allow_none: bool = 
 
 
 def check_choice(owner: str, name: str, value: Any, allowed: Sequence[Any]) -> None:
-    """Raises ValueError unless ``value`` is one of ``allowed``."""
-    if value not in allowed:
+    """Raises ValueError unless ``value`` is one of ``allowed``, of the same type (``1`` is
+    not ``True``)."""
+    if not any(type(value) is type(a) and value == a for a in allowed):
         raise ValueError(
             f"{owner}.{name} must be one of {', '.join(map(repr, allowed))}, got {value!r}"
         )
