@@ -202,28 +202,28 @@ case $stage in
          ${BESIDE:+--beside "$BESIDE"} ${NO_PLOT:+--no-plot} ;;
   pnp-both|hand-both)
     task=${stage%-both} pids=() rc=0
-    if [ -n "${DRY_RUN:-}" ]; then  # each child's commands, in turn; no logs written
-      for s in her dtgsh; do
-        other=$([ "$s" = her ] && echo dtgsh || echo her)
-        echo "== $task-$s (in the background, log: $out/log-$task-$s.txt)"
-        XLA_PYTHON_CLIENT_MEM_FRACTION=0.45 BESIDE="$task-$other (campaign.sh $stage)" NO_PLOT=1 \
-          bash "$self" "$task-$s" "$out"
-      done
-      env=$([ "$task" = pnp ] && echo fetchpickandplace || echo handmanipulateblockrotatexyz)
-      run python3 benchmarks/curves.py "$out"/train-$env-*-n512-*.json --out runs/curves
-      exit 0
-    fi
+    child() {  # child STAGE OTHER: one of the two runs, 45 % of the GPU's memory each
+      XLA_PYTHON_CLIENT_MEM_FRACTION=0.45 BESIDE="$task-$2 (campaign.sh $stage)" NO_PLOT=1 \
+        bash "$self" "$task-$1" "$out"
+    }
     for s in her dtgsh; do  # PYTHONPATH is exported, so the children skip the install
       other=$([ "$s" = her ] && echo dtgsh || echo her)
-      XLA_PYTHON_CLIENT_MEM_FRACTION=0.45 BESIDE="$task-$other (campaign.sh $stage)" NO_PLOT=1 \
-        bash "$self" "$task-$s" "$out" >"$out/log-$task-$s.txt" 2>&1 &
-      pids+=($!)
+      log=$out/log-$task-$s.txt
+      if [ -n "${DRY_RUN:-}" ]; then  # each child's commands, in turn; no logs written
+        echo "== $task-$s (in the background, log: $log)"
+        child "$s" "$other"
+      else
+        child "$s" "$other" >"$log" 2>&1 &
+        pids+=($!)
+      fi
     done
     for pid in "${pids[@]}"; do wait "$pid" || rc=$?; done
-    for s in her dtgsh; do
-      echo "== $task-$s"
-      tail -n 25 "$out/log-$task-$s.txt"
-    done
+    if [ -z "${DRY_RUN:-}" ]; then
+      for s in her dtgsh; do
+        echo "== $task-$s"
+        tail -n 25 "$out/log-$task-$s.txt"
+      done
+    fi
     env=$([ "$task" = pnp ] && echo fetchpickandplace || echo handmanipulateblockrotatexyz)
     # The table only: a call returns 8 files at most, and the plots (train.py --plot-only,
     # curves.py) are drawn from the JSONs afterwards.

@@ -11,7 +11,7 @@ import math
 import numbers
 from typing import Any
 
-__all__ = ["check_positive", "is_finite_number", "is_int"]
+__all__ = ["check_int", "check_positive", "is_finite_number", "is_int"]
 
 
 def is_int(value: Any) -> bool:
@@ -37,4 +37,14 @@ def check_positive(name: str, value: Any, *, optional: bool = False) -> None:
         return
     if not (is_finite_number(value) and value > 0):
         allowed = "None or a finite number > 0" if optional else "a finite number > 0"
+        raise ValueError(f"{name} must be {allowed}, got {value!r}")
+
+
+def check_int(name: str, value: Any, lo: int, *, optional: bool = False) -> None:
+    """Raises ValueError unless ``value`` is an int >= ``lo``, not a bool (or None if
+    ``optional``); the message names ``name``, the bad value and what is allowed."""
+    if optional and value is None:
+        return
+    if not (is_int(value) and value >= lo):
+        allowed = f"None or an int >= {lo}" if optional else f"an int >= {lo}"
         raise ValueError(f"{name} must be {allowed}, got {value!r}")

@@ -16,7 +16,7 @@ from collections.abc import Iterable, Sequence
 import mujoco
 import numpy as np
 
-from envs._checks import check_positive, is_int
+from envs._checks import check_int, check_positive
 
 __all__ = [
     "JACOBIANS",
@@ -182,13 +182,10 @@ def prism_mesh_vertices(radius: float, half_height: float, sides: int) -> np.nda
 def check_physics_options(config) -> None:
     """Validates a task config's physics fields (``n_substeps``, ``timestep``, ``iterations``,
     ``ls_iterations``, ``jacobian``); ValueError names the bad value and the allowed ones."""
-    if not (is_int(config.n_substeps) and config.n_substeps >= 1):
-        raise ValueError(f"n_substeps must be an int >= 1, got {config.n_substeps!r}")
+    check_int("n_substeps", config.n_substeps, 1)
     check_positive("timestep", config.timestep)
     for name in ("iterations", "ls_iterations"):
-        value = getattr(config, name)
-        if value is not None and not (is_int(value) and value >= 1):
-            raise ValueError(f"{name} must be None or an int >= 1, got {value!r}")
+        check_int(name, getattr(config, name), 1, optional=True)
     if not isinstance(config.jacobian, str) or config.jacobian not in JACOBIANS:
         raise ValueError(f"jacobian must be one of {sorted(JACOBIANS)}, got {config.jacobian!r}")
 

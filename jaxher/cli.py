@@ -37,34 +37,37 @@ EXIT_INTERRUPTED = 130
 COMPILE_CACHE_ENV = "JAXHER_COMPILE_CACHE"
 
 
+def _compile_cache_choice(flag: str | None, environ: Any) -> tuple[str | None, str]:
+    """``(directory or None, where it came from)``: see :func:`compile_cache_dir`."""
+    if flag is not None:
+        value, source = flag, "--compile-cache"
+    elif environ.get(COMPILE_CACHE_ENV) is not None:
+        value, source = environ[COMPILE_CACHE_ENV], f"${COMPILE_CACHE_ENV} ="
+    else:
+        value = os.path.join(os.path.expanduser("~"), ".cache", "jaxher", "xla")
+        source = "the default compile cache"
+    return (None if value.lower() == "none" else value), source
+
+
 def compile_cache_dir(flag: str | None, environ: Any = os.environ) -> str | None:
     """The persistent compilation cache directory for ``--compile-cache flag``.
 
     ``flag`` wins; else ``$JAXHER_COMPILE_CACHE``; else ``~/.cache/jaxher/xla``. ``"none"``
     (from either) means no cache.
     """
-    value = flag if flag is not None else environ.get(COMPILE_CACHE_ENV)
-    if value is None:
-        value = os.path.join(os.path.expanduser("~"), ".cache", "jaxher", "xla")
-    return None if value.lower() == "none" else value
+    return _compile_cache_choice(flag, environ)[0]
 
 
-def _enable_compile_cache(directory: str | None, flag: str | None = None) -> None:
-    """Points JAX's persistent cache at ``directory`` (created), before anything compiles.
-
-    ``flag`` is the ``--compile-cache`` value given, if any: errors name where the directory
-    came from (the flag, else ``$JAXHER_COMPILE_CACHE`` or the default).
-    """
+def _enable_compile_cache(flag: str | None) -> str | None:
+    """Points JAX's persistent cache at the directory ``--compile-cache flag`` resolves to
+    (created), before anything compiles, and returns it (None: no cache). Errors name where
+    the directory came from: the flag, ``$JAXHER_COMPILE_CACHE`` or the default."""
+    directory, origin = _compile_cache_choice(flag, os.environ)
     if directory is None:
-        return
+        return None
     import jax
 
-    if flag is not None:
-        source = f"--compile-cache {directory!r}"
-    elif os.environ.get(COMPILE_CACHE_ENV) is not None:
-        source = f"${COMPILE_CACHE_ENV} = {directory!r}"
-    else:
-        source = f"the default compile cache {directory!r}"
+    source = f"{origin} {directory!r}"
     fix = "give a writable directory or 'none' (--compile-cache or $" + COMPILE_CACHE_ENV + ")"
     try:
         os.makedirs(directory, exist_ok=True)
@@ -73,6 +76,7 @@ def _enable_compile_cache(directory: str | None, flag: str | None = None) -> Non
     if not os.access(directory, os.W_OK):
         raise SystemExit(f"jaxher: {source} is not writable; {fix}")
     jax.config.update("jax_compilation_cache_dir", directory)
+    return directory
 
 
 def backend_defaults(backend: str, env_name: str, shards: int = 1) -> dict[str, Any]:
@@ -441,8 +445,7 @@ def _train(args: argparse.Namespace) -> int:
 
     if args.checkpoint_every < 1:
         raise SystemExit(f"jaxher: --checkpoint-every must be >= 1, got {args.checkpoint_every}")
-    cache = compile_cache_dir(args.compile_cache)
-    _enable_compile_cache(cache, args.compile_cache)
+    cache = _enable_compile_cache(args.compile_cache)
     backend = jax.default_backend()
     devices = _num_devices(args.devices, jax.local_device_count())
     try:
@@ -614,7 +617,7 @@ def _eval(args: argparse.Namespace) -> int:
         raise SystemExit(f"jaxher: --episodes must be >= 1, got {args.episodes}")
     if args.physics is not None and not args.gymnasium:
         raise SystemExit("jaxher: --physics applies to --gymnasium evaluations only")
-    _enable_compile_cache(compile_cache_dir(args.compile_cache), args.compile_cache)
+    _enable_compile_cache(args.compile_cache)
     run = RunDir(args.run_dir)
     try:
         cfg, seed, env_options, _ = run.read_config()

@@ -26,7 +26,7 @@ from mujoco import mjx
 
 from envs import assets, rotations
 from envs import impl as mjx_impl
-from envs._checks import check_positive, is_int
+from envs._checks import check_int, check_positive
 from envs.base import GoalEnv, State, goal_obs
 
 __all__ = [
@@ -130,12 +130,8 @@ class FetchConfig:
             raise ValueError(f"dense must be a bool, got {self.dense!r}")
         check_positive("distance_threshold", self.distance_threshold)
         assets.check_physics_options(self)
-        if not (is_int(self.object_candidates) and self.object_candidates >= 1):
-            raise ValueError(
-                f"object_candidates must be an int >= 1, got {self.object_candidates!r}"
-            )
-        if not (is_int(self.puck_sides) and self.puck_sides >= 6):
-            raise ValueError(f"puck_sides must be an int >= 6, got {self.puck_sides!r}")
+        check_int("object_candidates", self.object_candidates, 1)
+        check_int("puck_sides", self.puck_sides, 6)
         mjx_impl.check_options(self)
 
 

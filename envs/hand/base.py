@@ -31,7 +31,7 @@ from mujoco import mjx
 
 from envs import assets, rotations
 from envs import impl as mjx_impl
-from envs._checks import check_positive, is_int
+from envs._checks import check_int, check_positive
 from envs.base import GoalEnv, State, goal_obs
 
 __all__ = [
@@ -173,12 +173,9 @@ class HandConfig:
         check_positive("distance_threshold", self.distance_threshold, optional=True)
         check_positive("rotation_threshold", self.rotation_threshold)
         assets.check_physics_options(self)
-        if not (is_int(self.reset_attempts) and self.reset_attempts >= 1):
-            raise ValueError(f"reset_attempts must be an int >= 1, got {self.reset_attempts!r}")
-        if not (is_int(self.egg_rings) and self.egg_rings >= 3):
-            raise ValueError(f"egg_rings must be an int >= 3, got {self.egg_rings!r}")
-        if not (is_int(self.egg_segments) and self.egg_segments >= 6):
-            raise ValueError(f"egg_segments must be an int >= 6, got {self.egg_segments!r}")
+        check_int("reset_attempts", self.reset_attempts, 1)
+        check_int("egg_rings", self.egg_rings, 3)
+        check_int("egg_segments", self.egg_segments, 6)
         mjx_impl.check_options(self)
 
 
