@@ -1,9 +1,21 @@
-"""Test-session setup: a persistent XLA compilation cache shared by the tests.
+"""Test-session setup: XLA's CPU settings and a persistent compilation cache for the tests.
 
-Several tests build the same small programs (the CLI tests train identical tiny configs in
-fresh trainers); a session-wide cache turns the repeated CPU compiles into cache hits. The
-cache lives in a temporary directory removed at the end of the session, so no state leaks
-between CI runs.
+CPU compiles of MJX programs are most of the suite's time. Two settings cut them:
+
+- ``--xla_cpu_use_fusion_emitters=false``: XLA's older loop-fusion code generator compiles
+  MJX programs faster than the MLIR fusion emitters that jaxlib 0.10 / 0.11 use by default
+  (``benchmarks/results/xla-cpu-cpu.md``; README, "Tests"). A compiler setting, not a code
+  path: the programs are the ones users run, their float32 rounding may differ, and every
+  tolerance in the suite holds either way (the whole suite passed with and without it).
+  Appended to ``XLA_FLAGS`` before JAX starts its backend, unless ``XLA_FLAGS`` already
+  sets it (``XLA_FLAGS=--xla_cpu_use_fusion_emitters=true`` runs the suite on the
+  default); the tests' subprocesses inherit it.
+- One compilation cache for the whole session, shared by the pytest-xdist workers (they
+  inherit this process's environment), so a program that two test files build (an env's
+  ``jit(step)`` in its parity tests and behind the gymnasium adapter, identical tiny
+  training configs) compiles once whichever worker gets it first. It lives in a temporary
+  directory that the process that made it removes at the end, so nothing leaks between CI
+  runs.
 """
 
 from __future__ import annotations
@@ -12,9 +24,16 @@ import os
 import shutil
 import tempfile
 
-import jax
+_FLAG = "--xla_cpu_use_fusion_emitters=false"
+if "xla_cpu_use_fusion_emitters" not in os.environ.get("XLA_FLAGS", ""):
+    os.environ["XLA_FLAGS"] = f"{os.environ.get('XLA_FLAGS', '')} {_FLAG}".strip()
 
-_CACHE = tempfile.mkdtemp(prefix="jaxher-xla-cache-")
+import jax  # noqa: E402  (after XLA_FLAGS)
+
+_OWNER = "JAXHER_TEST_XLA_CACHE" not in os.environ
+if _OWNER:
+    os.environ["JAXHER_TEST_XLA_CACHE"] = tempfile.mkdtemp(prefix="jaxher-xla-cache-")
+_CACHE = os.environ["JAXHER_TEST_XLA_CACHE"]
 os.environ["JAX_COMPILATION_CACHE_DIR"] = _CACHE  # inherited by CLI subprocesses
 os.environ["JAXHER_COMPILE_CACHE"] = _CACHE  # the CLI's own default (else ~/.cache/jaxher)
 os.environ["JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS"] = "0"
@@ -25,4 +44,5 @@ jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)
 
 
 def pytest_sessionfinish(session, exitstatus):
-    shutil.rmtree(_CACHE, ignore_errors=True)
+    if _OWNER:  # the main pytest process, after every worker has finished
+        shutil.rmtree(_CACHE, ignore_errors=True)

@@ -695,3 +695,52 @@ def test_dpp_benchmark_renders_the_parts_a_cut_run_finished():
         assert f"stopped after {i} of {len(bench.SECTIONS)} parts" in md
         assert [h in md for h in headings] == [j < i for j in range(len(headings))], name
         kept.update({k: full[k] for k in (key, *with_part.get(key, ()))})
+
+
+def test_xla_cpu_benchmark_checks_its_arguments_and_tabulates_medians(capsys):
+    from benchmarks import xla_cpu
+
+    for argv, match in [
+        (["--settings", "default", "turbo"], "unknown setting(s) ['turbo']; allowed: default"),
+        (["--tasks", "FetchPusher"], "unknown env 'FetchPusher'; registered: "),
+        (["--repeats", "0"], "--repeats must be >= 1, got 0"),
+    ]:
+        with pytest.raises(SystemExit):
+            xla_cpu._args(argv)
+        assert match in capsys.readouterr().err
+
+    def run(setting, reset_s, step_s, step_run_s, epoch_s, obs):
+        return {
+            "setting": setting,
+            "tasks": [{
+                "task": "FetchPush",
+                "reset": {"lower_s": 1.0, "compile_s": reset_s - 1.0},
+                "step": {"lower_s": 2.0, "compile_s": step_s - 2.0, "run_median_s": step_run_s},
+                "observation": obs,
+            }],
+            "epochs": [{"env": "PointReach",
+                        "epoch": {"lower_s": 1.0, "compile_s": epoch_s - 1.0, "run_s": 3.0}}],
+        }  # fmt: skip
+
+    runs = [
+        run("default", 10.0, 30.0, 0.02, 12.0, [0.0, 1.0]),
+        run("no-fusion-emitters", 6.0, 20.0, 0.01, 12.0, [0.0, 1.5]),
+        run("default", 12.0, 34.0, 0.04, 14.0, [0.0, 1.0]),
+        run("no-fusion-emitters", 8.0, 22.0, 0.03, 10.0, [0.25, 1.0]),
+    ]
+    medians = xla_cpu._median_table(runs)
+    assert medians["FetchPush step"]["default"] == {
+        "compile_s": 32.0, "run_s": 0.03, "processes": 2}  # fmt: skip
+    assert medians["FetchPush reset"]["no-fusion-emitters"]["run_s"] is None
+    assert medians["PointReach epoch (CPU defaults)"]["no-fusion-emitters"]["compile_s"] == 11.0
+    numerics = xla_cpu._numerics(runs, "default")
+    assert numerics == {"FetchPush": {"default": 0.0, "no-fusion-emitters": 0.5}}
+    payload = {
+        "settings": ["default", "no-fusion-emitters"], "medians": medians, "numerics": numerics,
+        "repeats": 2, "complete": True, "command": "c", "versions": {}, "date": "d",
+        "device": {"device_kind": "cpu"},
+    }  # fmt: skip
+    md = xla_cpu._markdown(payload)
+    assert "| FetchPush step | 32 s / 30 ms | 21 s / 20 ms | 0.66 |" in md
+    assert "FetchPush: default (its own repeat) 0, no-fusion-emitters 0.5" in md
+    assert "Partial" not in md

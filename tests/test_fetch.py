@@ -288,12 +288,20 @@ def _obs_slices(has_object: bool):
     return {"positions": np.r_[0:5], "velocities": np.r_[5:10]}
 
 
-# Every registered Fetch task runs in CI; Slide's prism-mesh colliders make its compiles the
-# slowest (~60 s for the step), about 1m45s for its three tests on a 2-core CPU.
-TASKS_FAST = TASKS
+# The compiled checks (reset, state from the reference, step) run in CI for FetchReach,
+# FetchPush (an object on the table, gripper blocked) and FetchPickAndPlace (fingers driven),
+# FetchSlide's with the slow tests: its prism-mesh colliders make its compiles the slowest
+# (~60 s for the step, ~2.5 min for its three tests on CI's 2-core CPU) and the rest of its
+# port (model edits, settled state, reset distributions, rewards) is checked in CI without
+# a compile. jit(reset) differs between tasks only in the sampling (checked by the
+# distribution tests), so PickAndPlace's runs with the slow tests too.
+SLOW_TASKS = ("FetchSlide",)
+TASKS_FAST = [pytest.param(n, marks=pytest.mark.slow) if n in SLOW_TASKS else n for n in TASKS]
+RESET_TASKS = [n if n in ("FetchReach", "FetchPush") else pytest.param(n, marks=pytest.mark.slow)
+               for n in TASKS]  # fmt: skip
 
 
-@pytest.mark.parametrize("name", TASKS_FAST)
+@pytest.mark.parametrize("name", RESET_TASKS)
 def test_reset_under_jit(name):
     env, counters, fns = _cached(name)
     s0 = fns["reset"](jax.random.key(0))
@@ -343,13 +351,13 @@ GRIP_ATOL = 3e-3
 OBJECT_ATOL = 1e-3
 
 
-# The "fast" physics presets must pass the same check; FetchReach's (its own preset) runs in
-# CI (one more step compile), the object tasks' with the slow tests, as does the scripted-
-# controller test that decides their contact fidelity.
-TRAJECTORY_CASES = [(name, "reference") for name in TASKS_FAST] + [
-    ("FetchReach", "fast"),
-    *(pytest.param(n, "fast", marks=pytest.mark.slow) for n in TASKS if n != "FetchReach"),
-]
+# The "fast" physics presets must pass the same check, with the slow tests (two compiles a
+# task), as does the scripted-controller test that decides the object tasks' contact fidelity.
+TRAJECTORY_CASES = [
+    *(pytest.param(n, "reference", marks=pytest.mark.slow) if n in SLOW_TASKS
+      else (n, "reference") for n in TASKS),
+    *(pytest.param(n, "fast", marks=pytest.mark.slow) for n in TASKS),
+]  # fmt: skip
 
 
 @pytest.mark.parametrize("name,physics", TRAJECTORY_CASES)

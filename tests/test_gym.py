@@ -133,6 +133,7 @@ def test_fetch_reach_through_the_single_env_adapter_passes_gymnasium_checker():
     )
 
 
+@pytest.mark.slow  # two more MJX compiles; the adapter's MJX path is FetchReach's test in CI
 def test_hand_reach_through_the_single_env_adapter_passes_gymnasium_checker():
     """A Shadow Hand port behind the adapter: 20-d actions, 63-d observation, 15-d goals."""
     import envs
