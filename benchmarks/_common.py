@@ -140,6 +140,17 @@ def metadata(**extra: Any) -> dict[str, Any]:
     }
 
 
+def timed_compile(fn: Callable[..., Any], *args: Any) -> tuple[Any, dict[str, float]]:
+    """``jit(fn)`` lowered and compiled for ``args``: the executable and both times."""
+    import jax
+
+    t0 = time.perf_counter()
+    lowered = jax.jit(fn).lower(*args)
+    t1 = time.perf_counter()
+    compiled = lowered.compile()
+    return compiled, {"lower_s": t1 - t0, "compile_s": time.perf_counter() - t1}
+
+
 def time_call(
     fn: Callable[..., Any],
     args_list: Sequence[tuple],

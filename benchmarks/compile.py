@@ -22,7 +22,6 @@ from __future__ import annotations
 
 import argparse
 import sys
-import time
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
@@ -52,17 +51,6 @@ def _args(argv=None):
     return args
 
 
-def _timed_compile(fn, *args) -> dict[str, float]:
-    import jax
-
-    t0 = time.perf_counter()
-    lowered = jax.jit(fn).lower(*args)
-    t1 = time.perf_counter()
-    lowered.compile()
-    t2 = time.perf_counter()
-    return {"lower_s": t1 - t0, "compile_s": t2 - t1}
-
-
 def measure(cfg, env, seeds: int, rollout: bool) -> dict:
     """Lower + compile times of the epoch program (and of the cycles' rollout) for ``cfg``."""
     import jax
@@ -73,10 +61,11 @@ def measure(cfg, env, seeds: int, rollout: bool) -> dict:
     keys = jax.random.split(jax.random.key(0), seeds)
     # Shapes only: nothing runs but the compiles.
     states = jax.eval_shape(jax.vmap(trainer.init), keys)
-    epoch = _timed_compile(jax.vmap(trainer.run_epoch), states, keys)
+    _, epoch = _common.timed_compile(jax.vmap(trainer.run_epoch), states, keys)
     alone = None
     if rollout:
-        alone = _timed_compile(jax.vmap(make_cycle_pieces(cfg, env).rollout), states, keys)
+        rollout_fn = jax.vmap(make_cycle_pieces(cfg, env).rollout)
+        _, alone = _common.timed_compile(rollout_fn, states, keys)
     return {
         "test_rollout": trainer.derived.test_rollout,
         "rollout_envs": trainer.derived.rollout_envs,

@@ -74,16 +74,6 @@ def _args(argv=None):
     return args
 
 
-def _timed(fn, *args):
-    import jax
-
-    t0 = time.perf_counter()
-    lowered = jax.jit(fn).lower(*args)
-    t1 = time.perf_counter()
-    compiled = lowered.compile()
-    return compiled, {"lower_s": t1 - t0, "compile_s": time.perf_counter() - t1}
-
-
 def _env_case(name: str) -> dict:
     import jax
     import jax.numpy as jnp
@@ -92,10 +82,10 @@ def _env_case(name: str) -> dict:
     import envs
 
     env = envs.make(name)
-    reset, reset_t = _timed(env.reset, jax.random.key(0))
+    reset, reset_t = _common.timed_compile(env.reset, jax.random.key(0))
     state = reset(jax.random.key(0))
     n_act = env.action_size
-    step, step_t = _timed(env.step, state, jnp.zeros(n_act))
+    step, step_t = _common.timed_compile(env.step, state, jnp.zeros(n_act))
     actions = jax.random.uniform(jax.random.key(1), (TRACE_STEPS, n_act), minval=-1, maxval=1)
     jax.block_until_ready(step(state, actions[0]))  # first call apart from the timed ones
     times, s = [], state
@@ -122,7 +112,7 @@ def _epoch_case(name: str) -> dict:
     cfg = with_overrides(Config(), {**backend_defaults("cpu", name), "train.env": name})
     trainer = make_train(cfg, envs.make(name))
     state = jax.jit(trainer.init)(jax.random.key(0))
-    epoch, times = _timed(trainer.run_epoch, state, jax.random.key(1))
+    epoch, times = _common.timed_compile(trainer.run_epoch, state, jax.random.key(1))
     t0 = time.perf_counter()
     jax.block_until_ready(epoch(state, jax.random.key(1)))
     return {"env": name, "epoch": {**times, "run_s": time.perf_counter() - t0}}

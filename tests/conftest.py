@@ -11,11 +11,12 @@ CPU compiles of MJX programs are most of the suite's time. Two settings cut them
   sets it (``XLA_FLAGS=--xla_cpu_use_fusion_emitters=true`` runs the suite on the
   default); the tests' subprocesses inherit it.
 - One compilation cache for the whole session, shared by the pytest-xdist workers (they
-  inherit this process's environment), so a program that two test files build (an env's
-  ``jit(step)`` in its parity tests and behind the gymnasium adapter, identical tiny
-  training configs) compiles once whichever worker gets it first. It lives in a temporary
-  directory that the process that made it removes at the end, so nothing leaks between CI
-  runs.
+  inherit this process's environment): tests that build the same program (the CLI tests
+  train identical tiny configs in fresh trainers) load it instead of compiling it again,
+  whichever worker compiled it first. (A measured run with one cache per worker had no
+  program in common between the two, so today the hits are within a worker.) It lives in a
+  temporary directory that the process that made it removes at the end, so nothing leaks
+  between CI runs.
 """
 
 from __future__ import annotations
