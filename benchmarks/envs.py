@@ -28,7 +28,6 @@ import argparse
 import json
 import pathlib
 import sys
-import time
 
 sys.path.insert(0, str(pathlib.Path(__file__).resolve().parents[1]))  # checkout root
 
@@ -54,9 +53,8 @@ def _mjx_tasks() -> list[str]:
 
 
 def _compile(fn, *args):
-    t0 = time.perf_counter()
-    compiled = jax.jit(fn).lower(*args).compile()
-    return compiled, time.perf_counter() - t0
+    compiled, times = _common.timed_compile(fn, *args)
+    return compiled, times["lower_s"] + times["compile_s"]
 
 
 def bench_task(name: str, n: int, budget_s: float, overrides: dict, mode: str | None) -> dict:

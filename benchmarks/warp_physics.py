@@ -19,8 +19,9 @@ batch size N, in one process on ``jax.devices()[0]``:
     stepped ``--check-steps`` env steps by ``mujoco.mj_step`` and by each implementation,
     the largest difference in ``qpos`` and in the object's position (a backend that cannot
     follow the C reference this far is no port of it); for Push and PickAndPlace also one
-    env step from the states ``--push-steps`` env steps of the scripted controller later
-    (:func:`pushing_states`: fingers on a moving block);
+    env step from states of the scripted controller within its first ``--push-steps`` env
+    steps at which the fingers touch the block (:func:`pushing_states`), with how many of
+    that step's physics steps C MuJoCo had the block touched in;
   - Warp's contact and constraint buffers, sized from the most contacts / constraint rows C
     MuJoCo met on those steps (x 2, as ``naconmax`` bounds the contacts of all N worlds
     together), and its overflow flags after the timed steps: a case that overflowed is
@@ -136,14 +137,29 @@ def _c_data(m, states: dict, world: int):
     return d
 
 
-def pushing_states(env, name: str, state, step, worlds: int, env_steps: int) -> dict:
-    """The batch ``state`` after ``env_steps`` env steps in which the first ``worlds`` follow
-    the scripted controller (``envs.fetch.scripted``: behind the block, then push it, towards
-    a goal 0.12 m / 0.06 m off the block) and the rest hold still (zero actions), as NumPy
-    arrays of :data:`STATE_FIELDS`: contact-rich states (fingers on the block) for the
-    check, where the random-action states have the block at rest. Stepped by the JAX env
-    itself (``step``: its action-to-mocap rule, gripper and observation), so that the
-    controller sees what it sees in training."""
+def pushing_states(
+    env, name: str, state, step, worlds: int, env_steps: int, touching=None
+) -> tuple[dict, list[int | None]]:
+    """Contact-rich states (fingers on a moving block) for the second check, where the
+    random-action states have the block at rest.
+
+    The batch ``state`` is stepped ``env_steps`` env steps in which the first ``worlds``
+    follow the scripted controller (``envs.fetch.scripted``: behind the block, then push it,
+    towards a goal 0.12 m / 0.06 m off the block) and the rest hold still (zero actions). It
+    is stepped by the JAX env itself (``step``: its action-to-mocap rule, gripper and
+    observation), so that the controller sees what it sees in training. The controller has
+    the block at its goal after ~20 steps and then taps it, touching it about one env step
+    in five: a fixed step count may leave a world's fingers off the block. So with
+    ``touching`` (a predicate on one world's :data:`STATE_FIELDS`, e.g.
+    :func:`object_touches_robot`) each of the first worlds keeps the state of the *last* of
+    those steps at which it held.
+
+    Returns:
+      ``(states, picked)``: :data:`STATE_FIELDS` as NumPy arrays with a leading N axis (each
+      of the first ``worlds`` at its picked step, the rest after the last step), and per
+      world of the first ``worlds`` the step picked (``None``: ``touching`` never held, or
+      none given; that world's state is the last step's).
+    """
     import jax.numpy as jnp
     import numpy as np
 
@@ -151,31 +167,85 @@ def pushing_states(env, name: str, state, step, worlds: int, env_steps: int) -> 
 
     goal = np.asarray(state.obs["achieved_goal"][:worlds]) + np.array([0.12, 0.06, 0.0])
     zeros = jnp.zeros((state.obs["achieved_goal"].shape[0], env.action_size), jnp.float32)
-    for _ in range(env_steps):
+    kept: list[dict | None] = [None] * worlds
+    picked: list[int | None] = [None] * worlds
+    for t in range(1, env_steps + 1):
         obs = np.asarray(state.obs["observation"][:worlds])
         a = [
             scripted.policy(name, {"observation": o, "desired_goal": g})
             for o, g in zip(obs, goal, strict=True)
         ]
         state = step(state, zeros.at[:worlds].set(np.clip(np.stack(a), -1.0, 1.0)))
+        if touching is not None:
+            fields = {f: np.asarray(getattr(state.pipeline_state, f)) for f in STATE_FIELDS}
+            for w in range(worlds):
+                one = {f: v[w] for f, v in fields.items()}
+                if touching(one):
+                    kept[w], picked[w] = one, t
     d = state.pipeline_state
-    return {f: np.asarray(getattr(d, f)) for f in STATE_FIELDS}
+    out = {f: np.array(getattr(d, f)) for f in STATE_FIELDS}
+    for w, one in enumerate(kept):
+        if one is not None:
+            for f in STATE_FIELDS:
+                out[f][w] = one[f]
+    return out, picked
+
+
+def object_touches_robot(m):
+    """``fields -> bool``: whether C MuJoCo's collision detection finds the object (geom
+    ``object0``) in contact with the robot (any geom neither the table's nor the world
+    body's, i.e. the floor) in one world's :data:`STATE_FIELDS` on model ``m``."""
+    import mujoco
+
+    obj = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, "object0")
+    table = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, "table0")
+    if obj < 0 or table < 0:
+        raise ValueError("object_touches_robot needs geom 'object0' and body 'table0'")
+
+    def touching(fields: dict) -> bool:
+        d = _c_data(m, {f: v[None] for f, v in fields.items()}, 0)
+        mujoco.mj_forward(m, d)
+        return _touches(m, d, obj, table)
+
+    return touching
+
+
+def _touches(m, d, obj: int, table: int) -> bool:
+    for c in d.contact[: d.ncon]:
+        if obj in (c.geom1, c.geom2):
+            other = c.geom2 if c.geom1 == obj else c.geom1
+            if m.geom_bodyid[other] not in (0, table):
+                return True
+    return False
 
 
 def c_reference(m, states: dict, worlds: int, env_steps: int, substeps: int) -> dict:
-    """C MuJoCo (float64) from the first ``worlds`` of ``states``: final ``qpos`` and the most
-    contacts and constraint rows met at any physics step."""
+    """C MuJoCo (float64) from the first ``worlds`` of ``states``: final ``qpos``, the most
+    contacts and constraint rows met at any physics step, and (models with geom ``object0``
+    and body ``table0``) per world the physics steps at which the object touched the robot
+    (``object_touch_steps``; else None)."""
     import mujoco
     import numpy as np
 
-    qpos, ncon, nefc = [], 0, 0
+    obj = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, "object0")
+    table = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, "table0")
+    has_object = obj >= 0 and table >= 0
+    qpos, ncon, nefc, touch = [], 0, 0, []
     for w in range(worlds):
         d = _c_data(m, states, w)
+        touched = 0
         for _ in range(env_steps * substeps):
             mujoco.mj_step(m, d)
             ncon, nefc = max(ncon, d.ncon), max(nefc, d.nefc)
+            touched += has_object and _touches(m, d, obj, table)
         qpos.append(d.qpos.copy())
-    return {"qpos": np.stack(qpos), "max_ncon": int(ncon), "max_nefc": int(nefc)}
+        touch.append(touched)
+    return {
+        "qpos": np.stack(qpos),
+        "max_ncon": int(ncon),
+        "max_nefc": int(nefc),
+        "object_touch_steps": touch if has_object else None,
+    }
 
 
 def _loop(mx, substeps: int):
@@ -247,6 +317,8 @@ def bench_case(
         before = visited[0]["qpos"][: args.check_worlds, obj : obj + 2]
         moved = pushing["start"]["qpos"][: args.check_worlds, obj : obj + 2] - before
         out["pushing_block_moved_m"] = np.linalg.norm(moved, axis=1).tolist()
+        # physics steps of the checked env step at which C had the block touched, per world
+        out["pushing_touch_substeps"] = pushing["ref"]["object_touch_steps"]
     for impl, (mx, make) in impls.items():
         datas = [make(v) for v in visited]
         # Warp batches through its own vmap rule; the JAX loop as the envs batch it (lax.map
@@ -322,6 +394,21 @@ def render(payload: dict) -> str:
               "pushing: object pos vs C (m)", "compile", "flags"]  # fmt: skip
     first = payload["results"][0] if payload["results"] else {}
     moved = ", ".join(f"{v:.3f}" for v in first.get("pushing_block_moved_m", [])) or "-"
+    picked = first.get("pushing_from_step")  # absent from the results of 2026-12-16
+    touch = first.get("pushing_touch_substeps")
+    if picked is None:
+        start = f"after {first.get('push_steps', '?')} env steps"
+    else:
+        start = (
+            f"at the last of {first.get('push_steps', '?')} env steps with the block touched "
+            f"(step per world: {', '.join('-' if t is None else str(t) for t in picked)})"
+        )
+    touched = (
+        ""
+        if touch is None
+        else f"; C's physics steps of that env step with the block touched, per world: "
+        f"{', '.join(str(t) for t in touch)} of {first.get('n_substeps', '?')}"
+    )
     return "\n".join(
         [
             f"# MJX JAX vs Warp: the physics of one env step on {payload['device']['device_kind']}",
@@ -335,10 +422,9 @@ def render(payload: dict) -> str:
             "(action, observation) is not in it. 'vs C': the largest difference from C MuJoCo "
             f"(float64) after {first.get('check_steps', '?')} env steps from "
             f"{first.get('check_worlds', '?')} of those states (the block at rest), and "
-            f"'pushing' after one env step from the states {first.get('push_steps', '?')} env "
-            "steps of envs.fetch.scripted's controller later (stepped by the JAX env; block "
-            "moved by then, "
-            f"m: {moved}).",
+            "'pushing' after one env step from the states of envs.fetch.scripted's "
+            f"controller {start} (stepped by the JAX env; block moved by then, m: {moved}"
+            f"{touched}).",
             "",
             _common.markdown_table(header, rows),
         ]
@@ -355,14 +441,17 @@ def run(argv=None) -> tuple[dict, pathlib.Path]:
             env = envs.make(name, physics=physics)
             # One reset / step compile per preset: the smaller N take the first worlds.
             visited, (state, step) = visited_states(env, max(args.sizes))
-            pushed = None
+            pushed, picked = None, None
             if name.startswith(("FetchPush", "FetchPickAndPlace")):  # envs.fetch.scripted's
-                pushed = pushing_states(env, name, state, step, args.check_worlds, args.push_steps)
+                touching = object_touches_robot(env.mj_model)
+                pushed, picked = pushing_states(
+                    env, name, state, step, args.check_worlds, args.push_steps, touching
+                )
             del state, step
             for n in args.sizes:
                 r = bench_case(env, visited, pushed, n, args, task=name, physics=physics)
                 r.update(check_worlds=args.check_worlds, check_steps=args.check_steps,
-                         push_steps=args.push_steps)  # fmt: skip
+                         push_steps=args.push_steps, pushing_from_step=picked)  # fmt: skip
                 results.append(r)
                 line = ", ".join(
                     f"{impl} {x['env_steps_per_s']:,.0f}/s ({x['vs_jax']:.2f}x, vs C "

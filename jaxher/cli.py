@@ -12,6 +12,8 @@
 Compiled programs are kept in a persistent XLA cache (``--compile-cache DIR``; default
 ``$JAXHER_COMPILE_CACHE`` or ``~/.cache/jaxher/xla``; ``none`` turns it off), so a rerun or a
 resume of the same configuration skips the minutes an MJX training epoch takes to compile.
+On a CPU the programs compile under XLA's older loop-fusion code generator
+(:func:`xla_compiler_options`), which compiles MJX programs faster than XLA's default there.
 
 Every option is validated before anything is compiled. Ctrl-C finishes the epoch in
 flight, saves a checkpoint and exits; a second Ctrl-C aborts at once (the last committed
@@ -30,11 +32,15 @@ import time
 from collections.abc import Sequence
 from typing import Any
 
-__all__ = ["backend_defaults", "compile_cache_dir", "main", "parse_pairs"]
+__all__ = ["backend_defaults", "compile_cache_dir", "main", "parse_pairs", "xla_compiler_options"]
 
 EXIT_NONFINITE = 3
 EXIT_INTERRUPTED = 130
 COMPILE_CACHE_ENV = "JAXHER_COMPILE_CACHE"
+# XLA's CPU option that selects the MLIR fusion emitters (jaxlib 0.10 / 0.11's default) over
+# the older loop-fusion code generator; present in jaxlib 0.10.2 and 0.11.2 (pyproject's jax
+# range), an unknown option fails the compile by name.
+FUSION_EMITTERS = "xla_cpu_use_fusion_emitters"
 
 
 def _compile_cache_choice(flag: str | None, environ: Any) -> tuple[str | None, str]:
@@ -77,6 +83,25 @@ def _enable_compile_cache(flag: str | None) -> str | None:
         raise SystemExit(f"jaxher: {source} is not writable; {fix}")
     jax.config.update("jax_compilation_cache_dir", directory)
     return directory
+
+
+def xla_compiler_options(backend: str, xla_flags: str) -> dict[str, Any]:
+    """XLA compile options for the programs ``jaxher train`` / ``eval`` compile on ``backend``.
+
+    On a CPU: ``{"xla_cpu_use_fusion_emitters": False}``, XLA's older loop-fusion code
+    generator, which compiled the CPU-default ``jaxher train`` epoch programs in 0.82x
+    (FetchReach) and 0.76x (PointReach) of the default's time on a 2-core CPU, runs about equal
+    (``benchmarks/results/xla-cpu-cpu.md``). Float32 rounding differs from the default's, so
+    a run is deterministic per device *and* setting. ``xla_flags`` (the process's
+    ``$XLA_FLAGS``) that names the option already wins: then, and on other backends, ``{}``.
+
+    Args:
+      backend: ``jax.default_backend()``.
+      xla_flags: the value of ``$XLA_FLAGS`` ("" when unset).
+    """
+    if backend != "cpu" or FUSION_EMITTERS in xla_flags:
+        return {}
+    return {FUSION_EMITTERS: False}
 
 
 def backend_defaults(backend: str, env_name: str, shards: int = 1) -> dict[str, Any]:
@@ -398,6 +423,15 @@ def _summary(cfg, derived, env_options, backend: str, run_path: str, devices: in
     return "\n".join(lines)
 
 
+def _describe(xla_options: dict[str, Any]) -> str:
+    if not xla_options:
+        return ""
+    return (
+        "; XLA CPU: fusion emitters off (faster MJX compiles; "
+        f"XLA_FLAGS=--{FUSION_EMITTERS}=true restores XLA's default)"
+    )
+
+
 # --- training loop ---------------------------------------------------------------------------
 
 
@@ -447,6 +481,7 @@ def _train(args: argparse.Namespace) -> int:
         raise SystemExit(f"jaxher: --checkpoint-every must be >= 1, got {args.checkpoint_every}")
     cache = _enable_compile_cache(args.compile_cache)
     backend = jax.default_backend()
+    xla_options = xla_compiler_options(backend, os.environ.get("XLA_FLAGS", ""))
     devices = _num_devices(args.devices, jax.local_device_count())
     try:
         if args.resume:
@@ -462,7 +497,7 @@ def _train(args: argparse.Namespace) -> int:
         raise SystemExit(f"jaxher: {err}") from None
 
     print(_summary(cfg, trainer.derived, env_options, backend, run.path, devices), flush=True)
-    print(f"  compile cache {cache or 'off'}", flush=True)
+    print(f"  compile cache {cache or 'off'}{_describe(xla_options)}", flush=True)
     k_init, k_run = jax.random.split(jax.random.key(seed))
     if args.resume:
         store = CheckpointStore(run.checkpoint_dir)
@@ -471,7 +506,7 @@ def _train(args: argparse.Namespace) -> int:
         run.truncate_metrics(start)
         print(f"  resumed at epoch {start} from {store.directory}", flush=True)
     else:  # the run directory is written once its epoch program has compiled (below)
-        state = jax.jit(trainer.init)(k_init)
+        state = jax.jit(trainer.init, compiler_options=xla_options)(k_init)
         start = 0
     last_saved = start
     if start >= cfg.train.epochs:
@@ -480,14 +515,16 @@ def _train(args: argparse.Namespace) -> int:
 
     t0 = time.perf_counter()
     run_epoch = (
-        jax.jit(trainer.run_epoch, donate_argnums=0)
+        jax.jit(trainer.run_epoch, donate_argnums=0, compiler_options=xla_options)
         .lower(state, jax.random.fold_in(k_run, start))
         .compile()
     )
     compile_s = time.perf_counter() - t0
     print(f"  compiled one epoch in {compile_s:.1f} s", flush=True)
     if not args.resume:
-        run.write_config(cfg, seed=seed, env_options=env_options, backend=backend)
+        run.write_config(
+            cfg, seed=seed, env_options=env_options, backend=backend, xla_options=xla_options
+        )
         store = CheckpointStore(run.checkpoint_dir)
 
     from tensorboardX import SummaryWriter
@@ -657,7 +694,9 @@ def _eval(args: argparse.Namespace) -> int:
     trainer = make_train(one, env)
     if args.gymnasium:
         return _eval_gymnasium(args, run, cfg, env_options, trainer, state, store, physics)
-    metrics = jax.device_get(jax.jit(trainer.evaluate)(state, jax.random.key(args.seed)))
+    xla_options = xla_compiler_options(jax.default_backend(), os.environ.get("XLA_FLAGS", ""))
+    evaluate = jax.jit(trainer.evaluate, compiler_options=xla_options)
+    metrics = jax.device_get(evaluate(state, jax.random.key(args.seed)))
     result = {
         "epoch": int(state.epoch),
         "episodes": args.episodes,

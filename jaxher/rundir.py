@@ -87,7 +87,13 @@ class RunDir:
         return os.path.isfile(self.config_path)
 
     def write_config(
-        self, cfg: Config, *, seed: int, env_options: Mapping[str, Any], backend: str
+        self,
+        cfg: Config,
+        *,
+        seed: int,
+        env_options: Mapping[str, Any],
+        backend: str,
+        xla_options: Mapping[str, Any] | None = None,
     ) -> None:
         os.makedirs(self.path, exist_ok=True)
         record = {
@@ -95,6 +101,7 @@ class RunDir:
             "env_options": dict(env_options),
             "seed": int(seed),
             "backend": backend,
+            "xla_options": dict(xla_options or {}),
             "versions": _versions(),
         }
         tmp = self.config_path + ".tmp"

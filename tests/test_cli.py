@@ -53,6 +53,7 @@ def test_train_writes_run_directory_and_resume_matches_uninterrupted(tmp_path):
     record = json.loads((straight / "config.json").read_text())
     assert record["config"]["train"]["env"] == "PointReach"
     assert record["seed"] == 0 and record["backend"] == "cpu"
+    assert record["xla_options"] == {}  # conftest's XLA_FLAGS names the option: it wins
     assert "jax" in record["versions"]
     assert len(_rows(straight)) == 3
     assert os.listdir(straight / "tb"), "no TensorBoard events written"
@@ -81,6 +82,39 @@ def test_same_seed_same_metrics(tmp_path):
     for d in (a, b):
         assert cli.main(["train", *TINY, "--epochs", "2", "--seed", "7", "--run-dir", str(d)]) == 0
     assert _untimed(_rows(a)) == _untimed(_rows(b))
+
+
+def test_xla_compiler_options_turn_the_fusion_emitters_off_on_a_cpu_only():
+    off = {"xla_cpu_use_fusion_emitters": False}
+    assert cli.xla_compiler_options("cpu", "") == off
+    assert cli.xla_compiler_options("cpu", "--xla_force_host_platform_device_count=2") == off
+    assert cli.xla_compiler_options("cpu", "--xla_cpu_use_fusion_emitters=true") == {}
+    assert cli.xla_compiler_options("gpu", "") == {}
+    assert cli.xla_compiler_options("tpu", "") == {}
+
+
+def test_train_and_eval_compile_with_the_cpu_options_when_xla_flags_leave_them(
+    tmp_path, monkeypatch, capsys
+):
+    import jax
+
+    seen, jit = [], jax.jit
+
+    def spy(fun, **kwargs):  # the CLI's own jits: init, the epoch, evaluate
+        if sys._getframe(1).f_globals.get("__name__") == "jaxher.cli":
+            seen.append(kwargs.get("compiler_options"))
+        return jit(fun, **kwargs)
+
+    monkeypatch.setenv("XLA_FLAGS", "--xla_force_host_platform_device_count=1")
+    monkeypatch.setattr(jax, "jit", spy)
+    run = tmp_path / "options"
+    assert cli.main(["train", *TINY, "--epochs", "1", "--run-dir", str(run)]) == 0
+    assert cli.main(["eval", str(run), "--episodes", "4"]) == 0
+    off = {"xla_cpu_use_fusion_emitters": False}
+    assert seen == [off, off, off]
+    assert json.loads((run / "config.json").read_text())["xla_options"] == off
+    assert "XLA CPU: fusion emitters off" in capsys.readouterr().out
+    assert len(_rows(run)) == 1
 
 
 @pytest.mark.parametrize(

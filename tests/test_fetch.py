@@ -296,7 +296,7 @@ def _obs_slices(has_object: bool):
 # a compile. jit(reset) differs between tasks only in the sampling (checked by the
 # distribution tests), so PickAndPlace's runs with the slow tests too.
 SLOW_TASKS = ("FetchSlide",)
-TASKS_FAST = [pytest.param(n, marks=pytest.mark.slow) if n in SLOW_TASKS else n for n in TASKS]
+CI_TASKS = [pytest.param(n, marks=pytest.mark.slow) if n in SLOW_TASKS else n for n in TASKS]
 RESET_TASKS = [n if n in ("FetchReach", "FetchPush") else pytest.param(n, marks=pytest.mark.slow)
                for n in TASKS]  # fmt: skip
 
@@ -322,7 +322,7 @@ def test_reset_under_jit(name):
     np.testing.assert_allclose(grip, env._settled.initial_gripper_xpos, atol=2e-3)
 
 
-@pytest.mark.parametrize("name", TASKS_FAST)
+@pytest.mark.parametrize("name", CI_TASKS)
 def test_reset_observation_matches_reference(name):
     env, _, _ = _cached(name)
     ref = _ref(name)

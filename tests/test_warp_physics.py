@@ -52,6 +52,7 @@ def test_the_c_reference_steps_each_world_from_its_own_state_and_counts_contacts
             mujoco.mj_step(m, d)
         np.testing.assert_array_equal(ref["qpos"][w], d.qpos)
     assert ref["qpos"][0, 2] < 0.3 and ref["max_ncon"] == 4 and ref["max_nefc"] > 0
+    assert ref["object_touch_steps"] is None  # no geom object0 / body table0 in this model
 
 
 def test_the_scripted_push_states_drive_the_first_worlds_and_hold_the_rest():
@@ -76,8 +77,8 @@ def test_the_scripted_push_states_drive_the_first_worlds_and_hold_the_rest():
     o = jax.numpy.asarray(obs)
     state = Fake({"observation": o, "achieved_goal": o[:, 3:6]}, None)
     env = types.SimpleNamespace(action_size=4)
-    out = warp_physics.pushing_states(env, "FetchPush", state, step, worlds=2, env_steps=3)
-    assert len(sent) == 3 and set(out) == set(warp_physics.STATE_FIELDS)
+    out, picked = warp_physics.pushing_states(env, "FetchPush", state, step, worlds=2, env_steps=3)
+    assert len(sent) == 3 and set(out) == set(warp_physics.STATE_FIELDS) and picked == [None] * 2
     goal = obs[:2, 3:6] + [0.12, 0.06, 0.0]  # brute force: the controller by hand
     for w in range(2):
         expect = np.clip(scripted.push({"observation": obs[w], "desired_goal": goal[w]}), -1, 1)
@@ -87,6 +88,20 @@ def test_the_scripted_push_states_drive_the_first_worlds_and_hold_the_rest():
     moved = obs[:, :3] + 0.05 * sum(a[:, :3] for a in sent)
     np.testing.assert_allclose(out["qpos"][:, :3], moved, rtol=1e-5)
 
+    # With a predicate, each driven world keeps the last step's state at which it held.
+    sent.clear()
+    touched = lambda one: one["qpos"][0] < 0.8  # a stand-in for a contact
+    out, picked = warp_physics.pushing_states(
+        env, "FetchPush", state, step, worlds=2, env_steps=3, touching=touched
+    )
+    grips = [obs[:, :3] + 0.05 * sum(a[:, :3] for a in sent[:t]) for t in (1, 2, 3)]
+    for w in range(2):  # brute force: the last t at which world w's grip x is below 0.8
+        held = [t for t in (1, 2, 3) if grips[t - 1][w, 0] < 0.8]
+        assert picked[w] == (held[-1] if held else None)
+        want = grips[held[-1] - 1][w] if held else grips[-1][w]
+        np.testing.assert_allclose(out["qpos"][w, :3], want, rtol=1e-5)
+    np.testing.assert_allclose(out["qpos"][2, :3], obs[2, :3], rtol=1e-6)  # held still
+
 
 @pytest.mark.slow
 def test_the_scripted_push_states_have_the_fingers_moving_the_block():
@@ -95,7 +110,10 @@ def test_the_scripted_push_states_have_the_fingers_moving_the_block():
     env = envs.make("FetchPush", physics="fast")
     # Two worlds (lax.map on a CPU: one MJX compile), one random action from two resets.
     visited, (state, step) = warp_physics.visited_states(env, 2, steps=1)
-    start = warp_physics.pushing_states(env, "FetchPush", state, step, worlds=1, env_steps=40)
+    touching = warp_physics.object_touches_robot(env.mj_model)
+    start, picked = warp_physics.pushing_states(
+        env, "FetchPush", state, step, worlds=1, env_steps=40, touching=touching
+    )
     assert {f: v.shape for f, v in start.items()} == {f: v.shape for f, v in visited[0].items()}
     obj = env._object_qadr
     moved = np.linalg.norm(
@@ -103,8 +121,11 @@ def test_the_scripted_push_states_have_the_fingers_moving_the_block():
     )
     # The controller reached world 0's block and pushed it; world 1 (zero actions) held still.
     assert moved[0] > 0.02 and moved[1] < 1e-3, moved
+    assert picked[0] is not None and touching({f: v[0] for f, v in start.items()}), picked
     substeps = env.config.n_substeps
     ref = warp_physics.c_reference(env.mj_model, start, worlds=1, env_steps=1, substeps=substeps)
+    # The check's env step starts with a finger on the block in C too.
+    assert ref["object_touch_steps"][0] > 0, ref["object_touch_steps"]
     assert ref["max_ncon"] > 4  # block on the table (4) and a finger on the block
 
 
@@ -120,5 +141,6 @@ def test_warp_with_the_primitive_box_collider_follows_c_mujoco(tmp_path):
     # 2026-12-16, CPU, 16 worlds x 10 env steps: Warp 7.3e-6, JAX 1.4e-3, Warp by CCD 1.1e-2
     # (float32 against float64; the figure depends on the states, 2e-5 on these)
     assert warp["max_abs_qpos_vs_c"] < 1e-4 and jax["max_abs_qpos_vs_c"] < 1e-2
-    # pushing, one env step: Warp 5.5e-3, JAX 1.6e-2 on the 16 worlds above
+    # pushing, one env step from states with a finger on the block: Warp 1.3e-2, JAX 6.5e-2
+    # on the 16 worlds above (2026-12-17)
     assert warp["pushing_max_abs_qpos_vs_c"] < 5e-2 and min(case["pushing_block_moved_m"]) > 0.02
