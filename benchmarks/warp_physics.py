@@ -148,8 +148,9 @@ def pushing_states(
     towards a goal 0.12 m / 0.06 m off the block) and the rest hold still (zero actions). It
     is stepped by the JAX env itself (``step``: its action-to-mocap rule, gripper and
     observation), so that the controller sees what it sees in training. The controller has
-    the block at its goal after ~20 steps and then taps it, touching it about one env step
-    in five: a fixed step count may leave a world's fingers off the block. So with
+    the block at its goal after ~20 steps and then taps it (in a world measured on
+    2026-12-17, touching it one env step in five): a fixed step count may leave a world's
+    fingers off the block. So with
     ``touching`` (a predicate on one world's :data:`STATE_FIELDS`, e.g.
     :func:`object_touches_robot`) each of the first worlds keeps the state of the *last* of
     those steps at which it held.
@@ -197,17 +198,25 @@ def object_touches_robot(m):
     body's, i.e. the floor) in one world's :data:`STATE_FIELDS` on model ``m``."""
     import mujoco
 
-    obj = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, "object0")
-    table = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, "table0")
-    if obj < 0 or table < 0:
+    ids = _object_and_table(m)
+    if ids is None:
         raise ValueError("object_touches_robot needs geom 'object0' and body 'table0'")
 
     def touching(fields: dict) -> bool:
         d = _c_data(m, {f: v[None] for f, v in fields.items()}, 0)
         mujoco.mj_forward(m, d)
-        return _touches(m, d, obj, table)
+        return _touches(m, d, *ids)
 
     return touching
+
+
+def _object_and_table(m) -> tuple[int, int] | None:
+    """``(geom id of object0, body id of table0)``, None where the model lacks either."""
+    import mujoco
+
+    obj = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, "object0")
+    table = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, "table0")
+    return (obj, table) if obj >= 0 and table >= 0 else None
 
 
 def _touches(m, d, obj: int, table: int) -> bool:
@@ -227,9 +236,7 @@ def c_reference(m, states: dict, worlds: int, env_steps: int, substeps: int) -> 
     import mujoco
     import numpy as np
 
-    obj = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, "object0")
-    table = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, "table0")
-    has_object = obj >= 0 and table >= 0
+    ids = _object_and_table(m)
     qpos, ncon, nefc, touch = [], 0, 0, []
     for w in range(worlds):
         d = _c_data(m, states, w)
@@ -237,14 +244,14 @@ def c_reference(m, states: dict, worlds: int, env_steps: int, substeps: int) -> 
         for _ in range(env_steps * substeps):
             mujoco.mj_step(m, d)
             ncon, nefc = max(ncon, d.ncon), max(nefc, d.nefc)
-            touched += has_object and _touches(m, d, obj, table)
+            touched += ids is not None and _touches(m, d, *ids)
         qpos.append(d.qpos.copy())
         touch.append(touched)
     return {
         "qpos": np.stack(qpos),
         "max_ncon": int(ncon),
         "max_nefc": int(nefc),
-        "object_touch_steps": touch if has_object else None,
+        "object_touch_steps": touch if ids is not None else None,
     }
 
 

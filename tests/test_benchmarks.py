@@ -609,7 +609,8 @@ def test_envs_merge_puts_a_device_calls_rows_into_that_devices_file(tmp_path):
     shutil.copy(results / "envs-nvidia-h200.json", tmp_path / "envs-nvidia-h200.json")
     committed = json.loads((results / "envs-nvidia-h200.json").read_text())
     call = copy.deepcopy(committed)  # what a call's $OUT holds: its own rows only
-    row = call["results"][0]
+    # a row as the call measured it, before its file stamps it with the call's command
+    row = {k: v for k, v in call["results"][0].items() if k != "run"}
     warp = {**copy.deepcopy(row), "overrides": {**row["overrides"], "impl": "warp"}}
     call["results"] = [{**row, "env_steps_per_s": 2.0}, warp]
     call["command"], call["date"] = "new command", "2026-12-17T00:00:00+00:00"
@@ -623,7 +624,8 @@ def test_envs_merge_puts_a_device_calls_rows_into_that_devices_file(tmp_path):
     )
     merged = json.loads((tmp_path / "envs-nvidia-h200.json").read_text())
     assert len(merged["results"]) == len(committed["results"]) + 1  # one case new, one again
-    impls = {r["overrides"].get("impl", "jax"): r for r in merged["results"] if r["n"] == row["n"]}
+    case = [r for r in merged["results"] if (r["task"], r["n"]) == (row["task"], row["n"])]
+    impls = {r["overrides"].get("impl", "jax"): r for r in case}
     assert (
         impls["jax"]["env_steps_per_s"] == 2.0 and impls["jax"]["run"]["command"] == "new command"
     )
