@@ -38,12 +38,13 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from benchmarks import _common
+from jaxher.cli import FUSION_EMITTERS  # imports no jax: the children set XLA_FLAGS first
 
 # Name -> XLA flags. "no-fusion-emitters": XLA's older loop-fusion code generator, in place
 # of the MLIR fusion emitters that are the CPU default in jaxlib 0.10 / 0.11.
 SETTINGS = {
     "default": "",
-    "no-fusion-emitters": "--xla_cpu_use_fusion_emitters=false",
+    "no-fusion-emitters": f"--{FUSION_EMITTERS}=false",
 }
 TRACE_STEPS = 10  # steps of the numerics check
 

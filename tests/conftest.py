@@ -25,11 +25,14 @@ import os
 import shutil
 import tempfile
 
-_FLAG = "--xla_cpu_use_fusion_emitters=false"
-if "xla_cpu_use_fusion_emitters" not in os.environ.get("XLA_FLAGS", ""):
-    os.environ["XLA_FLAGS"] = f"{os.environ.get('XLA_FLAGS', '')} {_FLAG}".strip()
+from jaxher.cli import FUSION_EMITTERS, xla_compiler_options  # imports no jax
 
-import jax  # noqa: E402  (after XLA_FLAGS)
+# The CLI's own rule on a CPU: the option off unless XLA_FLAGS already names it.
+if xla_compiler_options("cpu", os.environ.get("XLA_FLAGS", "")):
+    flags = f"{os.environ.get('XLA_FLAGS', '')} --{FUSION_EMITTERS}=false"
+    os.environ["XLA_FLAGS"] = flags.strip()
+
+import jax  # after XLA_FLAGS is set
 
 _OWNER = "JAXHER_TEST_XLA_CACHE" not in os.environ
 if _OWNER:
