@@ -10,7 +10,10 @@ Measures, in one run on ``jax.devices()[0]``:
   (b) one DTGSH minibatch's goal selection (4 independent k-DPP(64 of 100), kernel
       construction included) as a ratio to one DDPG gradient step of batch 256 (actor and
       critic 3 x 256 ReLU MLPs, obs 25 + goal 3 -> action 4, Adam; built inline below), both
-      per jitted call and amortised inside one jitted lax.scan;
+      per jitted call and amortised inside one jitted lax.scan; beside it the same
+      selection by ``sample_kdpp``'s k-step direct path (the default for k > m / 2 draws
+      the m - k items left out) and with ``AHEAD`` minibatches' selections in one call
+      (the learner's ``train.sample_ahead``), per minibatch; then each stage alone;
   (c) trajectory_diversity of 20,000 episodes x 51 goals x 3 dims;
   (d) the same with a NumPy port of the reference algorithm (Kulesza & Taskar Alg. 8 with
       linear-space ESPs and per-step orthonormalisation, one Python loop per sample;
@@ -47,6 +50,7 @@ from jaxher import dpp
 
 NUM_CANDIDATES = 100  # m: candidate transitions per DTGSH draw
 NUM_SELECTED = 64  # k: goals kept per draw
+AHEAD = 40  # minibatches drawn at once in the "ahead" rows (the learner's train.sample_ahead)
 DRAWS_PER_MINIBATCH = 4  # batch 256 = 4 independent k-DPP(64 of 100)
 LOWRANK_STAGES_RANK = 24  # the rank whose pieces the stage breakdown times
 GOALS = {  # name: (goal_dim, sigma)
@@ -232,6 +236,18 @@ def kdpp_fn(sigma: float):
     return jax.vmap(one)
 
 
+def kdpp_direct_fn(sigma: float):
+    """``kdpp_fn`` with k = 64 walk and chain-rule steps (no complement path): the sampler
+    as it was, timed beside it."""
+    rtol = dpp._resolve_rtol(None, jnp.float32)
+
+    def one(key, goals):
+        L = dpp.rbf_kernel(goals, sigma)
+        return dpp._sample_kdpp(key, L, NUM_SELECTED, rtol, through_complement=False)
+
+    return jax.vmap(one)
+
+
 def lowrank_fn(sigma: float, rank: int):
     def one(key, goals):
         return dpp.sample_kdpp_lowrank(key, dpp.rbf_kernel(goals, sigma), NUM_SELECTED, rank=rank)
@@ -256,23 +272,33 @@ def dual_fn(sigma: float, num_features: int):
     return jax.jit(jax.vmap(one))
 
 
-def time_selection(one, rng, kind: str, inner: int, budget: float, seed: int, ddpg: dict) -> dict:
+def time_selection(
+    one, rng, kind: str, inner: int, budget: float, seed: int, ddpg: dict, ahead: int = 1
+) -> dict:
     """One DTGSH minibatch's goal selection ``one`` (vmapped over its 4 draws), per separate
-    jitted call and amortised in a scan of ``inner`` minibatches (keys from ``seed``), each
-    as a ratio to the DDPG step timed the same way (``ddpg``: ``ddpg_step_call``,
-    ``ddpg_step_amortised_s``)."""
-    call = _common.time_call(
-        jax.jit(one), candidate_inputs(rng, kind, DRAWS_PER_MINIBATCH, 3), budget_s=budget
-    )
-    scan_inputs = [
-        (
-            jax.random.split(jax.random.key(seed), (inner, DRAWS_PER_MINIBATCH)),
-            jnp.asarray(make_goals(rng, kind, (inner, DRAWS_PER_MINIBATCH, NUM_CANDIDATES))),
+    jitted call and amortised in a scan of ``inner`` calls (keys from ``seed``), each as a
+    ratio to the DDPG step timed the same way (``ddpg``: ``ddpg_step_call``,
+    ``ddpg_step_amortised_s``). With ``ahead > 1`` each call draws ``ahead`` minibatches'
+    selections at once (``one`` vmapped again, as the learner's ``train.sample_ahead``
+    does) and the times are per minibatch."""
+    batched = jax.vmap(one) if ahead > 1 else one
+    lead = (ahead,) if ahead > 1 else ()
+
+    def inputs(i, shape):
+        keys = jax.random.split(
+            jax.random.key(seed + 100 * i), (*shape, *lead, DRAWS_PER_MINIBATCH)
         )
-    ]
-    scan = _common.time_call(scanned(one), scan_inputs, budget_s=budget, min_repeats=3)
-    amortised = scan["median_s"] / inner
+        goals = make_goals(rng, kind, (*shape, *lead, DRAWS_PER_MINIBATCH, NUM_CANDIDATES))
+        return keys, jnp.asarray(goals)
+
+    call = _common.time_call(jax.jit(batched), [inputs(i, ()) for i in range(3)], budget_s=budget)
+    call = {k: v / ahead if k.endswith("_s") else v for k, v in call.items()}
+    scan = _common.time_call(
+        scanned(batched), [inputs(0, (inner,))], budget_s=budget, min_repeats=3
+    )
+    amortised = scan["median_s"] / inner / ahead
     return {
+        "minibatches_per_call": ahead,
         "selection_call": call,
         "selection_amortised_s": amortised,
         "ratio_call": call["median_s"] / ddpg["ddpg_step_call"]["median_s"],
@@ -311,13 +337,16 @@ def stage_breakdown(rng, inner: int, budget: float) -> dict:
     rtol = dpp._resolve_rtol(None, jnp.float32)
     goals = jnp.asarray(make_goals(rng, "fetch", (inner, DRAWS_PER_MINIBATCH, NUM_CANDIDATES)))
     keys = jax.random.split(jax.random.key(9), (inner, DRAWS_PER_MINIBATCH))
+    # sample_kdpp draws the m - k = 36 items left out (k > m / 2); the direct path's k = 64
+    # orders and steps are timed beside them.
     k = NUM_SELECTED
+    j = NUM_CANDIDATES - k if dpp._through_complement(NUM_CANDIDATES, k) else k
 
     L = jax.vmap(jax.vmap(lambda g: dpp.rbf_kernel(g, sigma)))(goals)
     _, lam, vecs = jax.vmap(jax.vmap(lambda x: dpp._eigh_floored(x, rtol)))(L)
-    log_lam = jnp.log(lam)
-    table = jax.vmap(jax.vmap(lambda x: dpp._esp_table(x, dpp._esp_init(k, x.dtype))))(log_lam)
-    u = jax.vmap(jax.vmap(lambda key: dpp._uniform(key, (k + 1, NUM_CANDIDATES), jnp.float32)))(
+    log_lam = jnp.log(lam) if j == k else -jnp.log(lam)
+    table = jax.vmap(jax.vmap(lambda x: dpp._esp_table(x, dpp._esp_init(j, x.dtype))))(log_lam)
+    u = jax.vmap(jax.vmap(lambda key: dpp._uniform(key, (k + 2, NUM_CANDIDATES), jnp.float32)))(
         keys
     )
     r = LOWRANK_STAGES_RANK
@@ -340,12 +369,36 @@ def stage_breakdown(rng, inner: int, budget: float) -> dict:
                 )
             }
         ),
-        "esp_table": (lambda x: dpp._esp_table(x, dpp._esp_init(k, x.dtype)), (log_lam,)),
-        "walk": (
-            lambda uu, x, t: dpp._select_eigenvectors(uu[0], x, t, k)[0],
+        f"esp_table ({j} orders)": (
+            lambda x: dpp._esp_table(x, dpp._esp_init(j, x.dtype)),
+            (log_lam,),
+        ),
+        f"walk ({j} picks)": (
+            lambda uu, x, t: dpp._select_eigenvectors(uu[0], x, t, j)[0],
             (u, log_lam, table),
         ),
-        "chain_rule": (lambda uu, v: dpp._chain_rule(uu[1:], v[:, :k]), (u, vecs)),
+        f"chain_rule ({j} steps)": (
+            lambda uu, v: dpp._chain_rule(uu[1 : j + 1], v[:, :j]),
+            (u, vecs),
+        ),
+        **(
+            {
+                "complement (shuffle)": (
+                    lambda uu, v: dpp._complement(jnp.arange(j, dtype=jnp.int32), uu[-1], k),
+                    (u, vecs),
+                ),
+                f"direct: esp_table ({k} orders)": (
+                    lambda x: dpp._esp_table(x, dpp._esp_init(k, x.dtype)),
+                    (log_lam,),
+                ),
+                f"direct: chain_rule ({k} steps)": (
+                    lambda uu, v: dpp._chain_rule(uu[1 : k + 1], v[:, :k]),
+                    (u, vecs),
+                ),
+            }
+            if j != k
+            else {}
+        ),
         # The pieces of sample_kdpp_lowrank at rank r (its r x r eigh on a dual of the size
         # it sees, its chain rule over r steps).
         f"lowrank: pivoted_cholesky (r = {r})": (pivot, (L,)),
@@ -469,11 +522,20 @@ def main(argv=None) -> None:
         "ddpg_step_call": ddpg_call,
         "ddpg_step_amortised_s": ddpg_scan["median_s"] / inner,
     }
+    minibatch["direct"], minibatch["ahead"] = {}, {}
     for kind, (_, sigma) in GOALS.items():
         minibatch[kind] = time_selection(kdpp_fn(sigma), rng, kind, inner, budget, 5, minibatch)
+        direct = time_selection(kdpp_direct_fn(sigma), rng, kind, inner, budget, 5, minibatch)
+        minibatch["direct"][kind] = direct
+        minibatch["ahead"][kind] = time_selection(
+            kdpp_fn(sigma), rng, kind, max(1, inner // 4), budget, 5, minibatch, ahead=AHEAD
+        )
         print(
             f"  DTGSH selection {kind}: {minibatch[kind]['ratio_call']:.2f}x a DDPG step per call,"
-            f" {minibatch[kind]['ratio_amortised']:.2f}x amortised"
+            f" {minibatch[kind]['ratio_amortised']:.2f}x amortised (k-step direct path:"
+            f" {direct['ratio_call']:.2f}x, {direct['ratio_amortised']:.2f}x; {AHEAD} minibatches"
+            f" at once: {minibatch['ahead'][kind]['ratio_call']:.2f}x,"
+            f" {minibatch['ahead'][kind]['ratio_amortised']:.2f}x)"
         )
     minibatch["stages"] = stage_breakdown(rng, inner, budget)
     print(
@@ -665,20 +727,31 @@ def to_markdown(payload: dict) -> str:
         ]
     ]
     for kind in GOALS:
-        r = mb[kind]
-        rows.append(
-            [
-                f"4 x k-DPP, {kind}",
-                ft(r["selection_call"]["median_s"]),
-                ft(r["selection_amortised_s"]),
-                f"{r['ratio_call']:.2f}",
-                f"{r['ratio_amortised']:.2f}",
-            ]
-        )
+        named = [(f"4 x k-DPP, {kind}", mb[kind])]
+        if "direct" in mb:  # runs before the complement path have no such row
+            named.append((f"4 x k-DPP, {kind}, direct ({res['k']} steps)", mb["direct"][kind]))
+        if "ahead" in mb:
+            r = mb["ahead"][kind]
+            named.append((f"4 x k-DPP, {kind}, {r['minibatches_per_call']} minibatches a call", r))
+        for name, r in named:
+            rows.append(
+                [
+                    name,
+                    ft(r["selection_call"]["median_s"]),
+                    ft(r["selection_amortised_s"]),
+                    f"{r['ratio_call']:.2f}",
+                    f"{r['ratio_amortised']:.2f}",
+                ]
+            )
     lines += [
         _common.markdown_table(
             ["work", "per call", "amortised in a scan", "ratio (call)", "ratio (amortised)"], rows
         ),
+        "",
+        "'direct': sample_kdpp's k-step path, which the complement path (m - k = 36 steps,"
+        " the default for k > m / 2) replaced. 'N minibatches a call': N minibatches'"
+        " selections drawn in one call, as the learner's train.sample_ahead = N does; times"
+        " per minibatch.",
         "",
     ]
     if "stages" in mb:

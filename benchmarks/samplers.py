@@ -9,7 +9,9 @@ sizes: T = 50, obs 25, goal 3, action 4) on a full buffer of random-walk episode
 one jitted ``sample`` call, and ``sample`` + ``update`` per step of a jitted ``lax.scan``
 of 10 steps carrying the sampler state (the per-gradient-step cost in the learner, where
 prioritised samplers write their TD errors back in place) at batch 256 and at a
-large batch (4864 = 19 x 256, the reference's 19 workers in one batch). Reports each as a
+large batch (4864 = 19 x 256, the reference's 19 workers in one batch), and for samplers
+with ``Sampler.sample_ahead`` the same per step when ``AHEAD`` batches are drawn in one
+call before their updates (the learner's ``train.sample_ahead``). Reports each as a
 ratio to the ``her`` sampler and to one DDPG gradient step (actor and critic 3 x 256
 ReLU, Adam; :mod:`jaxher.ddpg`) at the same batch size. The buffer holds 20,000 episodes
 (the reference's 1e6 transitions) or 2,000 with ``--quick``, which also uses a smaller
@@ -46,6 +48,7 @@ from jaxher.types import Episode
 T, OBS, GOAL, ACT = 50, 25, 3, 4
 BATCHES = (256, 19 * 256)
 SCAN_STEPS = 10  # sample + update steps per timed call
+AHEAD = 40  # batches one Sampler.sample_ahead call draws ("auto" at 40 steps a cycle)
 # Non-default options worth timing beside the defaults: label -> (sampler, options).
 VARIANTS = {"dtgsh-lowrank": ("dtgsh", {"kernel": "lowrank", "rank": 24})}
 
@@ -122,6 +125,12 @@ def write(
             t = results[name][batch_size]["sample_update"]["median_s"]
             her_t = results["her"][batch_size]["sample_update"]["median_s"]
             d = ddpg_times[batch_size]["median_s"]
+            ahead = results[name][batch_size].get("sample_ahead")
+            ahead_cells = (
+                [_common.fmt_time(ahead["median_s"]), f"{ahead['median_s'] / d:.2f}"]
+                if ahead
+                else ["-", "-"]
+            )
             rows.append(
                 [
                     name,
@@ -130,6 +139,7 @@ def write(
                     _common.fmt_time(t),
                     f"{t / her_t:.2f}",
                     f"{t / d:.2f}",
+                    *ahead_cells,
                     ", ".join(
                         f"{c} {v:.3g}"
                         for c, v in results[name][batch_size].get("checks", {}).items()
@@ -174,7 +184,10 @@ def write(
             "jitted DDPG gradient step (3 x 256 actor and critic, Adam) at the same batch",
             "size. `checks`: the sampler's own checks of its approximations on these goals",
             "(`Sampler.diagnose`; `dpp_certificate` <= 1: the low-rank k-DPP draws as exactly",
-            "as the exact kernel). DDPG step: "
+            f"as the exact kernel). `{AHEAD} ahead`: per step of one `Sampler.sample_ahead`",
+            f"call drawing {AHEAD} batches, then their {AHEAD} updates (what the learner pays",
+            f"with `train.sample_ahead = {AHEAD}`; `-`: samplers whose update reads the TD",
+            "errors have none). DDPG step: "
             + ", ".join(
                 f"B = {b}: {_common.fmt_time(v['median_s'])}" for b, v in ddpg_times.items()
             )
@@ -187,6 +200,8 @@ def write(
                     "sample",
                     "sample + update",
                     "x her",
+                    "x ddpg step",
+                    f"{AHEAD} ahead",
                     "x ddpg step",
                     "checks",
                 ],
@@ -259,11 +274,34 @@ def main(argv=None) -> int:
                 (s, acc), _ = jax.lax.scan(body, (s, 0.0), jax.random.split(k, SCAN_STEPS))
                 return s, acc
 
+            def ahead_update(k, b, s, n=batch_size, smp=sampler):
+                # AHEAD batches in one call, then their updates in a scan (the learner's
+                # train.sample_ahead); the reward sum keeps every batch alive.
+                batches = smp.sample_ahead(jax.random.split(k, AHEAD), b, s, n)
+
+                def body(s, batch):
+                    return smp.update(s, batch, batch.reward), None
+
+                s, _ = jax.lax.scan(body, s, batches)
+                return s, batches.reward.sum()
+
+            def per_step(r, steps):
+                return {key: v / steps if key.endswith("_s") else v for key, v in r.items()}
+
             sample_update = jax.jit(sample_update)
             args_list = [(k, state, s_state) for k in keys]
             r_sample = _common.time_call(sample, args_list, budget_s=budget)
-            r_full = _common.time_call(sample_update, args_list, budget_s=budget)
-            r_full = {key: v / SCAN_STEPS if key.endswith("_s") else v for key, v in r_full.items()}
+            r_full = per_step(
+                _common.time_call(sample_update, args_list, budget_s=budget), SCAN_STEPS
+            )
+            r_ahead = (
+                per_step(
+                    _common.time_call(jax.jit(ahead_update), args_list[:3], budget_s=budget),
+                    AHEAD,
+                )
+                if sampler.sample_ahead is not None
+                else None
+            )
             # the sampler's own checks of its approximations on these goals (Sampler.diagnose;
             # dtgsh-lowrank: its certificate, <= 1 when the draw is as exact as dtgsh's)
             checks = jax.jit(lambda k, b, s, n=batch_size, smp=sampler: smp.diagnose(k, b, s, n))(
@@ -272,6 +310,7 @@ def main(argv=None) -> int:
             results[name][batch_size] = {
                 "sample": r_sample,
                 "sample_update": r_full,
+                **({"sample_ahead": {**r_ahead, "steps": AHEAD}} if r_ahead else {}),
                 "checks": {c: float(v) for c, v in checks.items()},
             }
             if batch_size not in ddpg_times:
@@ -281,7 +320,8 @@ def main(argv=None) -> int:
                 )
             print(
                 f"{name:6s} B={batch_size:5d} sample {_common.fmt_time(r_sample['median_s'])}"
-                f"  sample+update {_common.fmt_time(r_full['median_s'])}",
+                f"  sample+update {_common.fmt_time(r_full['median_s'])}"
+                + (f"  {AHEAD} ahead {_common.fmt_time(r_ahead['median_s'])}" if r_ahead else ""),
                 flush=True,
             )
         del state, s_state

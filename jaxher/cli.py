@@ -433,7 +433,8 @@ def _summary(cfg, derived, env_options, backend: str, run_path: str, devices: in
         f"sampler {t.sampler}, backend {backend}",
         f"  {t.epochs} epochs x {t.cycles_per_epoch} cycles; per cycle {t.num_envs} episodes "
         f"of {derived.episode_length} steps, {t.grad_steps_per_cycle} gradient steps of batch "
-        f"{t.batch_size} (replay ratio {derived.replay_ratio:.1f})",
+        f"{t.batch_size} (replay ratio {derived.replay_ratio:.1f})"
+        + (f", drawn {derived.sample_ahead} at a time" if derived.sample_ahead > 1 else ""),
         f"  buffer {r.capacity} transitions ({derived.capacity_episodes} episodes, "
         f"{r.replacement}), relabel {r.strategy} (k={r.replay_k}), "
         f"networks {cfg.ddpg.hidden_sizes}, {t.n_test_episodes} test episodes per epoch "

@@ -39,6 +39,8 @@ import typing
 from collections.abc import Mapping
 from typing import Any, NamedTuple
 
+import jax
+
 from jaxher import her
 from jaxher.replay import REPLACEMENTS
 
@@ -241,6 +243,18 @@ class TrainConfig:
         at the price of stepping the extra envs; the results are the same. ``"auto"``
         (default): ``"shared"`` when ``n_test_episodes <= num_envs`` (nothing is stepped in
         vain but the test phase's surplus envs), else ``"separate"``.
+      sample_ahead: minibatches drawn in one call before the gradient steps that use them
+        (C, dividing ``grad_steps_per_cycle``). With C > 1 each cycle's gradient steps
+        run in chunks of C: one vmapped ``Sampler.sample_ahead`` call draws the chunk's C
+        batches, then C DDPG updates run on them. The batches are the ones drawn one step
+        at a time (the same keys; the buffer does not change between a cycle's gradient
+        steps, and these samplers' state only counts steps), up to float rounding of
+        batched operations, at the memory of C batches. On a GPU this turns DTGSH's C
+        latency-bound k-DPP calls into one batched call. Only for samplers whose ``update``
+        ignores its batches (:func:`jaxher.samplers.can_sample_ahead`: not ``per``,
+        ``hgr``). ``"auto"`` (default): 1 on a CPU (DTGSH cost the same batched there,
+        ``benchmarks/results/samplers-cpu.md``) and for samplers without it, elsewhere
+        the largest divisor of ``grad_steps_per_cycle`` up to :data:`AUTO_SAMPLE_AHEAD`.
       shards: data-parallel shards S (:mod:`jaxher.train`): each shard runs
         ``num_envs / S`` envs, keeps ``1 / S`` of the buffer and samples ``batch_size / S``
         of every minibatch; gradients and normaliser statistics are combined over shards.
@@ -260,6 +274,7 @@ class TrainConfig:
     env_batching: str = "auto"
     target_update_every: int | None = None
     test_rollout: str = "auto"
+    sample_ahead: int | str = "auto"
     shards: int = 1
 
     def __post_init__(self):
@@ -299,6 +314,7 @@ class TrainConfig:
                     "train.target_update_every must be a positive int (gradient steps) or "
                     f"None (once per cycle), got {self.target_update_every!r}"
                 )
+        self._check_sample_ahead()
         for name in ("num_envs", "batch_size", "n_test_episodes"):
             value = getattr(self, name)
             if value % self.shards:
@@ -307,6 +323,49 @@ class TrainConfig:
                     f"every shard gets train.{name} / train.shards (e.g. "
                     f"train.{name} = {-(-value // self.shards) * self.shards})"
                 )
+
+    def _check_sample_ahead(self) -> None:
+        from jaxher import samplers  # deferred: samplers import nothing from config
+
+        ahead, steps = self.sample_ahead, self.grad_steps_per_cycle
+        if ahead == "auto":
+            return
+        if not _is_int(ahead) or ahead < 1:
+            raise ValueError(
+                "train.sample_ahead must be 'auto' or a positive int (minibatches drawn at "
+                f"once), got {ahead!r}"
+            )
+        if steps % ahead:
+            divisors = [d for d in range(1, steps + 1) if steps % d == 0]
+            raise ValueError(
+                f"train.sample_ahead = {ahead} does not divide train.grad_steps_per_cycle = "
+                f"{steps}; allowed: 'auto' or one of {', '.join(map(str, divisors))}"
+            )
+        if ahead > 1 and not samplers.can_sample_ahead(self.sampler):
+            able = [n for n in samplers.registered() if samplers.can_sample_ahead(n)]
+            raise ValueError(
+                f"train.sample_ahead = {ahead} needs a sampler whose update ignores its "
+                f"batches ({', '.join(able)}); {self.sampler!r} updates its priorities from "
+                "each step's TD errors: use 1 or 'auto'"
+            )
+
+
+AUTO_SAMPLE_AHEAD = 64
+"""The most minibatches ``train.sample_ahead="auto"`` draws at once off CPU (its memory is
+that many batches)."""
+
+
+def resolve_sample_ahead(train: TrainConfig, backend: str) -> int:
+    """``train.sample_ahead`` with ``"auto"`` resolved for a JAX backend (``"cpu"``,
+    ``"gpu"``, ...): see :class:`TrainConfig`."""
+    from jaxher import samplers  # deferred: samplers import nothing from config
+
+    if train.sample_ahead != "auto":
+        return train.sample_ahead
+    if backend == "cpu" or not samplers.can_sample_ahead(train.sampler):
+        return 1
+    steps = train.grad_steps_per_cycle
+    return max(d for d in range(1, min(steps, AUTO_SAMPLE_AHEAD) + 1) if steps % d == 0)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -351,6 +410,7 @@ class Derived(NamedTuple):
     batching: str  # "vmap" or "map": train.env_batching with "auto" resolved
     test_rollout: str  # "separate" or "shared": train.test_rollout with "auto" resolved
     rollout_envs: int  # envs of the cycles' rollout: num_envs, or max(num_envs, n_test) shared
+    sample_ahead: int  # train.sample_ahead with "auto" resolved for the default backend
 
 
 def derive(cfg: Config, env: Any) -> Derived:
@@ -414,6 +474,7 @@ def derive(cfg: Config, env: Any) -> Derived:
         batching=batching,
         test_rollout=test_rollout,
         rollout_envs=rollout_envs,
+        sample_ahead=resolve_sample_ahead(t, jax.default_backend()),
     )
 
 
@@ -436,6 +497,10 @@ def _coerce(key: str, value: Any, hint: Any) -> Any:
     elif hint is int:
         if _is_int(value):
             return value
+    elif hint == int | str:  # a count or a word such as "auto"; the field's check says which
+        if _is_int(value) or isinstance(value, str):
+            return value
+        type_name = "int or str"
     elif hint is float:
         if isinstance(value, int | float) and not isinstance(value, bool):
             return float(value)

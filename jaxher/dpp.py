@@ -18,6 +18,9 @@ References:
     Foundations and Trends in ML 5(2-3), 2012: Alg. 1 (DPP sampling), Alg. 8 (k-DPP
     sampling), Eq. 205 (elementary symmetric polynomial recursion), Sec. 3.3 (dual
     representation), Sec. 5.1 (k-DPPs, normaliser e_k).
+  [HJ] R. A. Horn, C. R. Johnson. "Matrix Analysis", 2nd ed., Cambridge University Press,
+    2013, Sec. 0.8.4 (Jacobi's identity: the minors of A^{-1} and the complementary minors
+    of A).
   [Chen] L. Chen, G. Zhang, H. Zhou. "Fast Greedy MAP Inference for Determinantal Point
     Process to Improve Recommendation Diversity." NeurIPS 2018, Alg. 1.
   [GS] The chain-rule ("Gram-Schmidt") projection DPP sampler described by Gillenwater
@@ -678,6 +681,18 @@ def _chain_rule(u: jax.Array, v: jax.Array, size: jax.Array | None = None):
 # --------------------------------------------------------------------------------------
 
 
+def _through_complement(m: int, k: int) -> bool:
+    """Whether :func:`sample_kdpp` draws the m - k items left out instead of the k kept."""
+    return 2 * k > m
+
+
+def _complement(drawn: jax.Array, u: jax.Array, k: int) -> jax.Array:
+    """The k items not in ``drawn`` ((m - k,) distinct indices), in the random order of
+    ``u`` ((m,) U(0, 1) draws): a sort key of 2 puts the drawn items after all others."""
+    key = u.at[drawn].set(2.0) if drawn.shape[0] else u
+    return jnp.argsort(key)[:k].astype(jnp.int32)
+
+
 def sample_kdpp(key: jax.Array, L: jax.Array, k: int, *, rtol: float | None = None) -> jax.Array:
     """Exact sample of the k-DPP with L-ensemble kernel L [KT, Alg. 8; GS].
 
@@ -690,8 +705,17 @@ def sample_kdpp(key: jax.Array, L: jax.Array, k: int, *, rtol: float | None = No
     4. Projection DPP on V by the Gram-Schmidt chain rule (fixed k steps, masks, no
        shrinking arrays). P(S) = det(L'_S) / e_k(lambda') [KT, Sec. 5.1].
 
-    Cost: one m x m eigh, then O(m k) sequential work in the ESP scan and walk and
-    O(m k^2) in the chain rule. For low-rank kernels see :func:`sample_kdpp_dual`.
+    For k > m / 2 steps 2-4 draw the m - k items left out instead. L' is invertible (its
+    spectrum is floored away from 0), and by Jacobi's complementary-minor identity
+    det(L'_S) = det(L') det((L'^{-1})_{S^c}) [HJ, 0.8.4], so the complement S^c of a
+    k-DPP(L') sample is an (m - k)-DPP sample of L'^{-1} = U diag(1 / lambda') U^T: the
+    same eigenvectors with the log-eigenvalues negated. The ESP table, the walk and the
+    chain rule then have m - k orders and steps instead of k (DTGSH's k-DPP(64 of 100):
+    36); the distribution of S is unchanged.
+
+    Cost: one m x m eigh, then O(m j) sequential work in the ESP scan and walk and
+    O(m j^2) in the chain rule, j = min(k, m - k). For low-rank kernels see
+    :func:`sample_kdpp_dual` and :func:`sample_kdpp_lowrank`.
 
     Args:
       key: PRNG key; the same key and kernel give the same sample.
@@ -700,16 +724,37 @@ def sample_kdpp(key: jax.Array, L: jax.Array, k: int, *, rtol: float | None = No
       rtol: static relative eigenvalue floor in (0, 1); None -> 100 * finfo(dtype).eps.
 
     Returns:
-      (k,) int32 distinct item indices, in the order drawn (not sorted).
+      (k,) int32 distinct item indices in uniformly random order given the set: the
+      chain rule's sequence of a projection DPP has probability det(K_x) / k!, symmetric
+      in its order, and the complement path shuffles its k items.
     """
     L = _as_kernel(L)
     m = L.shape[0]
     k = _check_int("k", k, 1, m)
     rtol = _resolve_rtol(rtol, L.dtype)
+    return _sample_kdpp(key, L, k, rtol, through_complement=_through_complement(m, k))
+
+
+def _sample_kdpp(key, L, k: int, rtol: float, *, through_complement: bool) -> jax.Array:
+    """:func:`sample_kdpp` on a checked kernel, through the complement or not (either is
+    exact for any k; ``benchmarks/dpp.py`` times both)."""
+    m = L.shape[0]
     _, lam, vecs = _eigh_floored(L, rtol)
     log_lam = jnp.log(lam)
-    table = _esp_table(log_lam, _esp_init(k, L.dtype))
-    u = _uniform(key, (k + 1, m), L.dtype)
+    if not through_complement:
+        u = _uniform(key, (k + 1, m), L.dtype)
+        return _projection_kdpp(u, log_lam, vecs, k)
+    u = _uniform(key, (m - k + 2, m), L.dtype)  # the last row orders the result
+    left_out = _projection_kdpp(u[:-1], -log_lam, vecs, m - k)
+    return _complement(left_out, u[-1], k)
+
+
+def _projection_kdpp(u: jax.Array, log_lam: jax.Array, vecs: jax.Array, k: int) -> jax.Array:
+    """Steps 2-4 of :func:`sample_kdpp`: k items of the k-DPP with eigenvectors ``vecs``
+    ((m, m) columns) and log-eigenvalues ``log_lam`` ((m,)), from (k + 1, m) draws ``u``."""
+    if k == 0:
+        return jnp.zeros((0,), jnp.int32)
+    table = _esp_table(log_lam, _esp_init(k, log_lam.dtype))
     keep, _ = _select_eigenvectors(u[0], log_lam, table, k)
     cols = jnp.nonzero(keep, size=k, fill_value=0)[0]  # exactly k are kept
     return _chain_rule(u[1:], vecs[:, cols])

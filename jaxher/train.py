@@ -11,7 +11,8 @@ One epoch is ``cycles_per_epoch`` cycles of
 1. one episode in each of ``num_envs`` envs with the exploration policy (``lax.scan``);
 2. storing the valid episodes in the replay buffer and telling the sampler;
 3. updating the normaliser from a HER-relabelled sample of the new episodes;
-4. ``grad_steps_per_cycle`` DDPG gradient steps on sampler batches;
+4. ``grad_steps_per_cycle`` DDPG gradient steps on sampler batches (drawn
+   ``train.sample_ahead`` at a time where the sampler allows it);
 5. one Polyak update of the target networks (or one every ``train.target_update_every``
    gradient steps, for cycles much larger than the reference's 40 steps);
 
@@ -376,26 +377,47 @@ def _grad_steps(p: _Parts, state: TrainState, key: jax.Array):
     With ``train.target_update_every = K`` other than the cycle's step count, the targets
     are updated after every gradient step whose run-wide count is a multiple of K; at the
     reference's pace (once per cycle) :func:`_cycle` updates them after the scan instead.
+    With ``sample_ahead = C > 1`` (derived from ``train.sample_ahead``) the steps run in
+    chunks of C whose batches one ``Sampler.sample_ahead`` call draws first, with the keys
+    and sampler states the steps would have used one at a time.
     """
-    every = p.derived.target_update_every
-    in_scan = not _targets_per_cycle(p)
+    n, ahead = p.cfg.train.grad_steps_per_cycle, p.derived.sample_ahead
+    xs = (jax.random.split(key, n), jnp.arange(n, dtype=jnp.int32))
+    train = functools.partial(_train_on, p, state)
 
     def step(carry, xs):
-        learner, sampler_state = carry
         k, i = xs
-        batch = p.sampler.sample(k, state.buffer, sampler_state, p.cfg.train.batch_size)
-        learner, info = p.ddpg.update(learner, state.stats, batch)
-        if in_scan:
-            due = (state.grad_steps + i + 1) % every == 0
-            updated = p.ddpg.update_targets(learner)
-            learner = jax.tree.map(lambda new, old: jnp.where(due, new, old), updated, learner)
-        sampler_state = p.sampler.update(sampler_state, batch, info.td_error)
-        return (learner, sampler_state), (info.critic_loss, info.actor_loss, info.q_mean)
+        batch = p.sampler.sample(k, state.buffer, carry[1], p.cfg.train.batch_size)
+        return train(carry, (batch, i))
 
-    n = p.cfg.train.grad_steps_per_cycle
-    xs = (jax.random.split(key, n), jnp.arange(n, dtype=jnp.int32))
-    (learner, sampler_state), losses = jax.lax.scan(step, (state.learner, state.sampler), xs)
+    def chunk(carry, xs):
+        ks, idx = xs  # (C,) keys and step indices
+        batches = p.sampler.sample_ahead(ks, state.buffer, carry[1], p.cfg.train.batch_size)
+        return jax.lax.scan(train, carry, (batches, idx))
+
+    carry = (state.learner, state.sampler)
+    if ahead == 1:
+        (learner, sampler_state), losses = jax.lax.scan(step, carry, xs)
+    else:
+        chunks = jax.tree.map(lambda x: x.reshape(n // ahead, ahead, *x.shape[1:]), xs)
+        (learner, sampler_state), losses = jax.lax.scan(chunk, carry, chunks)
+        losses = jax.tree.map(lambda x: x.reshape(n, *x.shape[2:]), losses)
     return learner, sampler_state, losses
+
+
+def _train_on(p: _Parts, state: TrainState, carry, xs):
+    """One gradient step of :func:`_grad_steps` on a sampled batch: the DDPG update, the
+    targets when due, the sampler's update. ``carry = (learner, sampler_state)``,
+    ``xs = (batch, step index in the cycle)``."""
+    learner, sampler_state = carry
+    batch, i = xs
+    learner, info = p.ddpg.update(learner, state.stats, batch)
+    if not _targets_per_cycle(p):
+        due = (state.grad_steps + i + 1) % p.derived.target_update_every == 0
+        updated = p.ddpg.update_targets(learner)
+        learner = jax.tree.map(lambda new, old: jnp.where(due, new, old), updated, learner)
+    sampler_state = p.sampler.update(sampler_state, batch, info.td_error)
+    return (learner, sampler_state), (info.critic_loss, info.actor_loss, info.q_mean)
 
 
 def _cycle(p: _Parts, state: TrainState, key: jax.Array) -> tuple[TrainState, _CycleMetrics]:

@@ -187,6 +187,10 @@ KDPP_CASES = {
     "rank2_k3": (random_psd(5, 6, rank=2), 3),
     "all_ones_uniform": (np.ones((6, 6)), 3),
     "zero_uniform": (np.zeros((6, 6)), 3),
+    # k > m / 2: sample_kdpp draws the m - k items left out (as random_psd_m7_k4 and
+    # near_singular_rbf_k_above_rank do).
+    "random_psd_m6_k5": (random_psd(6, 6, scale=1.5), 5),
+    "rank2_k4": (random_psd(5, 6, rank=2), 4),
 }
 
 
@@ -195,6 +199,54 @@ def test_sample_kdpp_exact_distribution(name):
     L, k = KDPP_CASES[name]
     samples = sample_kdpp_many(keys(10), jnp.asarray(L, jnp.float32), k)
     assert_kdpp_matches(samples, L, k)
+
+
+@pytest.mark.parametrize(
+    "name,through_complement", [("random_psd_a", True), ("random_psd_m7_k4", False)]
+)
+def test_sample_kdpp_both_paths_exact(name, through_complement):
+    # sample_kdpp takes the complement path for k > m / 2 only (fewer steps); either path is
+    # exact for any k, and benchmarks/dpp.py times the one not taken beside it.
+    L, k = KDPP_CASES[name]
+    rtol = dpp._resolve_rtol(None, jnp.float32)
+    many = jax.jit(
+        jax.vmap(
+            lambda key, L: dpp._sample_kdpp(key, L, k, rtol, through_complement=through_complement),
+            (0, None),
+        )
+    )
+    assert_kdpp_matches(many(keys(15), jnp.asarray(L, jnp.float32)), L, k)
+
+
+def test_sample_kdpp_k_equals_m_is_every_item():
+    samples = np.asarray(sample_kdpp_many(keys(13, 64), jnp.asarray(random_psd(7, 5)), 5))
+    np.testing.assert_array_equal(np.sort(samples, axis=1), np.tile(np.arange(5), (64, 1)))
+    assert len({tuple(row) for row in samples}) > 1  # in random order
+
+
+@pytest.mark.parametrize("name", ["random_psd_a", "random_psd_m6_k5"])
+def test_sample_kdpp_order_is_exchangeable(name):
+    # Both paths return the set in uniformly random order: the chain rule's sequence of a
+    # projection DPP has probability det(K_x) / k!, symmetric in its order, and the
+    # complement path shuffles. So the first two positions (i, j) are an ordered pair of
+    # the set drawn uniformly: P = P(i, j in S) / (k (k - 1)).
+    L, k = KDPP_CASES[name]
+    samples = np.asarray(sample_kdpp_many(keys(14), jnp.asarray(L, jnp.float32), k))
+    codes, probs = kdpp_exact(L, k)
+    m = L.shape[0]
+    pair_probs = np.zeros((m, m))
+    for code, p in zip(codes, probs, strict=True):
+        items = [i for i in range(m) if code >> i & 1]
+        for i, j in itertools.permutations(items, 2):
+            pair_probs[i, j] += p / (k * (k - 1))
+    cells = [(i, j) for i in range(m) for j in range(m) if i != j]
+    pair_codes = samples[:, 0] * m + samples[:, 1]
+    p = g_test_pvalue(
+        pair_codes,
+        np.array([i * m + j for i, j in cells]),
+        np.array([pair_probs[c] for c in cells]),
+    )
+    assert p > ALPHA, f"G-test p-value {p:.2e} <= {ALPHA}"
 
 
 @pytest.fixture

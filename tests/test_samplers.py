@@ -128,6 +128,33 @@ def _diversity_np(ag, clip=None):
     return total if clip is None else np.minimum(total, clip)
 
 
+@pytest.mark.parametrize("name", samplers.registered())
+def test_sample_ahead_draws_the_batches_of_the_next_steps(name):
+    """``sample_ahead(keys)`` stacks exactly what ``sample(keys[i])`` returns after i
+    updates (CHER's lambda, here fast-growing, makes its draws depend on the step count);
+    samplers whose update reads the TD errors have none."""
+    cher = {"lambda_rate": 30.0, "num_evals": None}
+    options = {**SMALL.get(name, {}), **(cher if name == "cher" else {})}
+    sampler = samplers.make(name, compute_reward=ENV.compute_reward, **options)
+    assert samplers.can_sample_ahead(name) == (sampler.sample_ahead is not None)
+    if name in ("per", "hgr"):
+        assert sampler.sample_ahead is None
+        return
+    _, state, s_state = fill(sampler, make_episodes(turning_goals([0.1, 0.3, 0.5, 0.7])))
+    keys = jax.random.split(jax.random.key(3), 3)
+    ahead = jax.jit(sampler.sample_ahead, static_argnums=3)(keys, state, s_state, 8)
+    one = jax.jit(sampler.sample, static_argnums=3)
+    first = s_state
+    for i, key in enumerate(keys):
+        want = one(key, state, s_state, 8)
+        for got, exp in zip(jax.tree.leaves(ahead), jax.tree.leaves(want), strict=True):
+            np.testing.assert_array_equal(np.asarray(got)[i], np.asarray(exp))
+        s_state = sampler.update(s_state, want, jnp.ones(8))
+    if name == "cher":  # the check above can tell a counter left behind
+        stale = one(keys[-1], state, first, 8)
+        assert not np.array_equal(np.asarray(stale.t_idx), np.asarray(ahead.t_idx[-1]))
+
+
 def test_dtgsh_diversity_is_computed_at_insertion():
     ag = turning_goals([0.0, 0.05, 0.2, 0.5, 1.0])
     sampler = samplers.make("dtgsh", compute_reward=ENV.compute_reward, clip=None)

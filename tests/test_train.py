@@ -21,10 +21,12 @@ from jaxher.config import (
     ReplayConfig,
     TrainConfig,
     derive,
+    resolve_sample_ahead,
     with_overrides,
 )
 from jaxher.testing import TraceCounter
 from jaxher.train import METRICS, make_train
+from jaxher.types import Episode
 
 ALPHA = 0.001  # significance level of the statistical tests
 
@@ -248,6 +250,24 @@ def test_with_overrides_returns_a_validated_copy():
         (
             {"train.target_update_every": 2.5},
             r"train.target_update_every must be of type int or None \(JSON null\), got 2.5",
+        ),
+        (
+            {"train.sample_ahead": 0},
+            r"train.sample_ahead must be 'auto' or a positive int \(minibatches drawn at "
+            r"once\), got 0",
+        ),
+        ({"train.sample_ahead": "always"}, r"'auto' or a positive int .*got 'always'"),
+        ({"train.sample_ahead": 2.5}, r"train.sample_ahead must be of type int or str, got 2.5"),
+        (
+            {"train.sample_ahead": 7},
+            r"train.sample_ahead = 7 does not divide train.grad_steps_per_cycle = 40; allowed: "
+            r"'auto' or one of 1, 2, 4, 5, 8, 10, 20, 40",
+        ),
+        (
+            {"train.sampler": "per", "train.sample_ahead": 8},
+            r"train.sample_ahead = 8 needs a sampler whose update ignores its batches \(cher, "
+            r"dtgsh, hebp, her\); 'per' updates its priorities from each step's TD errors: "
+            r"use 1 or 'auto'",
         ),
     ],
 )
@@ -551,6 +571,66 @@ def test_targets_update_after_every_kth_gradient_step_of_the_run(start):
     jax.tree.map(
         lambda a, b: np.testing.assert_allclose(a, b, rtol=1e-5, atol=1e-6), learner, manual
     )
+
+
+def test_sample_ahead_auto_is_one_on_cpu_and_a_divisor_of_the_cycle_elsewhere():
+    def resolved(overrides, backend):
+        return resolve_sample_ahead(with_overrides(Config(), overrides).train, backend)
+
+    assert resolved({}, "cpu") == 1
+    assert resolved({}, "gpu") == 40
+    assert resolved({"train.grad_steps_per_cycle": 539}, "gpu") == 49  # 7 x 7 x 11
+    assert resolved({"train.grad_steps_per_cycle": 67}, "gpu") == 1  # prime, above the cap
+    assert resolved({"train.sampler": "dtgsh", "train.grad_steps_per_cycle": 128}, "gpu") == 64
+    assert resolved({"train.sampler": "per"}, "gpu") == 1
+    assert resolved({"train.sample_ahead": 5}, "cpu") == 5
+    assert derive(Config(), TINY_ENV).sample_ahead == 1  # this CPU
+
+
+@pytest.mark.parametrize("sampler", ["her", "dtgsh"])
+def test_sample_ahead_gives_the_step_by_step_gradient_steps(sampler):
+    """Two minibatches drawn at once, then two updates, twice: the same learner, losses
+    and sampler state as four draw-then-update steps, from the same key."""
+    options = {"num_candidates": 8, "k": 4} if sampler == "dtgsh" else {}
+    base = {
+        **TINY,
+        "train.sampler": sampler,
+        "train.sampler_options": options,
+        "train.grad_steps_per_cycle": 4,
+        "train.target_update_every": 3,
+    }
+    parts = {
+        c: train_mod._build(with_overrides(Config(), {**base, "train.sample_ahead": c}), TINY_ENV)
+        for c in (1, 2)
+    }
+    assert {c: p.derived.sample_ahead for c, p in parts.items()} == {1: 1, 2: 2}
+    p = parts[1]
+    state = jax.jit(make_train(p.cfg, TINY_ENV).init)(jax.random.key(0))
+    rng = np.random.default_rng(1)
+    n, T = 6, p.derived.episode_length
+
+    def normal(*shape):
+        return jnp.asarray(rng.normal(size=shape), jnp.float32)
+
+    episodes = Episode(
+        obs=normal(n, T + 1, p.derived.obs_size),
+        achieved_goal=normal(n, T + 1, p.derived.goal_size),
+        desired_goal=normal(n, p.derived.goal_size),
+        action=normal(n, T, p.derived.action_size),
+        success=jnp.zeros((n,), jnp.float32),
+    )
+    buffer, slots = p.buffer.add(state.buffer, episodes, jax.random.key(2))
+    state = state._replace(
+        buffer=buffer, sampler=p.sampler.on_add(state.sampler, buffer, slots, episodes)
+    )
+    (l1, s1, out1), (l2, s2, out2) = (
+        jax.jit(functools.partial(train_mod._grad_steps, parts[c]))(state, jax.random.key(3))
+        for c in (1, 2)
+    )
+    close = functools.partial(np.testing.assert_allclose, rtol=1e-5, atol=1e-6)
+    jax.tree.map(close, (l2, out2), (l1, out1))
+    jax.tree.map(np.testing.assert_array_equal, s2, s1)
+    assert int(s2.num_updates) == 4
 
 
 # --- test episodes: a separate or a shared rollout -----------------------------------------

@@ -27,6 +27,7 @@ __all__ = [
     "SAMPLERS",
     "Sampler",
     "SamplerState",
+    "can_sample_ahead",
     "make",
     "options",
     "registered",
@@ -98,3 +99,17 @@ def make(name: str, **options_: Any) -> Sampler:
             f"{options_.get('compute_reward')!r}"
         )
     return SAMPLERS[name](**options_)
+
+
+def can_sample_ahead(name: str) -> bool:
+    """Whether sampler ``name`` has ``Sampler.sample_ahead`` (its ``update`` only counts
+    steps, so a cycle's minibatches can be drawn before its gradient steps): ``her``,
+    ``dtgsh``, ``hebp`` and ``cher``; not ``per`` and ``hgr``, whose priorities follow
+    each step's TD errors."""
+    if name not in SAMPLERS:
+        raise ValueError(f"unknown sampler {name!r}; allowed: {', '.join(registered())}")
+    return SAMPLERS[name](compute_reward=_no_reward).sample_ahead is not None
+
+
+def _no_reward(achieved_goal, desired_goal):
+    raise AssertionError("can_sample_ahead builds a sampler it never calls")

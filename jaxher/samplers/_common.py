@@ -134,6 +134,30 @@ def options_for(table: Mapping[str, Mapping[str, Any]], env_name: str) -> dict[s
     return dict(table.get(base, {}))
 
 
+def counter_sample_ahead(sample):
+    """``Sampler.sample_ahead`` of a sampler whose ``update`` only adds 1 to
+    ``num_updates``: step i's batch is ``sample`` with the counter i steps on.
+
+    Args:
+      sample: the sampler's ``sample(key, buffer_state, sampler_state, batch_size)``.
+
+    Returns:
+      ``sample_ahead(keys, buffer_state, sampler_state, batch_size)``: keys (C,), the
+      batches stacked on a leading (C,) axis (vmapped; the buffer and every other field
+      of the state are shared, not copied).
+    """
+
+    def sample_ahead(keys, buffer: BufferState, state, batch_size: int):
+        steps = state.num_updates + jnp.arange(keys.shape[0], dtype=state.num_updates.dtype)
+
+        def one(key, num_updates):
+            return sample(key, buffer, state._replace(num_updates=num_updates), batch_size)
+
+        return jax.vmap(one)(keys, steps)
+
+    return sample_ahead
+
+
 def update_counter_init(state_cls):
     """``init`` of a sampler whose only state is its update counter ``num_updates``."""
 

@@ -19,6 +19,13 @@ learner never changes when a new sampler is added:
   step with the batch it was given and the critic's TD errors ``y - Q`` (B,), for
   prioritised samplers (HGR, PER); schedules (annealed beta, CHER's lambda) count their
   steps in the state.
+- ``sample_ahead(keys, buffer_state, sampler_state, batch_size) -> Batch`` (optional;
+  ``None`` for samplers whose ``update`` reads the batch or its TD errors, PER and HGR):
+  the batches of ``C = keys.shape[0]`` consecutive gradient steps in one call, stacked on
+  a leading (C,) axis, each exactly what ``sample(keys[i], ...)`` returns after ``i``
+  ``update`` calls. Possible where ``update`` only counts steps, so the learner can draw
+  a cycle's minibatches before its gradient steps (``train.sample_ahead``): DTGSH's
+  k-DPPs then run as one batched call instead of one latency-bound call per step.
 - ``diagnose(key, buffer_state, sampler_state, batch_size) -> dict[str, Array]``
   (optional; default: none): scalar checks of a sampler's approximations, each a worst case
   (larger is worse), on a fresh draw like ``sample``'s. The training loop calls it once an
@@ -65,3 +72,4 @@ class Sampler(NamedTuple):
     diagnose: Callable[[jax.Array, BufferState, SamplerState, int], dict[str, jax.Array]] = (
         no_diagnostics
     )
+    sample_ahead: Callable[[jax.Array, BufferState, SamplerState, int], Batch] | None = None

@@ -238,4 +238,5 @@ def make_cher_sampler(
         on_add=_common.keep_state_on_add,
         sample=sample,
         update=update,
+        sample_ahead=_common.counter_sample_ahead(sample),
     )

@@ -314,4 +314,11 @@ def make_dtgsh_sampler(
         del batch, td_error
         return state._replace(num_updates=state.num_updates + 1)
 
-    return Sampler(init=init, on_add=on_add, sample=sample, update=update, diagnose=diagnose)
+    return Sampler(
+        init=init,
+        on_add=on_add,
+        sample=sample,
+        update=update,
+        diagnose=diagnose,
+        sample_ahead=_common.counter_sample_ahead(sample),
+    )

@@ -186,4 +186,10 @@ def make_hebp_sampler(
         del batch, td_error
         return state._replace(num_updates=state.num_updates + 1)
 
-    return Sampler(init=init, on_add=on_add, sample=sample, update=update)
+    return Sampler(
+        init=init,
+        on_add=on_add,
+        sample=sample,
+        update=update,
+        sample_ahead=_common.counter_sample_ahead(sample),
+    )

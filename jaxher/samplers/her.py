@@ -61,4 +61,5 @@ def make_her_sampler(
         on_add=_common.keep_state_on_add,
         sample=sample,
         update=update,
+        sample_ahead=_common.counter_sample_ahead(sample),
     )
