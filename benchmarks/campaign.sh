@@ -18,8 +18,9 @@
 #                (benchmarks/side_by_side.py; carry the SB3 / gymnasium wheels too)
 #   envs-fetch   FetchPush throughput, fast physics, N = 1,536 (the push run's) / 16k
 #   envs-hand    HandManipulateBlockRotateXYZ throughput, reference and fast, N = 4k / 16k
-#   dpp          benchmarks/dpp.py (stages of the DTGSH selection, Jacobi eigh on GPU)
-#   samplers     benchmarks/samplers.py
+#   dpp          benchmarks/dpp.py (stages of the DTGSH selection, Jacobi eigh on GPU; the
+#                complement path beside the 64-step direct one; 40 minibatches a call)
+#   samplers     benchmarks/samplers.py (each with its 40-ahead cost, train.sample_ahead)
 #   short        for a session's last ~400 s: samplers.py for her, dtgsh and dtgsh-lowrank (at
 #                most 150 s), then HandManipulateBlockRotateXYZ "reference" at N = 16,384
 #                (carry .whl)
