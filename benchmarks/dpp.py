@@ -282,20 +282,12 @@ def time_selection(
     selections at once (``one`` vmapped again, as the learner's ``train.sample_ahead``
     does) and the times are per minibatch."""
     batched = jax.vmap(one) if ahead > 1 else one
-    lead = (ahead,) if ahead > 1 else ()
-
-    def inputs(i, shape):
-        keys = jax.random.split(
-            jax.random.key(seed + 100 * i), (*shape, *lead, DRAWS_PER_MINIBATCH)
-        )
-        goals = make_goals(rng, kind, (*shape, *lead, DRAWS_PER_MINIBATCH, NUM_CANDIDATES))
-        return keys, jnp.asarray(goals)
-
-    call = _common.time_call(jax.jit(batched), [inputs(i, ()) for i in range(3)], budget_s=budget)
+    draws = (ahead, DRAWS_PER_MINIBATCH) if ahead > 1 else (DRAWS_PER_MINIBATCH,)
+    call_inputs = candidate_inputs(rng, kind, draws, 3)
+    call = _common.time_call(jax.jit(batched), call_inputs, budget_s=budget)
     call = {k: v / ahead if k.endswith("_s") else v for k, v in call.items()}
-    scan = _common.time_call(
-        scanned(batched), [inputs(0, (inner,))], budget_s=budget, min_repeats=3
-    )
+    scan_inputs = candidate_inputs(rng, kind, (inner, *draws), 1, seed=seed)
+    scan = _common.time_call(scanned(batched), scan_inputs, budget_s=budget, min_repeats=3)
     amortised = scan["median_s"] / inner / ahead
     return {
         "minibatches_per_call": ahead,
@@ -315,12 +307,14 @@ def scanned(fn):
     return jax.jit(run)
 
 
-def candidate_inputs(rng, kind, batch, count):
-    """``count`` distinct (keys, goals) argument tuples for a batch of candidate sets."""
+def candidate_inputs(rng, kind, batch, count, seed: int = 1000):
+    """``count`` distinct (keys, goals) argument tuples for a batch of candidate sets
+    (``batch``: an int or a shape; keys from ``seed + i``)."""
+    shape = (batch,) if isinstance(batch, int) else tuple(batch)
     out = []
     for i in range(count):
-        keys = jax.random.split(jax.random.key(1000 + i), batch)
-        goals = jnp.asarray(make_goals(rng, kind, (batch, NUM_CANDIDATES)))
+        keys = jax.random.split(jax.random.key(seed + i), shape)
+        goals = jnp.asarray(make_goals(rng, kind, (*shape, NUM_CANDIDATES)))
         out.append((keys, goals))
     return out
 

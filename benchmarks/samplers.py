@@ -108,6 +108,11 @@ def ddpg_step():
     return learner, step
 
 
+def per_step(timing: dict, steps: int) -> dict:
+    """A ``_common.time_call`` result of a call of ``steps`` steps, its times per step."""
+    return {key: v / steps if key.endswith("_s") else v for key, v in timing.items()}
+
+
 def write(
     out: str,
     meta: dict,
@@ -284,9 +289,6 @@ def main(argv=None) -> int:
 
                 s, _ = jax.lax.scan(body, s, batches)
                 return s, batches.reward.sum()
-
-            def per_step(r, steps):
-                return {key: v / steps if key.endswith("_s") else v for key, v in r.items()}
 
             sample_update = jax.jit(sample_update)
             args_list = [(k, state, s_state) for k in keys]

@@ -689,8 +689,7 @@ def _through_complement(m: int, k: int) -> bool:
 def _complement(drawn: jax.Array, u: jax.Array, k: int) -> jax.Array:
     """The k items not in ``drawn`` ((m - k,) distinct indices), in the random order of
     ``u`` ((m,) U(0, 1) draws): a sort key of 2 puts the drawn items after all others."""
-    key = u.at[drawn].set(2.0) if drawn.shape[0] else u
-    return jnp.argsort(key)[:k].astype(jnp.int32)
+    return jnp.argsort(u.at[drawn].set(2.0))[:k].astype(jnp.int32)
 
 
 def sample_kdpp(key: jax.Array, L: jax.Array, k: int, *, rtol: float | None = None) -> jax.Array:
