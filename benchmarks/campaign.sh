@@ -16,7 +16,9 @@
 #   push         FetchPush, her, 3 vmapped seeds, fast physics: time to 0.95 median (5 min),
 #                side by side with 3 SB3 DDPG + HER processes on the same machine's CPU cores
 #                (benchmarks/side_by_side.py; carry the SB3 / gymnasium wheels too)
-#   envs-fetch   FetchPush throughput, fast physics, N = 1,536 (the push run's) / 16k
+#   envs-fetch   FetchPush throughput, fast physics, N = 1,536 (the push run's) / 16k, with
+#                contacts="all" beside "touched" (the 9 geom pairs gymnasium-robotics' env
+#                touches instead of 14: benchmarks/contacts.py)
 #   envs-hand    HandManipulateBlockRotateXYZ throughput, reference and fast, N = 4k / 16k
 #   dpp          benchmarks/dpp.py (stages of the DTGSH selection, Jacobi eigh on GPU; the
 #                complement path beside the 64-step direct one; 40 minibatches a call)
@@ -177,7 +179,7 @@ case $stage in
           --sb3-seeds 3 --sb3-threads 4 --sb3-budget 300 -- \
           $train_args --env FetchPush --env-option physics=fast --seeds 3 \
           --epochs 60 --time-budget 280 $big ;;
-  envs-fetch) run $envs --tasks FetchPush --physics fast --sizes 1536 16384 ;;
+  envs-fetch) run $envs --tasks FetchPush --physics fast --sizes 1536 16384 --contacts all touched ;;
   envs-warp) run $envs --tasks FetchPush --physics fast --sizes 16384 --impl warp jax ;;
   envs-hand-warp) run $envs --tasks HandManipulateBlockRotateXYZ --physics fast --sizes 16384 \
          --impl warp jax ;;

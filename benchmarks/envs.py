@@ -39,6 +39,7 @@ import envs
 from benchmarks import _common
 from envs import impl as mjx_impl
 from envs.base import default_batching, over_envs
+from envs.fetch.base import count_contact_pairs
 
 TASKS = ("FetchReach", "FetchPush", "FetchSlide", "FetchPickAndPlace")
 
@@ -123,6 +124,7 @@ def bench_task(name: str, n: int, budget_s: float, overrides: dict, mode: str | 
         "memory": _common.device_memory(),
         "nv": int(env.mj_model.nv),
         "ngeom": int(env.mj_model.ngeom),
+        "contact_pairs": count_contact_pairs(env.mj_model),
     }
 
 
@@ -238,6 +240,11 @@ def main(argv=None) -> None:
         "--impl", nargs="+", default=["jax"], choices=["jax", "warp"],
         help="MJX implementations, side by side (warp: MuJoCo Warp, envs.impl; needs warp-lang)",
     )  # fmt: skip
+    parser.add_argument(
+        "--contacts", nargs="+", default=None, metavar="CONTACTS",
+        help="Fetch only: FetchConfig.contacts values, side by side (e.g. all touched); "
+        "default: the env's own",
+    )  # fmt: skip
     parser.add_argument("--append", action="store_true", help="merge into an existing JSON")
     parser.add_argument(
         "--merge", nargs="+", metavar="JSON", default=None,
@@ -258,30 +265,40 @@ def main(argv=None) -> None:
         if v is not None
     }
 
-    def options(name, physics, impl, n):  # warp: naconmax for the N worlds of one call
+    def options(name, physics, contacts, impl, n):  # warp: naconmax for the N worlds of a call
         extra = {} if impl == "jax" else {"impl": impl}
+        if contacts is not None:
+            extra["contacts"] = contacts
         return mjx_impl.with_naconmax(name, {"physics": physics, **solver, **extra}, n)
 
-    for name in args.tasks:  # fail before any compile on a bad preset name or impl
-        for physics in args.physics:
-            for impl in args.impl:
-                envs.make_config(name, **options(name, physics, impl, 1))
+    # Side by side: for each task, physics and N the contact options and impls one after
+    # the other, so that a ratio between them compares cases of one process and one size.
+    cases = [
+        (name, physics, n, contacts, impl)
+        for name in args.tasks
+        for physics in args.physics
+        for n in args.sizes
+        for contacts in args.contacts or [None]
+        for impl in args.impl
+    ]
+    for name, physics, _, contacts, impl in cases:  # fail before any compile on a bad value
+        envs.make_config(name, **options(name, physics, contacts, impl, 1))
     results = []
-    for name in args.tasks:
-        for physics in args.physics:
-            for n, impl in ((n, i) for n in args.sizes for i in args.impl):
-                r = bench_task(name, n, args.budget, options(name, physics, impl, n), args.batching)
-                results.append(r)
-                print(
-                    f"{name} [{physics}, {impl}] N={n}: {r['env_steps_per_s']:,.0f} env steps/s, "
-                    f"raw {r['raw_env_steps_per_s']:,.0f}/s (overhead "
-                    f"{100 * r['wrapper_overhead']:.0f}%); compile step "
-                    f"{r['compile_s']['step']:.1f} s; mem {r['memory']}",
-                    flush=True,
-                )
-                # Rewritten after every case: a device call cut off by its time limit keeps
-                # the cases it finished.
-                json_path, md_path = _write(args, results)
+    for name, physics, n, contacts, impl in cases:
+        opts = options(name, physics, contacts, impl, n)
+        r = bench_task(name, n, args.budget, opts, args.batching)
+        results.append(r)
+        label = ", ".join(x for x in (physics, contacts and f"contacts={contacts}", impl) if x)
+        print(
+            f"{name} [{label}] N={n}: {r['env_steps_per_s']:,.0f} env steps/s, "
+            f"raw {r['raw_env_steps_per_s']:,.0f}/s (overhead "
+            f"{100 * r['wrapper_overhead']:.0f}%); compile step "
+            f"{r['compile_s']['step']:.1f} s; mem {r['memory']}",
+            flush=True,
+        )
+        # Rewritten after every case: a device call cut off by its time limit keeps
+        # the cases it finished.
+        json_path, md_path = _write(args, results)
     print(f"wrote {json_path} and {md_path}")
 
 

@@ -751,3 +751,45 @@ def test_xla_cpu_benchmark_checks_its_arguments_and_tabulates_medians(capsys):
     assert "| FetchPush step | 32 s / 30 ms | 21 s / 20 ms | 0.66 |" in md
     assert "FetchPush: default (its own repeat) 0, no-fusion-emitters 0.5" in md
     assert "Partial" not in md
+
+
+def test_envs_contacts_run_side_by_side_and_are_checked_before_any_compile(monkeypatch, tmp_path):
+    from benchmarks import envs as envs_bench
+
+    with pytest.raises(ValueError, match=r"unknown option.*'contacts'"):  # Hand has no contacts
+        envs_bench.main(["--tasks", "HandReach", "--contacts", "touched", "--out", str(tmp_path)])
+    with pytest.raises(ValueError, match="contacts must be one of 'all', 'touched'"):
+        envs_bench.main(
+            ["--tasks", "FetchPush", "--contacts", "all", "some", "--out", str(tmp_path)]
+        )
+    cases = []
+    row = {"env_steps_per_s": 1.0, "raw_env_steps_per_s": 1.0, "wrapper_overhead": 0.0}
+    row.update(compile_s={"step": 0.0}, memory=None)
+
+    def bench_task(name, n, budget, options, mode):
+        cases.append((n, options))
+        return row
+
+    monkeypatch.setattr(envs_bench, "bench_task", bench_task)
+    monkeypatch.setattr(envs_bench, "_write", lambda args, results: ("j", "m"))
+    envs_bench.main(["--tasks", "FetchPush", "--sizes", "2", "4", "--contacts", "all", "touched"])
+    # both contact options at each size before the next size: a ratio compares one size
+    assert [(n, o.get("contacts")) for n, o in cases] == [
+        (2, "all"), (2, "touched"), (4, "all"), (4, "touched")
+    ]  # fmt: skip
+
+
+def test_contacts_benchmark_counts_the_references_touching_pairs_against_the_ports(tmp_path):
+    from benchmarks import contacts
+
+    contacts.main(["--quick", "--out", str(tmp_path)])
+    payload = json.loads(next(tmp_path.glob("contacts-*.json")).read_text())
+    (run,) = payload["runs"]
+    assert (run["task"], run["policy"], run["episodes"]) == ("FetchReach", "random", 2)
+    assert run["substeps"] == 2 * 50 * 20
+    rows = {tuple(r["pair"]): r for r in run["rows"]}
+    forearm = ("body:table0", "robot0:forearm_roll_link")
+    assert rows[forearm]["port_all"] and not rows[forearm]["port_touched"]
+    assert rows[("body:table0", "robot0:gripper_link")]["port_touched"]
+    assert all(0 <= r["episodes"] <= 2 and r["episodes"] <= r["substeps"] for r in rows.values())
+    assert "What the port options leave out" in next(tmp_path.glob("contacts-*.md")).read_text()

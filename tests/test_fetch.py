@@ -45,6 +45,7 @@ def test_every_fetch_name_is_registered():
         ("FetchPush", {"dense": "yes"}, "dense must be a bool"),
         ("FetchPush", {"iterations": 0}, "iterations must be"),
         ("FetchSlide", {"object_candidates": 0}, "object_candidates must be"),
+        ("FetchPush", {"contacts": "some"}, "contacts must be one of 'all', 'touched', got 'some'"),
         ("FetchPush", {"physics": "turbo"}, "physics must be one of 'fast', 'reference'"),
         ("PointReach", {"physics": "fast"}, "physics must be one of none"),
     ],
@@ -122,6 +123,69 @@ def test_model_edits(name, nv, ngeom, pairs):
         obj = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, "object0")
         assert m.geom_type[obj] == mujoco.mjtGeom.mjGEOM_MESH
         assert m.body_mass[m.geom_bodyid[obj]] == pytest.approx(2.0)
+
+
+def _pairs(model: mujoco.MjModel) -> set[tuple[str, str]]:
+    from mujoco.mjx._src import collision_driver  # the pairs MJX checks, as count_contact_pairs
+
+    label = lambda g: model.geom(g).name or "body:" + model.body(model.geom_bodyid[g]).name
+    return {tuple(sorted((label(a), label(b)))) for a, b, _ in collision_driver.geom_pairs(model)}
+
+
+@pytest.mark.parametrize("name", TASKS)
+def test_touched_contacts_leave_out_exactly_the_untouched_arm_pairs(name):
+    every = _pairs(envs.make(name).mj_model)
+    touched = _pairs(envs.make(name, contacts="touched").mj_model)
+    dropped = {
+        p
+        for p in every
+        if set(p) & set(fetch_base.UNTOUCHED_BOXES)
+        or (set(p) & set(fetch_base.TABLE_ONLY_BOXES) and "object0" in p)
+    }
+    assert dropped and touched == every - dropped
+    assert len(touched) == (4 if name == "FetchReach" else 9)
+    wrist = fetch_base.TABLE_ONLY_BOXES[0]
+    assert any(wrist in p and "object0" not in p for p in touched)  # the wrist still hits the table
+
+
+def test_touched_contacts_follow_all_contacts_bit_for_bit_where_the_arm_presses_and_pushes():
+    """C MuJoCo on both port models, driven by the reference's mocap rule: the scripted
+    push controller pushing the block towards goals around it, and random moves pressing the
+    gripper into the table, so the kept pairs touch; the left-out ones never come close, so
+    the two runs are identical."""
+    runs, touching = [], set()
+    for contacts in ("all", "touched"):
+        env = envs.make("FetchPush", contacts=contacts)
+        m, d = env.mj_model, mujoco.MjData(env.mj_model)
+        gripper, grip, block = (
+            m.body("robot0:gripper_link").id,
+            m.site("robot0:grip").id,
+            m.site("object0").id,
+        )
+        rng = np.random.default_rng(0)
+        qpos = []
+        for episode in range(6):
+            d.qpos[:], d.qvel[:] = env._init_qpos, env._init_qvel
+            mujoco.mj_forward(m, d)
+            goal = d.site_xpos[block] + [0.15 * np.cos(episode), 0.15 * np.sin(episode), 0.0]
+            for _ in range(30):
+                if episode % 2:
+                    a = np.append(rng.uniform(-1.0, 1.0, 2), -1.0)  # press down
+                else:
+                    obs = {"observation": np.concatenate([d.site_xpos[grip], d.site_xpos[block]])}
+                    a = scripted.push({**obs, "desired_goal": goal})[:3]
+                d.mocap_pos[0] = d.xpos[gripper] + 0.05 * np.clip(a, -1.0, 1.0)
+                for _ in range(20):
+                    mujoco.mj_step(m, d)
+                    touching |= {
+                        tuple(sorted((m.geom(c.geom1).name, m.geom(c.geom2).name)))
+                        for c in d.contact[: d.ncon]
+                    }
+                qpos.append(d.qpos.copy())
+        runs.append(np.array(qpos))
+    for pair in [("object0", "robot0:gripper_link"), ("", "robot0:gripper_link")]:
+        assert pair in touching  # the table geom is unnamed
+    np.testing.assert_array_equal(runs[0], runs[1])
 
 
 @pytest.mark.parametrize("name", TASKS)

@@ -62,12 +62,24 @@ BOX_MESHES = (
 FINGER_GEOMS = ("robot0:r_gripper_finger_link", "robot0:l_gripper_finger_link")
 FINGER_JOINTS = ("robot0:r_gripper_finger_joint", "robot0:l_gripper_finger_joint")
 # Collision bits (contype, conaffinity): a pair collides iff ct1 & ca2 or ct2 & ca1. This
-# gives object-{table, floor, robot} and robot-table only: no robot-robot (the reference's
-# arm never self-collides in these tasks), no robot-floor (unreachable), no static pairs.
+# gives object-{table, floor, robot} and robot-table only: no robot-robot, no robot-floor
+# (unreachable), no static pairs. The reference's own contacts (``contacts-cpu``) show what
+# that leaves out: its upper arm touched the head in ~1 % of random-action episodes, and
+# Slide's puck the robot's base in 7 of 800; the port keeps none of those geoms.
 _OBJECT_BITS = (1, 0)
 _TABLE_BITS = (0, 3)
 _FLOOR_BITS = (0, 1)
 _ROBOT_BITS = (2, 1)
+_TABLE_ONLY_BITS = (2, 0)  # a robot box that touches the table but not the object
+CONTACTS = ("all", "touched")
+"""Values of ``FetchConfig.contacts``."""
+# The robot boxes ``contacts="touched"`` leaves out, from gymnasium-robotics' own envs in C
+# MuJoCo (``benchmarks/contacts.py``, results ``contacts-cpu``): over every substep of 800
+# random-action episodes of each of the four tasks and 300 of each scripted controller (Push,
+# PickAndPlace) their meshes touched nothing; the wrist-roll mesh touched the table (in 1 of
+# the 300 scripted pushes, the gripper pressed down) and never the object.
+UNTOUCHED_BOXES = ("robot0:wrist_flex_link", "robot0:forearm_roll_link")
+TABLE_ONLY_BOXES = ("robot0:wrist_roll_link",)
 # Reference constants (fetch_env.py): mocap offset from the grip site at setup, the mocap
 # "rotation action", the action scale and the resampling radius of the object position.
 _SETUP_OFFSET = np.array([-0.498, 0.005, -0.431])
@@ -107,6 +119,13 @@ class FetchConfig:
       object_candidates: fixed trip count of the rejection sampler of the object position
         (the reference loops until the offset norm is >= 0.1); see :meth:`FetchEnv.reset`.
       puck_sides: sides of the prism that replaces Slide's cylinder puck.
+      contacts: which robot boxes collide. ``"all"``: the gripper, wrist-roll, wrist-flex and
+        forearm boxes and both fingers, each with the table and the object (FetchPush: 14
+        geom pairs, 56 MJX contacts, 268 constraint rows). ``"touched"``: only the pairs
+        gymnasium-robotics' own env was seen to touch (:data:`UNTOUCHED_BOXES` collide with
+        nothing, :data:`TABLE_ONLY_BOXES` with the table only; FetchPush: 9 pairs, 36
+        contacts, 188 rows). MJX's JAX code computes every pair's contacts and solves every
+        row each substep, touching or not, so fewer pairs make each physics step cheaper.
       impl: MJX implementation, ``"jax"`` or ``"warp"`` (MuJoCo Warp; :mod:`envs.impl`).
       naconmax: Warp only (required): contacts of all worlds stepped together.
       njmax: Warp only: constraint rows per world; ``None``: :data:`WARP_NJMAX`.
@@ -121,6 +140,7 @@ class FetchConfig:
     jacobian: str = "auto"
     object_candidates: int = 128
     puck_sides: int = 16
+    contacts: str = "all"
     impl: str = "jax"
     naconmax: int | None = None
     njmax: int | None = None
@@ -132,6 +152,9 @@ class FetchConfig:
         assets.check_physics_options(self)
         check_int("object_candidates", self.object_candidates, 1)
         check_int("puck_sides", self.puck_sides, 6)
+        if not isinstance(self.contacts, str) or self.contacts not in CONTACTS:
+            allowed = ", ".join(map(repr, CONTACTS))
+            raise ValueError(f"contacts must be one of {allowed}, got {self.contacts!r}")
         mjx_impl.check_options(self)
 
 
@@ -231,6 +254,8 @@ def build_model(task: FetchTask, config: FetchConfig, settled: Settled) -> mujoc
     4. Collision filter: only object, table, floor, fingers and those boxes collide, in the
        pairs of ``_*_BITS``; every other robot geom and the mocap's geoms are visual only and
        deleted (every robot body has an explicit ``<inertial>``, so masses are unchanged).
+       ``config.contacts == "touched"`` deletes :data:`UNTOUCHED_BOXES` too and keeps
+       :data:`TABLE_ONLY_BOXES` off the object.
     5. All margins 0 (MJX has no (plane, mesh) margin; fewer premature contacts).
     6. Slide: the cylinder puck becomes a ``puck_sides``-gon prism mesh with the same mass
        (MJX has no cylinder-box / cylinder-mesh collider).
@@ -248,13 +273,16 @@ def build_model(task: FetchTask, config: FetchConfig, settled: Settled) -> mujoc
     mujoco.mj_kinematics(settled.model, fresh)
     assets.delete_joints_fix_bodies(spec, FIXED_JOINTS, settled.model, fresh)
     assets.reset_weld_data(spec, compiled)
-    for name in BOX_MESHES:
+    touched = config.contacts == "touched"
+    boxes = [n for n in BOX_MESHES if not (touched and n in UNTOUCHED_BOXES)]
+    for name in boxes:
         assets.box_from_mesh_geom(spec, compiled, name)
-    keep = {*BOX_MESHES, *FINGER_GEOMS}
+    keep = {*boxes, *FINGER_GEOMS}
     for geom in list(spec.geoms):
         name, body = geom.name, geom.parent.name
         if name in keep:
-            geom.contype, geom.conaffinity = _ROBOT_BITS
+            table_only = touched and name in TABLE_ONLY_BOXES
+            geom.contype, geom.conaffinity = _TABLE_ONLY_BITS if table_only else _ROBOT_BITS
         elif name == "object0":
             geom.contype, geom.conaffinity = _OBJECT_BITS
         elif body == "table0":
