@@ -188,6 +188,22 @@ def test_touched_contacts_follow_all_contacts_bit_for_bit_where_the_arm_presses_
     np.testing.assert_array_equal(runs[0], runs[1])
 
 
+@pytest.mark.slow
+def test_touched_contacts_step_like_all_contacts_on_mjx():
+    """MJX's JAX code (two compiles): 12 "fast" FetchPush steps, every third pressing down so
+    the fingers meet the table, agree to float32 rounding with and without the left-out
+    pairs (1.7e-5 on a 2-core CPU, 2026-12-17)."""
+    observations = []
+    for contacts in ("all", "touched"):
+        env = envs.make("FetchPush", physics="fast", contacts=contacts)
+        step, state = jax.jit(env.step), jax.jit(env.reset)(jax.random.key(3))
+        for t in range(12):
+            action = jax.random.uniform(jax.random.key(100 + t), (4,), minval=-1.0, maxval=1.0)
+            state = step(state, action.at[2].set(-1.0) if t % 3 == 0 else action)
+        observations.append(np.asarray(state.obs["observation"]))
+    np.testing.assert_allclose(observations[0], observations[1], atol=1e-4)
+
+
 @pytest.mark.parametrize("name", TASKS)
 def test_settled_state_equals_reference(name):
     """The construction-time settle reproduces the reference's _env_setup bit for bit."""
