@@ -43,28 +43,13 @@ TASKS = {
 CONTACT_OPTIONS = ("all", "touched")
 
 
-def geom_label(model, geom: int) -> str:
-    """A geom's name, or ``body:<its body's name>`` for an unnamed one."""
-    name = model.geom(geom).name
-    return name or f"body:{model.body(model.geom_bodyid[geom]).name}"
-
-
-def _pair(a: str, b: str) -> tuple[str, str]:
-    return (a, b) if a <= b else (b, a)
-
-
 def port_pairs(task: str, contacts: str) -> set[tuple[str, str]]:
-    """The geom pairs the port of ``task`` checks under ``contacts`` (labels as the reference
-    names them: the port keeps the names of the geoms it keeps)."""
-    from mujoco.mjx._src import collision_driver  # MJX's own pair filter, not public API
-
+    """The geom pairs the port of ``task`` checks under ``contacts``, labelled as the
+    reference labels its geoms (the port keeps the names of the geoms it keeps)."""
     import envs
+    from envs.fetch.base import contact_pairs
 
-    model = envs.make(task, contacts=contacts).mj_model
-    return {
-        _pair(geom_label(model, g1), geom_label(model, g2))
-        for g1, g2, _ in collision_driver.geom_pairs(model)
-    }
+    return set(contact_pairs(envs.make(task, contacts=contacts).mj_model))
 
 
 def count_contacts(task: str, policy: str, episodes: int, seed: int) -> dict:
@@ -75,6 +60,7 @@ def count_contacts(task: str, policy: str, episodes: int, seed: int) -> dict:
 
     from envs import reference
     from envs.fetch import scripted
+    from envs.fetch.base import geom_label
 
     env = reference.make_reference(task)
     raw = env.unwrapped
@@ -91,7 +77,7 @@ def count_contacts(task: str, policy: str, episodes: int, seed: int) -> dict:
             mujoco.mj_step(model, data)
             most = max(most, data.ncon)
             touching = {
-                _pair(labels[c.geom1], labels[c.geom2])
+                tuple(sorted((labels[c.geom1], labels[c.geom2])))
                 for c in data.contact[: data.ncon]
                 if c.dist < 0
             }

@@ -125,17 +125,10 @@ def test_model_edits(name, nv, ngeom, pairs):
         assert m.body_mass[m.geom_bodyid[obj]] == pytest.approx(2.0)
 
 
-def _pairs(model: mujoco.MjModel) -> set[tuple[str, str]]:
-    from mujoco.mjx._src import collision_driver  # the pairs MJX checks, as count_contact_pairs
-
-    label = lambda g: model.geom(g).name or "body:" + model.body(model.geom_bodyid[g]).name
-    return {tuple(sorted((label(a), label(b)))) for a, b, _ in collision_driver.geom_pairs(model)}
-
-
 @pytest.mark.parametrize("name", TASKS)
 def test_touched_contacts_leave_out_exactly_the_untouched_arm_pairs(name):
-    every = _pairs(envs.make(name).mj_model)
-    touched = _pairs(envs.make(name, contacts="touched").mj_model)
+    every = set(fetch_base.contact_pairs(envs.make(name).mj_model))
+    touched = set(fetch_base.contact_pairs(envs.make(name, contacts="touched").mj_model))
     dropped = {
         p
         for p in every

@@ -35,7 +35,9 @@ __all__ = [
     "FetchTask",
     "Settled",
     "build_model",
+    "contact_pairs",
     "count_contact_pairs",
+    "geom_label",
     "map_state",
     "settle_reference",
 ]
@@ -536,8 +538,20 @@ class FetchEnv(GoalEnv):
         return state.replace(pipeline_state=d, obs=obs, reward=reward, info=info)
 
 
-def count_contact_pairs(model: mujoco.MjModel) -> int:
-    """Number of geom pairs MJX's collision stage checks every substep (static in the model)."""
+def geom_label(model: mujoco.MjModel, geom: int) -> str:
+    """A geom's name, or ``body:<its body's name>`` for an unnamed one (the tables' geoms)."""
+    return model.geom(geom).name or f"body:{model.body(model.geom_bodyid[geom]).name}"
+
+
+def contact_pairs(model: mujoco.MjModel) -> list[tuple[str, str]]:
+    """The geom pairs MJX's collision stage checks every substep (static in the model), each
+    as the :func:`geom_label` of its two geoms, sorted."""
     from mujoco.mjx._src import collision_driver  # MJX's own pair filter, not public API
 
-    return sum(1 for _ in collision_driver.geom_pairs(model))
+    pairs = collision_driver.geom_pairs(model)
+    return [tuple(sorted((geom_label(model, a), geom_label(model, b)))) for a, b, _ in pairs]
+
+
+def count_contact_pairs(model: mujoco.MjModel) -> int:
+    """Number of geom pairs MJX's collision stage checks every substep (static in the model)."""
+    return len(contact_pairs(model))
