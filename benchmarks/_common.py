@@ -182,6 +182,12 @@ def time_call(
     return _summary(times)
 
 
+def per_unit(timing: dict[str, float], count: int) -> dict[str, float]:
+    """A :func:`time_call` result of calls that each did ``count`` units of work (steps,
+    minibatches), its times per unit."""
+    return {key: v / count if key.endswith("_s") else v for key, v in timing.items()}
+
+
 def time_python(fn: Callable[[], Any], repeats: int) -> dict[str, float]:
     """Median / p10 / p90 seconds of a plain Python (NumPy) call."""
     times = []

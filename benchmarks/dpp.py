@@ -285,7 +285,7 @@ def time_selection(
     draws = (ahead, DRAWS_PER_MINIBATCH) if ahead > 1 else (DRAWS_PER_MINIBATCH,)
     call_inputs = candidate_inputs(rng, kind, draws, 3)
     call = _common.time_call(jax.jit(batched), call_inputs, budget_s=budget)
-    call = {k: v / ahead if k.endswith("_s") else v for k, v in call.items()}
+    call = _common.per_unit(call, ahead)
     scan_inputs = candidate_inputs(rng, kind, (inner, *draws), 1, seed=seed)
     scan = _common.time_call(scanned(batched), scan_inputs, budget_s=budget, min_repeats=3)
     amortised = scan["median_s"] / inner / ahead

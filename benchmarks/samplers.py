@@ -108,11 +108,6 @@ def ddpg_step():
     return learner, step
 
 
-def per_step(timing: dict, steps: int) -> dict:
-    """A ``_common.time_call`` result of a call of ``steps`` steps, its times per step."""
-    return {key: v / steps if key.endswith("_s") else v for key, v in timing.items()}
-
-
 def write(
     out: str,
     meta: dict,
@@ -293,11 +288,11 @@ def main(argv=None) -> int:
             sample_update = jax.jit(sample_update)
             args_list = [(k, state, s_state) for k in keys]
             r_sample = _common.time_call(sample, args_list, budget_s=budget)
-            r_full = per_step(
+            r_full = _common.per_unit(
                 _common.time_call(sample_update, args_list, budget_s=budget), SCAN_STEPS
             )
             r_ahead = (
-                per_step(
+                _common.per_unit(
                     _common.time_call(jax.jit(ahead_update), args_list[:3], budget_s=budget),
                     AHEAD,
                 )

@@ -171,13 +171,13 @@ def test_touched_contacts_follow_all_contacts_bit_for_bit_where_the_arm_presses_
                 for _ in range(20):
                     mujoco.mj_step(m, d)
                     touching |= {
-                        tuple(sorted((m.geom(c.geom1).name, m.geom(c.geom2).name)))
+                        tuple(sorted(fetch_base.geom_label(m, g) for g in (c.geom1, c.geom2)))
                         for c in d.contact[: d.ncon]
                     }
                 qpos.append(d.qpos.copy())
         runs.append(np.array(qpos))
-    for pair in [("object0", "robot0:gripper_link"), ("", "robot0:gripper_link")]:
-        assert pair in touching  # the table geom is unnamed
+    for pair in [("object0", "robot0:gripper_link"), ("body:table0", "robot0:gripper_link")]:
+        assert pair in touching
     np.testing.assert_array_equal(runs[0], runs[1])
 
 
