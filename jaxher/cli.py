@@ -508,7 +508,7 @@ def _train(args: argparse.Namespace) -> int:
     import envs
     from jaxher.checkpoint import CheckpointStore
     from jaxher.rundir import RunDir
-    from jaxher.train import make_train, sampler_options
+    from jaxher.train import make_train
 
     if args.checkpoint_every < 1:
         raise SystemExit(f"jaxher: --checkpoint-every must be >= 1, got {args.checkpoint_every}")
@@ -591,30 +591,13 @@ def _train(args: argparse.Namespace) -> int:
                 )
                 status = EXIT_NONFINITE
                 break
-            if int(metrics["physics_overflow"]):
-                print(
-                    f"jaxher: MuJoCo Warp overflowed its contact / constraint buffers in "
-                    f"{int(metrics['physics_overflow'])} training episodes of epoch {epoch + 1} "
-                    f"(kept out of the replay buffer); raise --env-option naconmax (now "
-                    f"{env_options.get('naconmax')}) or njmax",
-                    file=sys.stderr,
-                )
-            certificate = metrics.get("sampler_dpp_certificate")
-            if certificate is not None and float(certificate) > 1 and not warned_certificate:
-                warned_certificate = True  # once a run: the row of every epoch keeps it
-                from jaxher.samplers.dtgsh import DTGSHConfig
-
-                options = sampler_options(cfg)  # as the run's sampler has them
-                rank = options.get("rank", DTGSHConfig.rank)
-                m = options.get("num_candidates", DTGSHConfig.num_candidates)
-                print(
-                    f"jaxher: dtgsh's low-rank k-DPP is not exact on this run's goals in epoch "
-                    f"{epoch + 1}: trace(E) / floor = {float(certificate):.3g} > 1 at rank "
-                    f"{rank} (its Nystrom kernel is off by that many floors); raise the "
-                    f"sampler option 'rank' (at most num_candidates = {m}) in "
-                    f"train.sampler_options, or use kernel 'exact'",
-                    file=sys.stderr,
-                )
+            overflow = _overflow_warning(metrics, epoch, env_options)
+            if overflow:
+                print(overflow, file=sys.stderr)
+            uncertified = None if warned_certificate else _certificate_warning(metrics, epoch, cfg)
+            if uncertified:
+                warned_certificate = True  # once a run: the row of every epoch keeps the figure
+                print(uncertified, file=sys.stderr)
             state = new_state
             wall += epoch_s
             row = {
@@ -623,21 +606,13 @@ def _train(args: argparse.Namespace) -> int:
                 "wall_s": round(wall, 4),
                 "compile_s": round(compile_s, 2),
             }
-            run.append_metrics(row)
-            for k, v in row.items():
-                writer.add_scalar(k, v, int(row["env_steps"]))
-            writer.flush()
             done = epoch + 1
+            _record(run, writer, row)
             bar.update(1)
             bar.set_postfix(
                 test=f"{row['test_success_rate']:.2f}", train=f"{row['train_success_rate']:.2f}"
             )
-            tqdm.write(
-                f"epoch {done:4d}/{cfg.train.epochs}  test success {row['test_success_rate']:.3f}"
-                f"  train success {row['train_success_rate']:.3f}  critic {row['critic_loss']:.4f}"
-                f"  env steps {int(row['env_steps'])}  {epoch_s:.2f} s",
-                file=sys.stdout,
-            )
+            tqdm.write(_epoch_line(row, done, cfg.train.epochs, epoch_s), file=sys.stdout)
             if done % args.checkpoint_every == 0 or done == cfg.train.epochs or stop.requested:
                 store.save(done, state)
                 last_saved = done
@@ -658,6 +633,57 @@ def _train(args: argparse.Namespace) -> int:
             f"metrics in {run.metrics_path}"
         )
     return status
+
+
+def _overflow_warning(metrics: dict, epoch: int, env_options: dict) -> str | None:
+    """The message for an epoch whose MuJoCo Warp episodes overflowed their buffers, if any."""
+    count = int(metrics["physics_overflow"])
+    if not count:
+        return None
+    return (
+        f"jaxher: MuJoCo Warp overflowed its contact / constraint buffers in {count} training "
+        f"episodes of epoch {epoch + 1} (kept out of the replay buffer); raise --env-option "
+        f"naconmax (now {env_options.get('naconmax')}) or njmax"
+    )
+
+
+def _certificate_warning(metrics: dict, epoch: int, cfg) -> str | None:
+    """The message for an epoch whose low-rank k-DPP was not certified exact, if so.
+
+    ``sampler_dpp_certificate`` is DTGSH's trace(E) / floor (``jaxher.dpp.lowrank_certificate``);
+    above 1 the Nystrom kernel is off by that many eigenvalue floors.
+    """
+    certificate = metrics.get("sampler_dpp_certificate")
+    if certificate is None or float(certificate) <= 1:
+        return None
+    from jaxher.samplers.dtgsh import DTGSHConfig
+    from jaxher.train import sampler_options
+
+    options = sampler_options(cfg)  # as the run's sampler has them
+    rank = options.get("rank", DTGSHConfig.rank)
+    m = options.get("num_candidates", DTGSHConfig.num_candidates)
+    return (
+        f"jaxher: dtgsh's low-rank k-DPP is not exact on this run's goals in epoch {epoch + 1}: "
+        f"trace(E) / floor = {float(certificate):.3g} > 1 at rank {rank} (its Nystrom kernel is "
+        f"off by that many floors); raise the sampler option 'rank' (at most num_candidates = "
+        f"{m}) in train.sampler_options, or use kernel 'exact'"
+    )
+
+
+def _record(run, writer, row: dict) -> None:
+    """One epoch's row into the run's metrics.csv and TensorBoard (x-axis: env steps)."""
+    run.append_metrics(row)
+    for k, v in row.items():
+        writer.add_scalar(k, v, int(row["env_steps"]))
+    writer.flush()
+
+
+def _epoch_line(row: dict, done: int, epochs: int, epoch_s: float) -> str:
+    return (
+        f"epoch {done:4d}/{epochs}  test success {row['test_success_rate']:.3f}"
+        f"  train success {row['train_success_rate']:.3f}  critic {row['critic_loss']:.4f}"
+        f"  env steps {int(row['env_steps'])}  {epoch_s:.2f} s"
+    )
 
 
 def _template(trainer, k_init):

@@ -391,3 +391,10 @@ def test_an_unusable_compile_cache_is_rejected_before_anything_runs(tmp_path, mo
         monkeypatch.setenv("JAXHER_COMPILE_CACHE", str(blocker / "xla"))
         cli.main(["train", *TINY, "--run-dir", str(tmp_path / "run")])
     assert not (tmp_path / "run").exists()
+
+
+def test_a_warp_buffer_overflow_is_reported_with_the_option_to_raise():
+    assert cli._overflow_warning({"physics_overflow": 0}, 4, {"naconmax": 64}) is None
+    message = cli._overflow_warning({"physics_overflow": 3}, 4, {"naconmax": 64})
+    assert "in 3 training episodes of epoch 5" in message
+    assert "naconmax (now 64) or njmax" in message
