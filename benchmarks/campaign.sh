@@ -19,6 +19,10 @@
 #   envs-fetch   FetchPush throughput, fast physics, N = 1,536 (the push run's) / 16k, with
 #                contacts="all" beside "touched" (the 9 geom pairs gymnasium-robotics' env
 #                touches instead of 14: benchmarks/contacts.py)
+#   envs-solver  FetchPush "fast" at N = 16k with fewer solver iterations, each with contacts
+#                "all" and "touched": 10 / 4 Newton / line-search iterations beside the
+#                preset's 10 / 10, then 6 / 4 (they pass the scripted-controller parity test
+#                on a CPU: benchmarks/presets.py)
 #   envs-hand    HandManipulateBlockRotateXYZ throughput, reference and fast, N = 4k / 16k
 #   dpp          benchmarks/dpp.py (stages of the DTGSH selection, Jacobi eigh on GPU; the
 #                complement path beside the 64-step direct one; 40 minibatches a call)
@@ -64,7 +68,7 @@ set -euo pipefail
 stage=${1:?usage: campaign.sh STAGE [OUT]}
 out=${2:-${OUT:-benchmarks/results}}
 self="$(cd "$(dirname "$0")" && pwd)/$(basename "$0")"
-stages="reach reach-side push envs-fetch envs-hand dpp samplers compile pnp-her pnp-dtgsh hand-her
+stages="reach reach-side push envs-fetch envs-solver envs-hand dpp samplers compile pnp-her pnp-dtgsh hand-her
   hand-dtgsh pnp-both hand-both parts warp-physics envs-warp envs-hand-warp short"
 stages=$(echo $stages)
 if [[ " $stages " != *" $stage "* ]]; then  # before any install or compile
@@ -180,6 +184,10 @@ case $stage in
           $train_args --env FetchPush --env-option physics=fast --seeds 3 \
           --epochs 60 --time-budget 280 $big ;;
   envs-fetch) run $envs --tasks FetchPush --physics fast --sizes 1536 16384 --contacts all touched ;;
+  envs-solver) run $envs --tasks FetchPush --physics fast --sizes 16384 --ls-iterations 10 4 \
+         --contacts all touched
+       run $envs --tasks FetchPush --physics fast --sizes 16384 --iterations 6 \
+         --ls-iterations 4 --contacts all touched ;;
   envs-warp) run $envs --tasks FetchPush --physics fast --sizes 16384 --impl warp jax ;;
   envs-hand-warp) run $envs --tasks HandManipulateBlockRotateXYZ --physics fast --sizes 16384 \
          --impl warp jax ;;

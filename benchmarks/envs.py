@@ -12,7 +12,8 @@ process on ``jax.devices()[0]``:
     batch and substep count, i.e. the physics of one env step without the env's logic,
     stepped from four states the env visited under random actions (rows before
     2026-12-14 stepped it from the resting reset state, where the solver stops earlier);
-    ``wrapper overhead`` = env step time / raw time - 1;
+    ``wrapper overhead`` = env step time / raw time - 1 (``--no-raw`` skips it and its
+    compile, for calls short of device time);
   (``lax.map`` instead of ``vmap`` on a CPU: vmap with the model closed over sends XLA's
   constant folding into compiles of many minutes, even for N = 2; ``envs.base.over_envs``)
   - compile time (lower + compile) of the batched reset, env step and raw step;
@@ -58,7 +59,9 @@ def _compile(fn, *args):
     return compiled, times["lower_s"] + times["compile_s"]
 
 
-def bench_task(name: str, n: int, budget_s: float, overrides: dict, mode: str | None) -> dict:
+def bench_task(
+    name: str, n: int, budget_s: float, overrides: dict, mode: str | None, raw: bool = True
+) -> dict:
     env = envs.make(name, **overrides)
     if mode is None or env.backend == "warp":  # Warp batches by its own vmap rule
         mode = default_batching(env)  # lax.map for MJX's JAX code on a CPU, else vmap
@@ -75,7 +78,8 @@ def bench_task(name: str, n: int, budget_s: float, overrides: dict, mode: str | 
     def raw_env_step(d):  # the physics of one env step, nothing else
         return jax.lax.fori_loop(0, substeps, lambda _, x: mjx.step(env.mjx_model, x), d)
 
-    raw, t_raw = _compile(over_envs(raw_env_step, mode), state.pipeline_state)
+    if raw:
+        raw_fn, t_raw = _compile(over_envs(raw_env_step, mode), state.pipeline_state)
 
     # Chain states so that every timed call starts from where the previous one ended.
     holder = {"s": state, "i": 0, "visited": []}
@@ -91,12 +95,21 @@ def bench_task(name: str, n: int, budget_s: float, overrides: dict, mode: str | 
     # The raw loop starts from states the env visited under random actions (each with the
     # controls of its last action), not from the resting reset state: the solver's work,
     # which stops on its tolerance before the iteration cap, depends on the state.
-    raw_t = _common.time_call(
-        lambda d: raw(d).qpos, [(d,) for d in holder["visited"]], warmup=2, budget_s=budget_s
-    )
     finite = bool(jnp.all(jnp.isfinite(holder["s"].obs["observation"])))
     env_sps = n / env_t["median_s"]
-    raw_sps = n / raw_t["median_s"]
+    baseline = {}
+    if raw:
+        raw_t = _common.time_call(
+            lambda d: raw_fn(d).qpos, [(d,) for d in holder["visited"]], warmup=2, budget_s=budget_s
+        )
+        raw_sps = n / raw_t["median_s"]
+        baseline = {
+            "raw_env_steps_per_s": raw_sps,
+            "raw_physics_steps_per_s": raw_sps * substeps,
+            "wrapper_overhead": env_t["median_s"] / raw_t["median_s"] - 1.0,
+            "raw_step_time": raw_t,
+            "raw_from": "env-visited states",
+        }
     return {
         "task": name,
         "n": n,
@@ -113,13 +126,9 @@ def bench_task(name: str, n: int, budget_s: float, overrides: dict, mode: str | 
         },
         "env_steps_per_s": env_sps,
         "env_physics_steps_per_s": env_sps * substeps,
-        "raw_env_steps_per_s": raw_sps,
-        "raw_physics_steps_per_s": raw_sps * substeps,
-        "wrapper_overhead": env_t["median_s"] / raw_t["median_s"] - 1.0,
         "env_step_time": env_t,
-        "raw_step_time": raw_t,
-        "raw_from": "env-visited states",
-        "compile_s": {"reset": t_reset, "step": t_step, "raw_step": t_raw},
+        **baseline,
+        "compile_s": {"reset": t_reset, "step": t_step, **({"raw_step": t_raw} if raw else {})},
         "finite": finite,
         "memory": _common.device_memory(),
         "nv": int(env.mj_model.nv),
@@ -136,7 +145,7 @@ def render(payload: dict) -> str:
         return f"{mem['bytes_in_use'] / 2**20:,.0f}" if "bytes_in_use" in mem else "-"
 
     def overhead(r):
-        if "raw_env_steps_per_s" not in r:  # rows of the older single-physics-step baseline
+        if "raw_env_steps_per_s" not in r:  # --no-raw, or the older one-physics-step baseline
             return "-"
         rest = "" if r.get("raw_from") else " (from rest)"
         return f"{r['raw_env_steps_per_s']:,.0f} ({100 * r['wrapper_overhead']:+.0f}%){rest}"
@@ -150,7 +159,7 @@ def render(payload: dict) -> str:
             f"{r['env_physics_steps_per_s']:,.0f}",
             overhead(r),
             f"{r['compile_s']['reset']:.1f} / {r['compile_s']['step']:.1f} / "
-            f"{r['compile_s']['raw_step']:.1f}",
+            + (f"{r['compile_s']['raw_step']:.1f}" if "raw_step" in r["compile_s"] else "-"),
             mib(r),
         ]
         for r in payload["results"]
@@ -229,7 +238,10 @@ def main(argv=None) -> None:
     parser.add_argument("--budget", type=float, default=2.0, help="timing seconds per case")
     parser.add_argument("--quick", action="store_true", help="N = 2, FetchReach, CPU smoke")
     parser.add_argument("--iterations", type=int, default=None, help="solver iterations")
-    parser.add_argument("--ls-iterations", type=int, default=None, help="line-search iters")
+    parser.add_argument(
+        "--ls-iterations", nargs="+", type=int, default=None, metavar="N",
+        help="line-search iterations, side by side (e.g. 10 4); default: the preset's",
+    )  # fmt: skip
     parser.add_argument(
         "--batching",
         choices=["vmap", "map"],
@@ -245,6 +257,10 @@ def main(argv=None) -> None:
         help="Fetch only: FetchConfig.contacts values, side by side (e.g. all touched); "
         "default: the env's own",
     )  # fmt: skip
+    parser.add_argument(
+        "--no-raw", action="store_true",
+        help="skip the raw mjx.step loop (its compile too): env steps/s only, no wrapper overhead",
+    )  # fmt: skip
     parser.add_argument("--append", action="store_true", help="merge into an existing JSON")
     parser.add_argument(
         "--merge", nargs="+", metavar="JSON", default=None,
@@ -259,41 +275,53 @@ def main(argv=None) -> None:
         return
     if args.quick:
         args.tasks, args.sizes, args.budget = ["FetchReach"], [2], 0.5
-    solver = {
-        k: v
-        for k, v in (("iterations", args.iterations), ("ls_iterations", args.ls_iterations))
-        if v is not None
-    }
+    solver = {} if args.iterations is None else {"iterations": args.iterations}
 
-    def options(name, physics, contacts, impl, n):  # warp: naconmax for the N worlds of a call
+    def options(name, physics, ls, contacts, impl, n):  # warp: naconmax for the N worlds
         extra = {} if impl == "jax" else {"impl": impl}
+        if ls is not None:
+            extra["ls_iterations"] = ls
         if contacts is not None:
             extra["contacts"] = contacts
         return mjx_impl.with_naconmax(name, {"physics": physics, **solver, **extra}, n)
 
-    # Side by side: for each task, physics and N the contact options and impls one after
-    # the other, so that a ratio between them compares cases of one process and one size.
+    # Side by side: for each task, physics and N the line-search caps, contact options and
+    # impls one after the other, so that a ratio between them compares cases of one process
+    # and one size.
     cases = [
-        (name, physics, n, contacts, impl)
+        (name, physics, n, ls, contacts, impl)
         for name in args.tasks
         for physics in args.physics
         for n in args.sizes
+        for ls in args.ls_iterations or [None]
         for contacts in args.contacts or [None]
         for impl in args.impl
     ]
-    for name, physics, _, contacts, impl in cases:  # fail before any compile on a bad value
-        envs.make_config(name, **options(name, physics, contacts, impl, 1))
+    for name, physics, _, ls, contacts, impl in cases:  # fail before any compile on bad values
+        envs.make_config(name, **options(name, physics, ls, contacts, impl, 1))
     results = []
-    for name, physics, n, contacts, impl in cases:
-        opts = options(name, physics, contacts, impl, n)
-        r = bench_task(name, n, args.budget, opts, args.batching)
+    for name, physics, n, ls, contacts, impl in cases:
+        opts = options(name, physics, ls, contacts, impl, n)
+        r = bench_task(name, n, args.budget, opts, args.batching, raw=not args.no_raw)
         results.append(r)
-        label = ", ".join(x for x in (physics, contacts and f"contacts={contacts}", impl) if x)
+        label = ", ".join(
+            x
+            for x in (
+                physics,
+                ls is not None and f"ls_iterations={ls}",
+                contacts and f"contacts={contacts}",
+                impl,
+            )
+            if x
+        )
+        baseline = (
+            f"raw {r['raw_env_steps_per_s']:,.0f}/s (overhead {100 * r['wrapper_overhead']:.0f}%)"
+            if "raw_env_steps_per_s" in r
+            else "no raw loop"
+        )
         print(
-            f"{name} [{label}] N={n}: {r['env_steps_per_s']:,.0f} env steps/s, "
-            f"raw {r['raw_env_steps_per_s']:,.0f}/s (overhead "
-            f"{100 * r['wrapper_overhead']:.0f}%); compile step "
-            f"{r['compile_s']['step']:.1f} s; mem {r['memory']}",
+            f"{name} [{label}] N={n}: {r['env_steps_per_s']:,.0f} env steps/s, {baseline}; "
+            f"compile step {r['compile_s']['step']:.1f} s; mem {r['memory']}",
             flush=True,
         )
         # Rewritten after every case: a device call cut off by its time limit keeps

@@ -334,6 +334,11 @@ def test_campaign_stages_check_their_input_and_both_runs_two_resumable_stages(tm
     assert samplers_line.startswith("timeout 150 python3 benchmarks/samplers.py")
     assert "dtgsh-lowrank" in samplers_line and "--sizes 16384" in envs_line
     assert "--physics reference " in envs_line
+    dry = campaign("envs-solver", str(tmp_path), DRY_RUN="1")
+    line_search, newton = dry.stdout.splitlines()
+    assert "--ls-iterations 10 4 --contacts all touched" in line_search
+    assert "--iterations 6 --ls-iterations 4 --contacts all touched" in newton
+    assert all("--append" in line for line in (line_search, newton))
 
 
 def _checkout(root, *scripts):
@@ -766,7 +771,7 @@ def test_envs_contacts_run_side_by_side_and_are_checked_before_any_compile(monke
     row = {"env_steps_per_s": 1.0, "raw_env_steps_per_s": 1.0, "wrapper_overhead": 0.0}
     row.update(compile_s={"step": 0.0}, memory=None)
 
-    def bench_task(name, n, budget, options, mode):
+    def bench_task(name, n, budget, options, mode, raw=True):
         cases.append((n, options))
         return row
 
@@ -776,6 +781,14 @@ def test_envs_contacts_run_side_by_side_and_are_checked_before_any_compile(monke
     # both contact options at each size before the next size: a ratio compares one size
     assert [(n, o.get("contacts")) for n, o in cases] == [
         (2, "all"), (2, "touched"), (4, "all"), (4, "touched")
+    ]  # fmt: skip
+    with pytest.raises(ValueError, match=r"ls_iterations must be None or an int >= 1, got 0"):
+        envs_bench.main(["--tasks", "FetchPush", "--ls-iterations", "10", "0"])
+    assert len(cases) == 4  # nothing measured for the bad value
+    envs_bench.main(["--tasks", "FetchPush", "--sizes", "2", "--ls-iterations", "10", "4",
+                     "--contacts", "all", "touched"])  # fmt: skip
+    assert [(n, o.get("ls_iterations"), o.get("contacts")) for n, o in cases[4:]] == [
+        (2, 10, "all"), (2, 10, "touched"), (2, 4, "all"), (2, 4, "touched")
     ]  # fmt: skip
 
 
@@ -793,3 +806,81 @@ def test_contacts_benchmark_counts_the_references_touching_pairs_against_the_por
     assert rows[("body:table0", "robot0:gripper_link")]["port_touched"]
     assert all(0 <= r["episodes"] <= 2 and r["episodes"] <= r["substeps"] for r in rows.values())
     assert "What the port options leave out" in next(tmp_path.glob("contacts-*.md")).read_text()
+
+
+def test_presets_settings_are_parsed_and_checked_before_anything_runs(
+    monkeypatch, tmp_path, capsys
+):
+    from benchmarks import presets
+
+    assert presets.parse_setting("preset") == {}
+    assert presets.parse_setting("iterations=6,ls_iterations=4,contacts=touched") == {
+        "iterations": 6, "ls_iterations": 4, "contacts": "touched"
+    }  # fmt: skip
+    assert presets.parse_setting("timestep=0.004,n_substeps=10") == {
+        "timestep": 0.004, "n_substeps": 10
+    }  # fmt: skip
+    with pytest.raises(ValueError, match=r"'solver=2' is not k=v with k one of iterations, "):
+        presets.parse_setting("solver=2")
+    with pytest.raises(ValueError, match=r"ls_iterations must be an int, got 'four'"):
+        presets.parse_setting("ls_iterations=four")
+
+    def never(*args):
+        raise AssertionError("ran before every setting was checked")
+
+    monkeypatch.setattr(presets, "reference_successes", never)
+    for bad, message in [
+        ("ls_iterations=0", "ls_iterations must be None or an int >= 1, got 0"),
+        ("contacts=some", "contacts must be one of 'all', 'touched'"),
+        ("solver=2", "'solver=2' is not k=v"),
+    ]:
+        with pytest.raises(SystemExit):
+            presets.main(["--settings", "preset", bad, "--out", str(tmp_path)])
+        assert message in capsys.readouterr().err
+    assert not list(tmp_path.iterdir())
+
+
+def test_presets_p_value_and_table_match_the_parity_test():
+    from scipy import stats
+
+    from benchmarks import presets
+
+    ref, port = [1] * 68 + [0] * 32, [1] * 30 + [0] * 70
+    want = stats.chi2_contingency([[68, 32], [30, 70]])[1]
+    assert want < presets.ALPHA and presets.p_value(ref, port) == pytest.approx(want)
+    assert presets.p_value([1, 1], [1, 1]) == 1.0  # no failure anywhere: nothing to test
+    setting = {
+        "label": "iterations=2", "success": 0.30, "p_value": want, "differs_from_first": 7,
+        "step_ms": 20.5, "physics": {"n_substeps": 20, "timestep": 0.002, "iterations": 2,
+                                     "ls_iterations": 10, "contacts": "all"},
+        "trajectory": {"grip_m": 2.5e-3, "object_m": 1.2e-3, "passes": False},
+    }  # fmt: skip
+    payload = {
+        "task": "FetchPush", "physics": "fast", "episodes": 100, "reference": ref,
+        "settings": [setting], "command": "c", "date": "d", "versions": {},
+        "device": {"device_kind": "cpu"},
+    }  # fmt: skip
+    md = presets.render(payload)
+    row = f"| iterations=2 | 20 | 0.002 | 2 / 10 | all | 0.30 | {want:.3g} | fails | 7 |"
+    assert row + " 2.50 / 1.20 mm, fails | 20.5 |" in md
+    assert "(C MuJoCo, its physics): 0.68" in md
+
+
+def test_envs_without_the_raw_loop_says_so_in_its_row_and_table(monkeypatch, tmp_path):
+    from benchmarks import envs as envs_bench
+
+    calls = []
+
+    def bench_task(name, n, budget, options, mode, raw=True):
+        calls.append(raw)
+        return {
+            "task": name, "n": n, "overrides": options, "env_steps_per_s": 10.0,
+            "env_physics_steps_per_s": 200.0, "compile_s": {"reset": 1.0, "step": 2.0},
+            "memory": None,
+        }  # fmt: skip
+
+    monkeypatch.setattr(envs_bench, "bench_task", bench_task)
+    envs_bench.main(["--tasks", "FetchPush", "--sizes", "2", "--no-raw", "--out", str(tmp_path)])
+    assert calls == [False]
+    md = next(tmp_path.glob("envs-*.md")).read_text()
+    assert "| FetchPush | 2 | physics=reference | 10 | 200 | - | 1.0 / 2.0 / - |" in md

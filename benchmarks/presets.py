@@ -1,0 +1,278 @@
+"""Contact fidelity of Fetch physics settings: the scripted controller's closed-loop success.
+
+    python benchmarks/presets.py --task FetchPush \\
+        --settings ls_iterations=4 ls_iterations=2 iterations=6,ls_iterations=4   # ~3 min each
+
+The object tasks' physics presets are chosen by the test
+``tests/test_fetch.py::test_scripted_success_matches_reference``: the hand-written feedback
+controller of :mod:`envs.fetch.scripted` drives 100 episodes of gymnasium-robotics' own env
+(C MuJoCo) and of the MJX port, and the two success rates must agree (chi-square
+two-proportion test, alpha = 1e-3). Pushing a block into place depends on every contact the
+gripper, block and table make, so it is where cheaper solver settings show first (the
+trajectory test, free gripper motion, barely moves). This runs that comparison for several
+settings of the port at once: each setting is ``--physics`` (a preset) with the ``k=v``
+overrides given (``iterations``, ``ls_iterations``, ``n_substeps``, ``timestep``,
+``contacts``; ``envs.make``'s options), on the same reset seeds as the test, so that
+settings can also be compared episode by episode (the episodes whose outcome differs from
+the first setting's: contact-rich pushes are chaotic, so even float rounding flips some),
+and the trajectory test's check of each setting (the gripper and object over six random
+actions from a reference state, ``tests/test_fetch.py::test_trajectory_matches_reference``).
+
+The port runs MJX's JAX code, one env at a time under ``jit`` (what the test runs; on a GPU
+the same code runs vmapped in float32 too). The per-step time it records is this machine's,
+one world, for orientation only: a CPU time says little about a batched GPU step, where
+``benchmarks/envs.py`` measures the settings. Writes ``<out>/presets-<task>-<device>.json``
+/ ``.md`` after every setting.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from benchmarks import _common
+
+TASKS = ("FetchPush", "FetchPickAndPlace")
+OPTIONS = ("iterations", "ls_iterations", "n_substeps", "timestep", "contacts")
+ALPHA = 1e-3  # the parity test's significance level
+SEED0 = 10_000  # the parity test's first reset seed
+STEPS = 50  # the reference's episode length
+# The trajectory test (tests/test_fetch.py::test_trajectory_matches_reference): 6 random
+# actions from the reference's reset with seed 7; the gripper within 3 mm of the
+# reference's, the object within 1 mm, at every step.
+TRAJ_SEED, TRAJ_STEPS, GRIP_ATOL, OBJECT_ATOL = 7, 6, 3e-3, 1e-3
+
+
+def parse_setting(text: str) -> dict:
+    """``"iterations=10,ls_iterations=4"`` -> ``{"iterations": 10, "ls_iterations": 4}``
+    (``""`` or ``"preset"``: no overrides); ValueError names a bad key and the allowed ones."""
+    if text in ("", "preset"):
+        return {}
+    out = {}
+    for item in text.split(","):
+        key, sep, value = item.partition("=")
+        if not sep or key not in OPTIONS:
+            raise ValueError(
+                f"setting {text!r}: {item!r} is not k=v with k one of {', '.join(OPTIONS)}"
+            )
+        if key == "contacts":
+            out[key] = value
+        elif key == "timestep":
+            out[key] = float(value)
+        else:
+            try:
+                out[key] = int(value)
+            except ValueError:
+                raise ValueError(f"setting {text!r}: {key} must be an int, got {value!r}") from None
+    return out
+
+
+def reference_successes(task: str, episodes: int) -> list[int]:
+    """The scripted controller's success in gymnasium-robotics' own env, seed by seed."""
+    import numpy as np
+
+    from envs import reference
+    from envs.fetch import scripted
+
+    env = reference.make_reference(task).unwrapped
+    out = []
+    for seed in range(episodes):
+        obs, _ = env.reset(seed=SEED0 + seed)
+        info = {"is_success": 0.0}
+        for _ in range(STEPS):
+            obs, _, _, _, info = env.step(np.asarray(scripted.policy(task, obs), np.float32))
+        out.append(int(info["is_success"]))
+    env.close()
+    return out
+
+
+def trajectory_error(task: str, env, step) -> dict:
+    """The trajectory test's largest gripper and object distances from the reference (m)."""
+    import jax
+    import jax.numpy as jnp
+    import numpy as np
+
+    from envs import assets, reference
+
+    ref = reference.make_reference(task).unwrapped
+    ref.reset(seed=TRAJ_SEED)
+    qpos, qvel = assets.map_state(ref.model, ref.data.qpos, ref.data.qvel, env.mj_model)
+    from_state = jax.jit(lambda q, v, g: env.state_from_data(env.init_data(q, v), g))
+    state = from_state(qpos, qvel, jnp.asarray(ref.goal, jnp.float32))
+    rng = np.random.default_rng(TRAJ_SEED)
+    grip = obj = 0.0
+    for action in rng.uniform(-1, 1, size=(TRAJ_STEPS, 4)).astype(np.float32):
+        want = ref.step(action)[0]["observation"]
+        state = step(state, jnp.asarray(action))
+        got = np.asarray(state.obs["observation"])
+        grip = max(grip, float(np.abs(got[:3] - want[:3]).max()))
+        obj = max(obj, float(np.abs(got[3:6] - want[3:6]).max()))
+    ref.close()
+    return {"grip_m": grip, "object_m": obj, "passes": grip <= GRIP_ATOL and obj <= OBJECT_ATOL}
+
+
+def port_successes(task: str, physics: str, overrides: dict, episodes: int) -> dict:
+    """The scripted controller's success in the port under ``physics`` + ``overrides``."""
+    import jax
+    import jax.numpy as jnp
+    import numpy as np
+
+    import envs
+    from envs.fetch import scripted
+
+    env = envs.make(task, physics=physics, **overrides)
+    reset, step = jax.jit(env.reset), jax.jit(env.step)
+    t0 = time.perf_counter()
+    state = step(reset(jax.random.key(0)), jnp.zeros(env.action_size))
+    jax.block_until_ready(state)
+    compile_s = time.perf_counter() - t0
+    successes, step_s = [], 0.0
+    for seed in range(episodes):
+        state = reset(jax.random.key(SEED0 + seed))
+        for _ in range(STEPS):
+            action = jnp.asarray(scripted.policy(task, jax.tree.map(np.asarray, state.obs)))
+            t = time.perf_counter()
+            state = jax.block_until_ready(step(state, action.astype(jnp.float32)))
+            step_s += time.perf_counter() - t
+        successes.append(int(state.info["is_success"]))
+    opt = env.mj_model.opt
+    return {
+        "successes": successes,
+        "trajectory": trajectory_error(task, env, step),
+        "compile_s": compile_s,
+        "step_ms": 1e3 * step_s / (episodes * STEPS),
+        "physics": {
+            "n_substeps": env.config.n_substeps,
+            "timestep": env.config.timestep,
+            "iterations": int(opt.iterations),
+            "ls_iterations": int(opt.ls_iterations),
+            "contacts": env.config.contacts,
+        },
+    }
+
+
+def p_value(a: list[int], b: list[int]) -> float:
+    """Chi-square two-proportion p-value, as the parity test computes it (1.0 when one
+    outcome never occurs in either)."""
+    import numpy as np
+    from scipy import stats
+
+    table = np.array([[sum(a), len(a) - sum(a)], [sum(b), len(b) - sum(b)]])
+    if not np.all(table.sum(0) > 0):
+        return 1.0
+    return float(stats.chi2_contingency(table)[1])
+
+
+def render(payload: dict) -> str:
+    ref = payload["reference"]
+    rows = [
+        [
+            r["label"],
+            r["physics"]["n_substeps"],
+            r["physics"]["timestep"],
+            f"{r['physics']['iterations']} / {r['physics']['ls_iterations']}",
+            r["physics"]["contacts"],
+            f"{r['success']:.2f}",
+            f"{r['p_value']:.3g}",
+            "passes" if r["p_value"] > ALPHA else "fails",
+            r["differs_from_first"],
+            f"{1e3 * r['trajectory']['grip_m']:.2f} / {1e3 * r['trajectory']['object_m']:.2f} "
+            f"mm, {'passes' if r['trajectory']['passes'] else 'fails'}",
+            f"{r['step_ms']:.1f}",
+        ]
+        for r in payload["settings"]
+    ]
+    header = ["setting", "substeps", "timestep", "Newton / line-search iterations", "contacts",
+              "port success", "p vs reference", f"test (alpha {ALPHA:g})",
+              "episodes differing from the first setting",
+              "trajectory test: gripper / object error", "CPU ms / step (one world)"]  # fmt: skip
+    return "\n".join(
+        [
+            f"# Scripted-controller parity of physics settings: {payload['task']}",
+            "",
+            f"Command: `{payload['command']}`  ",
+            f"Date: {payload['date']}; jax {payload['versions'].get('jax')}, mujoco "
+            f"{payload['versions'].get('mujoco')}; ran on {payload['device']['device_kind']}.",
+            "",
+            f"{payload['episodes']} episodes each, reset seeds {SEED0}..., the same seeds for "
+            f"every setting; gymnasium-robotics' own env (C MuJoCo, its physics): "
+            f"{sum(ref) / len(ref):.2f}. Base preset: `{payload['physics']}`. The trajectory "
+            f"test: the largest gripper / object distance from the reference over "
+            f"{TRAJ_STEPS} random actions from its reset with seed {TRAJ_SEED} (passes within "
+            f"{1e3 * GRIP_ATOL:g} / {1e3 * OBJECT_ATOL:g} mm). The last column is one world "
+            "stepped under `jit` on this machine's CPU, for orientation only (not a GPU "
+            "figure; `benchmarks/envs.py` times settings batched on a GPU).",
+            "",
+            _common.markdown_table(header, rows),
+            "",
+        ]
+    )
+
+
+def main(argv=None) -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--task", default="FetchPush", choices=TASKS)
+    parser.add_argument("--physics", default="fast", help="the preset the settings start from")
+    parser.add_argument(
+        "--settings", nargs="+", default=["preset", "ls_iterations=4", "ls_iterations=2"],
+        help="comma-separated k=v overrides per setting ('preset': none); keys: "
+        + ", ".join(OPTIONS),
+    )  # fmt: skip
+    parser.add_argument("--episodes", type=int, default=100)
+    parser.add_argument("--quick", action="store_true", help="2 episodes, one setting (smoke)")
+    parser.add_argument("--out", default=str(_common.REPO_ROOT / "benchmarks" / "results"))
+    args = parser.parse_args(argv)
+    if args.quick:
+        args.settings, args.episodes = args.settings[:1], 2
+    if args.episodes < 1:
+        parser.error(f"--episodes must be >= 1, got {args.episodes}")
+    import envs
+
+    try:  # every setting checked before anything compiles
+        settings = [(text, parse_setting(text)) for text in args.settings]
+        for _, overrides in settings:
+            envs.make_config(args.task, physics=args.physics, **overrides)
+    except ValueError as err:
+        parser.error(str(err))
+    ref = reference_successes(args.task, args.episodes)
+    print(f"{args.task} reference: {sum(ref) / len(ref):.2f}", flush=True)
+    done = []
+    for text, overrides in settings:
+        r = port_successes(args.task, args.physics, overrides, args.episodes)
+        first = done[0]["successes"] if done else r["successes"]
+        done.append(
+            {
+                "label": text,
+                "overrides": overrides,
+                **r,
+                "success": sum(r["successes"]) / args.episodes,
+                "p_value": p_value(ref, r["successes"]),
+                "differs_from_first": sum(
+                    a != b for a, b in zip(first, r["successes"], strict=True)
+                ),
+            }
+        )
+        print(
+            f"{text}: success {done[-1]['success']:.2f} (p {done[-1]['p_value']:.3g}), "
+            f"{r['step_ms']:.1f} ms / step on this CPU",
+            flush=True,
+        )
+        payload = _common.metadata(
+            benchmark="presets",
+            task=args.task,
+            physics=args.physics,
+            episodes=args.episodes,
+            reference=ref,
+            settings=done,
+        )
+        name = _common.run_name("presets", args.task)
+        paths = _common.write_results(args.out, name, payload, render(payload))
+    print(f"wrote {paths[0]} and {paths[1]}")
+
+
+if __name__ == "__main__":
+    main()
