@@ -40,7 +40,6 @@ TASKS = ("FetchPush", "FetchPickAndPlace")
 OPTIONS = ("iterations", "ls_iterations", "n_substeps", "timestep", "contacts")
 ALPHA = 1e-3  # the parity test's significance level
 SEED0 = 10_000  # the parity test's first reset seed
-STEPS = 50  # the reference's episode length
 # The trajectory test (tests/test_fetch.py::test_trajectory_matches_reference): 6 random
 # actions from the reference's reset with seed 7; the gripper within 3 mm of the
 # reference's, the object within 1 mm, at every step.
@@ -71,25 +70,6 @@ def parse_setting(text: str) -> dict:
     return out
 
 
-def reference_successes(task: str, episodes: int) -> list[int]:
-    """The scripted controller's success in gymnasium-robotics' own env, seed by seed."""
-    import numpy as np
-
-    from envs import reference
-    from envs.fetch import scripted
-
-    env = reference.make_reference(task).unwrapped
-    out = []
-    for seed in range(episodes):
-        obs, _ = env.reset(seed=SEED0 + seed)
-        info = {"is_success": 0.0}
-        for _ in range(STEPS):
-            obs, _, _, _, info = env.step(np.asarray(scripted.policy(task, obs), np.float32))
-        out.append(int(info["is_success"]))
-    env.close()
-    return out
-
-
 def trajectory_error(task: str, env, step) -> dict:
     """The trajectory test's largest gripper and object distances from the reference (m)."""
     import jax
@@ -115,11 +95,11 @@ def trajectory_error(task: str, env, step) -> dict:
     return {"grip_m": grip, "object_m": obj, "passes": grip <= GRIP_ATOL and obj <= OBJECT_ATOL}
 
 
-def port_successes(task: str, physics: str, overrides: dict, episodes: int) -> dict:
-    """The scripted controller's success in the port under ``physics`` + ``overrides``."""
+def measure_setting(task: str, physics: str, overrides: dict, episodes: int) -> dict:
+    """The scripted controller's success and the trajectory test in the port under ``physics``
+    + ``overrides``, with its compile and per-step CPU time."""
     import jax
     import jax.numpy as jnp
-    import numpy as np
 
     import envs
     from envs.fetch import scripted
@@ -130,21 +110,22 @@ def port_successes(task: str, physics: str, overrides: dict, episodes: int) -> d
     state = step(reset(jax.random.key(0)), jnp.zeros(env.action_size))
     jax.block_until_ready(state)
     compile_s = time.perf_counter() - t0
-    successes, step_s = [], 0.0
-    for seed in range(episodes):
-        state = reset(jax.random.key(SEED0 + seed))
-        for _ in range(STEPS):
-            action = jnp.asarray(scripted.policy(task, jax.tree.map(np.asarray, state.obs)))
-            t = time.perf_counter()
-            state = jax.block_until_ready(step(state, action.astype(jnp.float32)))
-            step_s += time.perf_counter() - t
-        successes.append(int(state.info["is_success"]))
+    seconds = [0.0]
+
+    def timed_step(state, action):
+        t = time.perf_counter()
+        state = jax.block_until_ready(step(state, action))
+        seconds[0] += time.perf_counter() - t
+        return state
+
+    seeds = range(SEED0, SEED0 + episodes)
+    successes = scripted.port_successes(task, reset, timed_step, seeds)
     opt = env.mj_model.opt
     return {
         "successes": successes,
         "trajectory": trajectory_error(task, env, step),
         "compile_s": compile_s,
-        "step_ms": 1e3 * step_s / (episodes * STEPS),
+        "step_ms": 1e3 * seconds[0] / (episodes * scripted.EPISODE_STEPS),
         "physics": {
             "n_substeps": env.config.n_substeps,
             "timestep": env.config.timestep,
@@ -238,11 +219,13 @@ def main(argv=None) -> None:
             envs.make_config(args.task, physics=args.physics, **overrides)
     except ValueError as err:
         parser.error(str(err))
-    ref = reference_successes(args.task, args.episodes)
+    from envs.fetch import scripted
+
+    ref = scripted.reference_successes(args.task, range(SEED0, SEED0 + args.episodes))
     print(f"{args.task} reference: {sum(ref) / len(ref):.2f}", flush=True)
     done = []
     for text, overrides in settings:
-        r = port_successes(args.task, args.physics, overrides, args.episodes)
+        r = measure_setting(args.task, args.physics, overrides, args.episodes)
         first = done[0]["successes"] if done else r["successes"]
         done.append(
             {

@@ -828,7 +828,9 @@ def test_presets_settings_are_parsed_and_checked_before_anything_runs(
     def never(*args):
         raise AssertionError("ran before every setting was checked")
 
-    monkeypatch.setattr(presets, "reference_successes", never)
+    from envs.fetch import scripted
+
+    monkeypatch.setattr(scripted, "reference_successes", never)
     for bad, message in [
         ("ls_iterations=0", "ls_iterations must be None or an int >= 1, got 0"),
         ("contacts=some", "contacts must be one of 'all', 'touched'"),

@@ -463,38 +463,16 @@ def test_trajectory_matches_reference(name, physics):
 # --- scripted controller, closed loop ---------------------------------------------------------
 
 
-def _success_rate_reference(name: str, episodes: int) -> float:
-    ref = gym.make(name + "-v4").unwrapped
-    successes = 0
-    for seed in range(episodes):
-        obs, _ = ref.reset(seed=10_000 + seed)
-        info = {"is_success": 0.0}
-        for _ in range(50):
-            obs, _, _, _, info = ref.step(scripted.policy(name, obs))
-        successes += int(info["is_success"])
-    return successes / episodes
-
-
-def _success_rate_ours(name: str, episodes: int, physics: str) -> float:
-    _, _, fns = _cached(name, physics)
-    successes = 0
-    for seed in range(episodes):
-        state = fns["reset"](jax.random.key(10_000 + seed))
-        for _ in range(50):
-            obs = jax.tree.map(np.asarray, state.obs)
-            state = fns["step"](state, jnp.asarray(scripted.policy(name, obs), jnp.float32))
-        successes += int(state.info["is_success"])
-    return successes / episodes
-
-
 @pytest.mark.slow
 @pytest.mark.parametrize("physics", ["reference", "fast"])
 @pytest.mark.parametrize("name", ["FetchPush", "FetchPickAndPlace"])
 def test_scripted_success_matches_reference(name, physics):
     """Same closed-loop success rate (two-proportion test, alpha 1e-3) over 100 episodes each."""
     episodes = 100
-    p_ref = _success_rate_reference(name, episodes)
-    p_ours = _success_rate_ours(name, episodes, physics)
+    seeds = range(10_000, 10_000 + episodes)
+    p_ref = np.mean(scripted.reference_successes(name, seeds))
+    _, _, fns = _cached(name, physics)
+    p_ours = np.mean(scripted.port_successes(name, fns["reset"], fns["step"], seeds))
     print(
         f"{name} ({physics} physics): scripted success reference {p_ref:.2f}, "
         f"port {p_ours:.2f} ({episodes} eps)"

@@ -1,16 +1,19 @@
 """Hand-written feedback controllers for FetchPush and FetchPickAndPlace.
 
 Stateless functions of the goal-env observation dict (numpy), usable on gymnasium-robotics
-and on the MJX port alike; they exist to compare closed-loop behaviour of the two.
+and on the MJX port alike; they exist to compare closed-loop behaviour of the two
+(:func:`reference_successes` / :func:`port_successes`: the parity test of the physics presets,
+``tests/test_fetch.py``, and ``benchmarks/presets.py``).
 """
 
 from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["pick_and_place", "policy", "push"]
+__all__ = ["pick_and_place", "policy", "port_successes", "push", "reference_successes"]
 
 _GAIN = 10.0  # action per metre of position error (an action of 1 moves 5 cm)
+EPISODE_STEPS = 50  # the reference's time limit for these tasks
 
 
 def _towards(grip: np.ndarray, target: np.ndarray, gripper: float) -> np.ndarray:
@@ -58,3 +61,37 @@ def policy(name: str, obs: dict) -> np.ndarray:
     if name.startswith("FetchPickAndPlace"):
         return pick_and_place(obs)
     raise ValueError(f"no scripted controller for {name!r}; have FetchPush, FetchPickAndPlace")
+
+
+def reference_successes(name: str, seeds) -> list[int]:
+    """The controller's success (0 / 1) in gymnasium-robotics' own env ``name`` (C MuJoCo, its
+    physics), one :data:`EPISODE_STEPS`-step episode per reset seed."""
+    from envs import reference
+
+    env = reference.make_reference(name).unwrapped
+    out = []
+    for seed in seeds:
+        obs, _ = env.reset(seed=int(seed))
+        info = {"is_success": 0.0}
+        for _ in range(EPISODE_STEPS):
+            obs, _, _, _, info = env.step(policy(name, obs))
+        out.append(int(info["is_success"]))
+    env.close()
+    return out
+
+
+def port_successes(name: str, reset, step, seeds) -> list[int]:
+    """The controller's success (0 / 1) in a port of ``name``: ``reset(key)`` /
+    ``step(state, action)`` (e.g. jitted ``env.reset`` / ``env.step``), one episode per seed
+    (``jax.random.key(seed)``), the observation brought to the host for the controller."""
+    import jax
+    import jax.numpy as jnp
+
+    out = []
+    for seed in seeds:
+        state = reset(jax.random.key(int(seed)))
+        for _ in range(EPISODE_STEPS):
+            action = policy(name, jax.tree.map(np.asarray, state.obs))
+            state = step(state, jnp.asarray(action, jnp.float32))
+        out.append(int(state.info["is_success"]))
+    return out
