@@ -72,25 +72,16 @@ def parse_setting(text: str) -> dict:
 
 def trajectory_error(task: str, env, step) -> dict:
     """The trajectory test's largest gripper and object distances from the reference (m)."""
-    import jax
-    import jax.numpy as jnp
     import numpy as np
 
-    from envs import assets, reference
+    from envs import reference
 
     ref = reference.make_reference(task).unwrapped
-    ref.reset(seed=TRAJ_SEED)
-    qpos, qvel = assets.map_state(ref.model, ref.data.qpos, ref.data.qvel, env.mj_model)
-    from_state = jax.jit(lambda q, v, g: env.state_from_data(env.init_data(q, v), g))
-    state = from_state(qpos, qvel, jnp.asarray(ref.goal, jnp.float32))
-    rng = np.random.default_rng(TRAJ_SEED)
     grip = obj = 0.0
-    for action in rng.uniform(-1, 1, size=(TRAJ_STEPS, 4)).astype(np.float32):
-        want = ref.step(action)[0]["observation"]
-        state = step(state, jnp.asarray(action))
+    for state, want, _, _ in reference.lockstep(ref, env, step, TRAJ_STEPS, seed=TRAJ_SEED):
         got = np.asarray(state.obs["observation"])
-        grip = max(grip, float(np.abs(got[:3] - want[:3]).max()))
-        obj = max(obj, float(np.abs(got[3:6] - want[3:6]).max()))
+        grip = max(grip, float(np.abs(got[:3] - want["observation"][:3]).max()))
+        obj = max(obj, float(np.abs(got[3:6] - want["observation"][3:6]).max()))
     ref.close()
     return {"grip_m": grip, "object_m": obj, "passes": grip <= GRIP_ATOL and obj <= OBJECT_ATOL}
 

@@ -12,14 +12,21 @@ preset, both in C MuJoCo on gymnasium-robotics' model, is a task-level check of 
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from typing import Any
 
 import numpy as np
 
 import envs
 
-__all__ = ["check", "evaluate_policy", "make_reference", "reference_id", "set_physics"]
+__all__ = [
+    "check",
+    "evaluate_policy",
+    "lockstep",
+    "make_reference",
+    "reference_id",
+    "set_physics",
+]
 
 PolicyFn = Callable[[np.ndarray, np.ndarray], np.ndarray]  # (obs, goal) -> action, one env
 
@@ -129,3 +136,61 @@ def evaluate_policy(
         "success_rate": float(np.mean(successes)),
         "successes": successes,
     }
+
+
+def lockstep(
+    ref: Any,
+    env: Any,
+    step: Callable[[Any, Any], Any],
+    steps: int,
+    *,
+    seed: int = 7,
+    from_state: Callable[[Any, Any, Any], Any] | None = None,
+) -> Iterator[tuple[Any, dict, float, dict]]:
+    """Runs a reference env and its port side by side on the same random actions.
+
+    Resets ``ref`` with ``seed``, starts the port from the reference's state (joints copied by
+    name, :func:`envs.assets.map_state`, and its goal), then applies ``steps`` actions drawn
+    uniformly from [-1, 1] by ``numpy.random.default_rng(seed)`` to both. This is the open-loop
+    comparison of the parity tests (``test_trajectory_matches_reference`` in tests/test_fetch.py
+    and tests/test_hand.py) and of ``benchmarks/presets.py``: a port that follows the reference
+    here has the same dynamics from the same state, whatever its physics preset.
+
+    Args:
+      ref: gymnasium-robotics' env, unwrapped (``make_reference(name).unwrapped``); it is reset.
+      env: the port (``envs.make(name, ...)``).
+      step: ``(state, action) -> state`` of the port, e.g. ``jax.jit(env.step)``.
+      steps: number of actions (>= 1).
+      seed: the reference's reset seed and the actions' seed.
+      from_state: ``(qpos, qvel, goal) -> state`` of the port (default: jitted
+        ``env.state_from_data(env.init_data(qpos, qvel), goal)``); pass one to count traces.
+
+    Yields:
+      ``(state, obs, reward, info)`` after each action: the port's state and the reference's
+      observation dict, reward and info.
+
+    Raises:
+      ValueError: for ``steps`` < 1, at the call (before the reference is reset).
+    """
+    if isinstance(steps, bool) or not isinstance(steps, int) or steps < 1:
+        raise ValueError(f"steps must be an int >= 1, got {steps!r}")
+    return _lockstep(ref, env, step, steps, seed, from_state)  # raises here, not when iterated
+
+
+def _lockstep(ref, env, step, steps, seed, from_state):
+    import jax
+    import jax.numpy as jnp
+
+    from envs import assets
+
+    if from_state is None:
+        from_state = jax.jit(lambda q, v, g: env.state_from_data(env.init_data(q, v), g))
+    ref.reset(seed=seed)
+    qpos, qvel = assets.map_state(ref.model, ref.data.qpos, ref.data.qvel, env.mj_model)
+    state = from_state(qpos, qvel, jnp.asarray(ref.goal, jnp.float32))
+    size = ref.action_space.shape[0]
+    actions = np.random.default_rng(seed).uniform(-1, 1, size=(steps, size)).astype(np.float32)
+    for action in actions:
+        obs, reward, _, _, info = ref.step(action)
+        state = step(state, jnp.asarray(action))
+        yield state, obs, float(reward), info

@@ -18,6 +18,7 @@ import pytest
 from scipy import stats
 
 import envs
+from envs import reference
 from envs.fetch import base as fetch_base
 from envs.fetch import scripted
 from jaxher.testing import TraceCounter
@@ -440,21 +441,18 @@ TRAJECTORY_CASES = [*_cases(CI_TASKS_NAMES, "reference"), *_cases((), "fast")]
 @pytest.mark.parametrize("name,physics", TRAJECTORY_CASES)
 def test_trajectory_matches_reference(name, physics):
     env, counters, fns = _cached(name, physics)
-    ref = _ref(name)
-    ref_obs, _ = ref.reset(seed=7)
-    state = _state_from_reference(name, ref, physics)
-    actions = np.random.default_rng(7).uniform(-1, 1, size=(TRAJ_STEPS, 4)).astype(np.float32)
-    for t, action in enumerate(actions):
-        ref_obs, *_ = ref.step(action)
-        state = fns["step"](state, jnp.asarray(action))
+    run = reference.lockstep(
+        _ref(name), env, fns["step"], TRAJ_STEPS, seed=7, from_state=fns["from_state"]
+    )
+    for t, (state, ref_obs, _, _) in enumerate(run):
         got, want = np.asarray(state.obs["observation"]), ref_obs["observation"]
         np.testing.assert_allclose(got[:3], want[:3], atol=GRIP_ATOL, err_msg=f"grip t={t}")
         if env.task.has_object:
             np.testing.assert_allclose(got[3:6], want[3:6], atol=OBJECT_ATOL, err_msg=f"obj {t}")
         assert np.all(np.isfinite(got))
         assert int(state.info["steps"]) == t + 1
-    assert counters["step"].count == 1
-    np.testing.assert_allclose(state.obs["desired_goal"], ref.goal, atol=POS_ATOL)
+    assert t == TRAJ_STEPS - 1 and counters["step"].count == 1
+    np.testing.assert_allclose(state.obs["desired_goal"], ref_obs["desired_goal"], atol=POS_ATOL)
     if env.task.block_gripper:  # finger qpos pinned at 0 after every step (qvel is not)
         gripper_state = slice(9, 11) if env.task.has_object else slice(3, 5)
         np.testing.assert_array_equal(state.obs["observation"][gripper_state], 0)

@@ -24,6 +24,7 @@ from gymnasium_robotics.utils import rotations as ref_rotations
 from scipy import stats
 
 import envs
+from envs import reference
 from envs.hand import base as hand_base
 from envs.hand import tasks as hand_tasks
 from jaxher.testing import TraceCounter
@@ -508,17 +509,14 @@ TRAJ_ATOL = {  # (object or fingertip position m, joint angles rad)
 
 @pytest.mark.parametrize("model", list(MODELS))
 def test_trajectory_matches_reference(model):
-    _, counters, fns = _cached(model)
-    ref = _ref(MODELS[model])
-    ref.reset(seed=7)
-    state = _state_from_reference(model, ref)
+    env, counters, fns = _cached(model)
     pos_atol, joint_atol = TRAJ_ATOL[model]
     pos = slice(-7, -4) if model != "reach" else slice(48, 63)
-    actions = np.random.default_rng(7).uniform(-1, 1, size=(TRAJ_STEPS, 20)).astype(np.float32)
+    run = reference.lockstep(
+        _ref(MODELS[model]), env, fns["step"], TRAJ_STEPS, seed=7, from_state=fns["from_state"]
+    )
     errors = []  # (position, joints) per step
-    for t, action in enumerate(actions):
-        ref_obs, ref_reward, *_, ref_info = ref.step(action)
-        state = fns["step"](state, jnp.asarray(action))
+    for t, (state, ref_obs, ref_reward, ref_info) in enumerate(run):
         got, want = np.asarray(state.obs["observation"]), ref_obs["observation"]
         assert np.all(np.isfinite(got))
         errors.append((np.abs(got[pos] - want[pos]).max(), np.abs(got[:24] - want[:24]).max()))
@@ -529,8 +527,8 @@ def test_trajectory_matches_reference(model):
     errors = np.array(errors)
     print(f"{model}: MJX vs reference per step, position m / joints rad:\n{errors}")
     assert np.all(errors[:, 0] <= pos_atol) and np.all(errors[:, 1] <= joint_atol), errors
-    assert counters["step"].count == 1
-    np.testing.assert_allclose(state.obs["desired_goal"], ref.goal, atol=1e-6)
+    assert len(errors) == TRAJ_STEPS and counters["step"].count == 1
+    np.testing.assert_allclose(state.obs["desired_goal"], ref_obs["desired_goal"], atol=1e-6)
 
 
 # Drop test: 50 zero-action steps (2 s) from a reference reset. In C the port keeps the object
@@ -704,16 +702,9 @@ def test_fast_physics_keeps_the_long_horizon_statistics_in_c(gain):
 def test_fast_physics_trajectory_in_mjx(model):
     """MJX with the "fast" preset vs the reference over 7 random actions (one more compile)."""
     name = MODELS[model]
-    env, ref = envs.make(name, **hand_base.PHYSICS["fast"]), _ref(name)
-    step = jax.jit(env.step)
-    ref.reset(seed=7)
-    qpos, qvel = hand_base.map_state(ref.model, ref.data.qpos, ref.data.qvel, env.mj_model)
-    state = env.state_from_data(env.init_data(qpos, qvel), jnp.asarray(ref.goal, jnp.float32))
-    actions = np.random.default_rng(7).uniform(-1, 1, size=(7, 20)).astype(np.float32)
+    env = envs.make(name, **hand_base.PHYSICS["fast"])
     errors = []
-    for action in actions:
-        ref_obs, *_ = ref.step(action)
-        state = step(state, jnp.asarray(action))
+    for state, ref_obs, _, _ in reference.lockstep(_ref(name), env, jax.jit(env.step), 7, seed=7):
         errors.append(
             np.abs(np.asarray(state.obs["achieved_goal"][:3]) - ref_obs["achieved_goal"][:3]).max()
         )

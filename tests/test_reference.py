@@ -39,6 +39,15 @@ def test_envs_of_our_own_and_bad_presets_are_rejected():
     assert reference.check("FetchPush") is None
 
 
+@pytest.mark.parametrize("steps", [0, -1, 2.0, True])
+def test_lockstep_rejects_bad_steps_at_the_call(steps):
+    class Untouched:  # any use of the reference or the port would raise AttributeError
+        __slots__ = ()
+
+    with pytest.raises(ValueError, match=f"steps must be an int >= 1, got {steps!r}"):
+        reference.lockstep(Untouched(), Untouched(), None, steps)
+
+
 @pytest.mark.parametrize(
     "name,presets",
     [
