@@ -7,6 +7,7 @@ each task's env and jitted functions are built once per module (``_cached``).
 from __future__ import annotations
 
 import functools
+import re
 
 import gymnasium as gym
 import gymnasium_robotics
@@ -402,6 +403,10 @@ def test_reset_under_jit(name):
     assert int(s0.info["steps"]) == 0 and float(s0.done) == 0.0
     grip = np.asarray(s0.obs["observation"][:3])
     np.testing.assert_allclose(grip, env._settled.initial_gripper_xpos, atol=2e-3)
+    for bad in ((3,), (2, 4)):  # a step of one env takes one action; raised before any physics
+        message = f"action must have shape (4,), got {bad}"
+        with pytest.raises(ValueError, match=re.escape(message)):
+            jax.eval_shape(env.step, s0, jnp.zeros(bad))
 
 
 @pytest.mark.parametrize("name", CI_TASKS)

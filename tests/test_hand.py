@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import copy
 import functools
+import re
 
 import gymnasium as gym
 import gymnasium_robotics
@@ -614,6 +615,10 @@ def test_reset_under_jit(name, model):
     np.testing.assert_allclose(got[positions], want[positions], atol=1e-3)
     np.testing.assert_allclose(got[24:54], want[24:54], atol=1e-2)  # velocities (rad/s, m/s)
     np.testing.assert_allclose(s0.obs["desired_goal"], goal, atol=1e-3)
+    for bad in ((4,), (2, 20)):  # a step of one env takes one action; raised before any physics
+        message = f"action must have shape (20,), got {bad}"
+        with pytest.raises(ValueError, match=re.escape(message)):
+            jax.eval_shape(env.step, s0, jnp.zeros(bad))
 
 
 # --- physics presets -------------------------------------------------------------------------

@@ -27,7 +27,8 @@ from mujoco import mjx
 from envs import assets, rotations
 from envs import impl as mjx_impl
 from envs._checks import check_int, check_positive
-from envs.base import GoalEnv, State, goal_obs
+from envs.base import State, goal_obs
+from envs.mjx_base import MjxGoalEnv
 
 __all__ = [
     "FetchConfig",
@@ -312,7 +313,7 @@ def build_model(task: FetchTask, config: FetchConfig, settled: Settled) -> mujoc
 map_state = assets.map_state  # re-exported: the tests start the port from reference states
 
 
-class FetchEnv(GoalEnv):
+class FetchEnv(MjxGoalEnv):
     """A gymnasium-robotics Fetch task on MJX (subclasses set :attr:`task`).
 
     ``State.pipeline_state`` is the ``mjx.Data``; ``obs["desired_goal"]`` carries the goal.
@@ -320,18 +321,14 @@ class FetchEnv(GoalEnv):
 
     Config: ClassVar[type] = FetchConfig
     PHYSICS: ClassVar[dict] = PHYSICS
+    WARP_NJMAX: ClassVar[int] = WARP_NJMAX
     WARP_CONTACTS_PER_WORLD: ClassVar[int] = WARP_CONTACTS_PER_WORLD
     task: ClassVar[FetchTask]
 
     def __init__(self, config: FetchConfig):
         super().__init__(config)
         task = self.task
-        self._settled = settle_reference(task)
-        self.mj_model = build_model(task, config, self._settled)
-        self._impl_model = mjx_impl.impl_model(self.mj_model, config.impl)
-        self.mjx_model = mjx.put_model(self._impl_model, impl=config.impl)
         m = self.mj_model
-        self._dt = config.n_substeps * config.timestep
         self._grip_site = assets.element_id(m, "site", "robot0:grip")
         self._gripper_body = assets.element_id(m, "body", "robot0:gripper_link")
         self._finger_qadr = np.array([assets.joint_address(m, n)[0] for n in FINGER_JOINTS])
@@ -368,13 +365,9 @@ class FetchEnv(GoalEnv):
     def episode_length(self) -> int:
         return 50
 
-    @property
-    def dt(self) -> float:
-        return self._dt
-
-    @property
-    def backend(self) -> str:
-        return "mjx" if self.config.impl == "jax" else "warp"
+    def _build_model(self, config: FetchConfig) -> mujoco.MjModel:
+        self._settled = settle_reference(self.task)
+        return build_model(self.task, config, self._settled)
 
     # --- goal functions -------------------------------------------------------------------
     def _distance(self, achieved_goal: jax.Array, desired_goal: jax.Array) -> jax.Array:
@@ -477,29 +470,6 @@ class FetchEnv(GoalEnv):
         return goal.at[2].set(z)
 
     # --- brax API -------------------------------------------------------------------------
-    def _kinematics(self, d: mjx.Data) -> mjx.Data:
-        # The positions and the Jacobian inputs the observation reads (mj_forward's part that
-        # the reference's obs depends on; dynamics are recomputed by the next mjx.step).
-        return mjx_impl.forward_kinematics(self.mjx_model, d)
-
-    def init_data(self, qpos: jax.Array, qvel: jax.Array) -> mjx.Data:
-        """MJX data at ``(qpos, qvel)`` with fresh kinematics (reference mj_resetData + forward)."""
-        d = mjx_impl.make_data(self._impl_model, self.mjx_model, self.config, WARP_NJMAX)
-        d = d.replace(qpos=jnp.asarray(qpos, jnp.float32), qvel=jnp.asarray(qvel, jnp.float32))
-        return self._kinematics(d)
-
-    def state_from_data(self, d: mjx.Data, goal: jax.Array) -> State:
-        """A fresh-episode State for data ``d`` (kinematics up to date) and ``goal``."""
-        obs = self._obs(d, goal)
-        success = self.compute_success(obs["achieved_goal"], goal)
-        info = {
-            "is_success": success,
-            "steps": jnp.zeros((), jnp.int32),
-            **mjx_impl.overflow_info(self.config.impl, d),
-        }
-        zero = jnp.zeros((), jnp.float32)
-        return State(d, obs, zero, zero, {}, info)
-
     def reset(self, rng: jax.Array) -> State:
         """Settled state, object xy and goal sampled as the reference ``reset`` does."""
         k_obj, k_goal = jax.random.split(rng)
@@ -513,10 +483,7 @@ class FetchEnv(GoalEnv):
 
     def step(self, state: State, action: jax.Array) -> State:
         """One control step: mocap target, gripper command, ``n_substeps`` physics steps."""
-        action = jnp.asarray(action)
-        if action.shape != (4,):
-            raise ValueError(f"action must have shape (4,), got {action.shape}")
-        a = jnp.clip(action, -1.0, 1.0)
+        a = jnp.clip(self._check_action(action), -1.0, 1.0)
         d = state.pipeline_state
         pos = d.xpos[self._gripper_body] + a[:3] * _POS_SCALE
         quat = d.xquat[self._gripper_body] + jnp.asarray(_MOCAP_QUAT_DELTA, jnp.float32)
@@ -524,22 +491,10 @@ class FetchEnv(GoalEnv):
         if self.mj_model.nu:
             gripper = jnp.zeros(()) if self.task.block_gripper else a[3]
             d = d.replace(ctrl=d.qpos[self._act_qadr] + gripper)
-        d = jax.lax.fori_loop(
-            0, self.config.n_substeps, lambda _, x: mjx.step(self.mjx_model, x), d
-        )
+        d = self._substeps(d)
         if self.task.block_gripper:
             d = self._kinematics(d.replace(qpos=d.qpos.at[self._finger_qadr].set(0.0)))
-        goal = state.obs["desired_goal"]
-        obs = self._obs(d, goal)
-        reward = self.compute_reward(obs["achieved_goal"], goal)
-        success = self.compute_success(obs["achieved_goal"], goal)
-        info = {
-            **state.info,
-            "is_success": success,
-            "steps": state.info["steps"] + 1,
-            **mjx_impl.overflow_info(self.config.impl, d),
-        }
-        return state.replace(pipeline_state=d, obs=obs, reward=reward, info=info)
+        return self._transition(state, d)
 
 
 def geom_label(model: mujoco.MjModel, geom: int) -> str:

@@ -19,7 +19,6 @@ object position. HandReach resets to fixed joint angles with no settle.
 
 from __future__ import annotations
 
-import abc
 import dataclasses
 from typing import ClassVar, NamedTuple
 
@@ -32,7 +31,8 @@ from mujoco import mjx
 from envs import assets, rotations
 from envs import impl as mjx_impl
 from envs._checks import check_int, check_positive
-from envs.base import GoalEnv, State, goal_obs
+from envs.base import State, goal_obs
+from envs.mjx_base import MjxGoalEnv
 
 __all__ = [
     "DELETED_GEOMS",
@@ -314,7 +314,7 @@ def _integration_state(d: mjx.Data) -> _IntegrationState:
     return _IntegrationState(d.time, d.qpos, d.qvel, d.act, d.qacc_warmstart, d.ctrl)
 
 
-class HandEnv(GoalEnv):
+class HandEnv(MjxGoalEnv):
     """Model, control and physics shared by the Hand tasks (subclasses set :attr:`task`).
 
     ``State.pipeline_state`` is the ``mjx.Data``; ``obs["desired_goal"]`` carries the goal.
@@ -322,16 +322,13 @@ class HandEnv(GoalEnv):
 
     Config: ClassVar[type] = HandConfig
     PHYSICS: ClassVar[dict] = PHYSICS
+    WARP_NJMAX: ClassVar[int] = WARP_NJMAX
     WARP_CONTACTS_PER_WORLD: ClassVar[int] = WARP_CONTACTS_PER_WORLD
     task: ClassVar[HandTask]
 
     def __init__(self, config: HandConfig):
         super().__init__(config)
-        self.mj_model = build_model(self.task, config)
-        self._impl_model = mjx_impl.impl_model(self.mj_model, config.impl)
-        self.mjx_model = mjx.put_model(self._impl_model, impl=config.impl)
         m = self.mj_model
-        self._dt = config.n_substeps * config.timestep
         self._threshold = (
             self.task.distance_threshold
             if config.distance_threshold is None
@@ -357,13 +354,8 @@ class HandEnv(GoalEnv):
     def episode_length(self) -> int:
         return self.task.episode_length
 
-    @property
-    def dt(self) -> float:
-        return self._dt
-
-    @property
-    def backend(self) -> str:
-        return "mjx" if self.config.impl == "jax" else "warp"
+    def _build_model(self, config: HandConfig) -> mujoco.MjModel:
+        return build_model(self.task, config)
 
     @property
     def distance_threshold(self) -> float:
@@ -379,57 +371,12 @@ class HandEnv(GoalEnv):
 
     def physics_step(self, d: mjx.Data, action: jax.Array) -> mjx.Data:
         """Sets the control of ``action`` and runs ``n_substeps`` physics steps."""
-        d = d.replace(ctrl=self.control(action))
-        return jax.lax.fori_loop(
-            0, self.config.n_substeps, lambda _, x: mjx.step(self.mjx_model, x), d
-        )
-
-    def init_data(self, qpos: jax.Array, qvel: jax.Array) -> mjx.Data:
-        """MJX data at ``(qpos, qvel)`` with fresh kinematics (reference reset + mj_forward)."""
-        d = mjx_impl.make_data(self._impl_model, self.mjx_model, self.config, WARP_NJMAX)
-        d = d.replace(qpos=jnp.asarray(qpos, jnp.float32), qvel=jnp.asarray(qvel, jnp.float32))
-        return self._kinematics(d)
-
-    def _kinematics(self, d: mjx.Data) -> mjx.Data:
-        # The site positions the observations and the on-palm test read.
-        return mjx_impl.forward_kinematics(self.mjx_model, d)
-
-    def _check_action(self, action: jax.Array) -> jax.Array:
-        action = jnp.asarray(action)
-        if action.shape != (20,):
-            raise ValueError(f"action must have shape (20,), got {action.shape}")
-        return action
-
-    @abc.abstractmethod
-    def _obs(self, d: mjx.Data, goal: jax.Array) -> dict:
-        """The goal-observation dict of data ``d`` with desired goal ``goal``."""
-
-    def state_from_data(self, d: mjx.Data, goal: jax.Array) -> State:
-        """A fresh-episode State for data ``d`` (kinematics up to date) and ``goal``."""
-        obs = self._obs(d, jnp.asarray(goal, jnp.float32))
-        success = self.compute_success(obs["achieved_goal"], obs["desired_goal"])
-        info = {
-            "is_success": success,
-            "steps": jnp.zeros((), jnp.int32),
-            **mjx_impl.overflow_info(self.config.impl, d),
-        }
-        zero = jnp.zeros((), jnp.float32)
-        return State(d, obs, zero, zero, {}, info)
+        return self._substeps(d.replace(ctrl=self.control(action)))
 
     def step(self, state: State, action: jax.Array) -> State:
         """One control step: absolute position targets, ``n_substeps`` physics steps."""
         d = self.physics_step(state.pipeline_state, self._check_action(action))
-        goal = state.obs["desired_goal"]
-        obs = self._obs(d, goal)
-        reward = self.compute_reward(obs["achieved_goal"], goal)
-        success = self.compute_success(obs["achieved_goal"], goal)
-        info = {
-            **state.info,
-            "is_success": success,
-            "steps": state.info["steps"] + 1,
-            **mjx_impl.overflow_info(self.config.impl, d),
-        }
-        return state.replace(pipeline_state=d, obs=obs, reward=reward, info=info)
+        return self._transition(state, d)
 
 
 class HandManipulateEnv(HandEnv):
