@@ -157,7 +157,8 @@ def lockstep(
     here has the same dynamics from the same state, whatever its physics preset.
 
     Args:
-      ref: gymnasium-robotics' env, unwrapped (``make_reference(name).unwrapped``); it is reset.
+      ref: gymnasium-robotics' env (e.g. ``make_reference(name)``); its ``unwrapped`` env is
+        reset and stepped (no time limit).
       env: the port (``envs.make(name, ...)``).
       step: ``(state, action) -> state`` of the port, e.g. ``jax.jit(env.step)``.
       steps: number of actions (>= 1).
@@ -185,6 +186,7 @@ def _lockstep(ref, env, step, steps, seed, from_state):
 
     if from_state is None:
         from_state = jax.jit(lambda q, v, g: env.state_from_data(env.init_data(q, v), g))
+    ref = ref.unwrapped  # the model, data and goal live there
     ref.reset(seed=seed)
     qpos, qvel = assets.map_state(ref.model, ref.data.qpos, ref.data.qvel, env.mj_model)
     state = from_state(qpos, qvel, jnp.asarray(ref.goal, jnp.float32))
