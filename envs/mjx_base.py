@@ -105,6 +105,12 @@ class MjxGoalEnv(GoalEnv):
         zero = jnp.zeros((), jnp.float32)
         return State(d, obs, zero, zero, {}, info)
 
+    def state_at(self, qpos: jax.Array, qvel: jax.Array, goal: jax.Array) -> State:
+        """A fresh-episode State at ``(qpos, qvel)`` with ``goal``: :meth:`init_data` then
+        :meth:`state_from_data` (e.g. a reference env's state mapped onto the port by
+        :func:`envs.assets.map_state`)."""
+        return self.state_from_data(self.init_data(qpos, qvel), goal)
+
     def _transition(self, state: State, d: mjx.Data) -> State:
         """The State after the env step from ``state`` that ended in data ``d``: observation,
         reward and success for the episode's goal, the step counted."""

@@ -18,6 +18,7 @@ from typing import Any
 import numpy as np
 
 import envs
+from envs._checks import check_int
 
 __all__ = [
     "check",
@@ -111,8 +112,7 @@ def evaluate_policy(
     Returns:
       ``{"env", "reference", "physics", "episodes", "seed", "success_rate", "successes"}``.
     """
-    if isinstance(episodes, bool) or not isinstance(episodes, int) or episodes < 1:
-        raise ValueError(f"episodes must be an int >= 1, got {episodes!r}")
+    check_int("episodes", episodes, 1)
     env = make_reference(name, physics)  # checks name and physics first
     successes = []
     for i in range(episodes):
@@ -164,7 +164,7 @@ def lockstep(
       steps: number of actions (>= 1).
       seed: the reference's reset seed and the actions' seed.
       from_state: ``(qpos, qvel, goal) -> state`` of the port (default: jitted
-        ``env.state_from_data(env.init_data(qpos, qvel), goal)``); pass one to count traces.
+        ``env.state_at``); pass one to count traces.
 
     Yields:
       ``(state, obs, reward, info)`` after each action: the port's state and the reference's
@@ -173,8 +173,7 @@ def lockstep(
     Raises:
       ValueError: for ``steps`` < 1, at the call (before the reference is reset).
     """
-    if isinstance(steps, bool) or not isinstance(steps, int) or steps < 1:
-        raise ValueError(f"steps must be an int >= 1, got {steps!r}")
+    check_int("steps", steps, 1)
     return _lockstep(ref, env, step, steps, seed, from_state)  # raises here, not when iterated
 
 
@@ -185,7 +184,7 @@ def _lockstep(ref, env, step, steps, seed, from_state):
     from envs import assets
 
     if from_state is None:
-        from_state = jax.jit(lambda q, v, g: env.state_from_data(env.init_data(q, v), g))
+        from_state = jax.jit(env.state_at)
     ref = ref.unwrapped  # the model, data and goal live there
     ref.reset(seed=seed)
     qpos, qvel = assets.map_state(ref.model, ref.data.qpos, ref.data.qvel, env.mj_model)

@@ -81,7 +81,7 @@ def _cached(model: str):
     env = _env(MODELS[model])
     counters = {
         "step": TraceCounter(env.step),
-        "from_state": TraceCounter(lambda q, v, g: env.state_from_data(env.init_data(q, v), g)),
+        "from_state": TraceCounter(env.state_at),
     }
     return env, counters, {k: jax.jit(c) for k, c in counters.items()}
 

@@ -99,7 +99,7 @@ class PointMass(MjxGoalEnv):
         k_q, k_g = jax.random.split(rng)
         qpos = jax.random.uniform(k_q, (2,), minval=-0.2, maxval=0.2)
         goal = jax.random.uniform(k_g, (2,), minval=-0.2, maxval=0.2)
-        return self.state_from_data(self.init_data(qpos, jnp.zeros(2)), goal)
+        return self.state_at(qpos, jnp.zeros(2), goal)
 
     def step(self, state, action):
         ctrl = jnp.clip(self._check_action(action), -1.0, 1.0)
@@ -152,6 +152,6 @@ def test_the_base_steps_as_c_mujoco_does_under_jit():
 def test_a_fresh_state_starts_on_its_goal_when_placed_there():
     env = PointMass(PointConfig(n_substeps=1))
     goal = jnp.array([0.1, -0.1])
-    state = jax.jit(lambda g: env.state_from_data(env.init_data(g, jnp.zeros(2)), g))(goal)
+    state = jax.jit(env.state_at)(goal, jnp.zeros(2), goal)
     assert float(state.info["is_success"]) == 1.0
     assert state.obs["desired_goal"].dtype == jnp.float32

@@ -15,6 +15,7 @@ import pytest
 import envs
 from envs import base as env_base
 from envs import impl as mjx_impl
+from envs import reference
 from envs.fetch import base as fetch_base
 from envs.hand import base as hand_base
 
@@ -95,7 +96,7 @@ def _jitted(name: str, impl: str):
         {"impl": "warp", "naconmax": fetch_base.WARP_CONTACTS_PER_WORLD} if impl == "warp" else {}
     )
     env = envs.make(name, physics="fast", **options)
-    from_state = jax.jit(lambda q, v, g: env.state_from_data(env.init_data(q, v), g))
+    from_state = jax.jit(env.state_at)
     return env, from_state, jax.jit(env.step)
 
 
@@ -107,19 +108,13 @@ def test_warp_follows_gymnasium_robotics_at_least_as_closely_as_mjx_jax(name):
 
     _needs_warp()
     gym.register_envs(gymnasium_robotics)
-    actions = np.random.default_rng(7).uniform(-1, 1, size=(6, 4)).astype(np.float32)
     err = {}
     for impl in ("warp", "jax"):
         env, from_state, step = _jitted(name, impl)
-        ref = gym.make(name + "-v4").unwrapped
-        ref.reset(seed=7)
-        qpos, qvel = fetch_base.map_state(ref.model, ref.data.qpos, ref.data.qvel, env.mj_model)
-        state = from_state(qpos, qvel, jnp.asarray(ref.goal, jnp.float32))
+        ref = gym.make(name + "-v4")
         grip = obj = 0.0
-        for action in actions:
-            want = ref.step(action)[0]["observation"]
-            state = step(state, jnp.asarray(action))
-            got = np.asarray(state.obs["observation"])
+        for state, ref_obs, _, _ in reference.lockstep(ref, env, step, 6, from_state=from_state):
+            got, want = np.asarray(state.obs["observation"]), ref_obs["observation"]
             grip = max(grip, np.abs(got[:3] - want[:3]).max())
             obj = max(obj, np.abs(got[3:6] - want[3:6]).max())
             assert not bool(state.info.get("physics_overflow", False))
@@ -251,7 +246,7 @@ def test_hand_on_warp_follows_the_port_in_c(name):
     gym.register_envs(gymnasium_robotics)
     gym_id, pos_atol, joint_atol = HAND_TASKS[name]
     env = envs.make(name, physics="fast", impl="warp", naconmax=hand_base.WARP_CONTACTS_PER_WORLD)
-    from_state = jax.jit(lambda q, v, g: env.state_from_data(env.init_data(q, v), g))
+    from_state = jax.jit(env.state_at)
     step = jax.jit(env.step)
     ref = gym.make(gym_id).unwrapped
     ref.reset(seed=7)

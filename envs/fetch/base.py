@@ -478,8 +478,7 @@ class FetchEnv(MjxGoalEnv):
             qpos = qpos.at[self._object_qadr : self._object_qadr + 2].set(
                 self.sample_object_xy(k_obj)
             )
-        d = self.init_data(qpos, self._init_qvel)
-        return self.state_from_data(d, self.sample_goal(k_goal))
+        return self.state_at(qpos, self._init_qvel, self.sample_goal(k_goal))
 
     def step(self, state: State, action: jax.Array) -> State:
         """One control step: mocap target, gripper command, ``n_substeps`` physics steps."""

@@ -658,5 +658,5 @@ class HandReachEnv(HandEnv):
 
     def reset(self, rng: jax.Array) -> State:
         """Fixed initial joint angles, zero velocity, a goal from :meth:`sample_goal`."""
-        d = self.init_data(self._init_qpos, jnp.zeros(self.mj_model.nv, jnp.float32))
-        return self.state_from_data(d, self.sample_goal(rng))
+        qvel = jnp.zeros(self.mj_model.nv, jnp.float32)
+        return self.state_at(self._init_qpos, qvel, self.sample_goal(rng))
