@@ -7,7 +7,8 @@ The object tasks' physics presets are chosen by the test
 ``tests/test_fetch.py::test_scripted_success_matches_reference``: the hand-written feedback
 controller of :mod:`envs.fetch.scripted` drives 100 episodes of gymnasium-robotics' own env
 (C MuJoCo) and of the MJX port, and the two success rates must agree (chi-square
-two-proportion test, alpha = 1e-3). Pushing a block into place depends on every contact the
+two-proportion test, alpha = 1e-3; the criteria of both checks are :mod:`envs.fetch.parity`'s,
+which the tests and this script share). Pushing a block into place depends on every contact the
 gripper, block and table make, so it is where cheaper solver settings show first (the
 trajectory test, free gripper motion, barely moves). This runs that comparison for several
 settings of the port at once: each setting is ``--physics`` (a preset) with the ``k=v``
@@ -38,12 +39,6 @@ from benchmarks import _common
 
 TASKS = ("FetchPush", "FetchPickAndPlace")
 OPTIONS = ("iterations", "ls_iterations", "n_substeps", "timestep", "contacts")
-ALPHA = 1e-3  # the parity test's significance level
-SEED0 = 10_000  # the parity test's first reset seed
-# The trajectory test (tests/test_fetch.py::test_trajectory_matches_reference): 6 random
-# actions from the reference's reset with seed 7; the gripper within 3 mm of the
-# reference's, the object within 1 mm, at every step.
-TRAJ_SEED, TRAJ_STEPS, GRIP_ATOL, OBJECT_ATOL = 7, 6, 3e-3, 1e-3
 
 
 def parse_setting(text: str) -> dict:
@@ -71,19 +66,24 @@ def parse_setting(text: str) -> dict:
 
 
 def trajectory_error(task: str, env, step) -> dict:
-    """The trajectory test's largest gripper and object distances from the reference (m)."""
+    """The trajectory check's largest gripper and object distances from the reference (m)
+    and its verdict (:mod:`envs.fetch.parity`)."""
     import numpy as np
 
     from envs import reference
+    from envs.fetch import parity
 
     ref = reference.make_reference(task).unwrapped
     grip = obj = 0.0
-    for state, want, _, _ in reference.lockstep(ref, env, step, TRAJ_STEPS, seed=TRAJ_SEED):
+    for state, want, _, _ in reference.lockstep(
+        ref, env, step, parity.TRAJECTORY_STEPS, seed=parity.TRAJECTORY_SEED
+    ):
         got = np.asarray(state.obs["observation"])
         grip = max(grip, float(np.abs(got[:3] - want["observation"][:3]).max()))
         obj = max(obj, float(np.abs(got[3:6] - want["observation"][3:6]).max()))
     ref.close()
-    return {"grip_m": grip, "object_m": obj, "passes": grip <= GRIP_ATOL and obj <= OBJECT_ATOL}
+    passes = grip <= parity.GRIP_ATOL and obj <= parity.OBJECT_ATOL
+    return {"grip_m": grip, "object_m": obj, "passes": passes}
 
 
 def measure_setting(task: str, physics: str, overrides: dict, episodes: int) -> dict:
@@ -93,7 +93,7 @@ def measure_setting(task: str, physics: str, overrides: dict, episodes: int) -> 
     import jax.numpy as jnp
 
     import envs
-    from envs.fetch import scripted
+    from envs.fetch import parity, scripted
 
     env = envs.make(task, physics=physics, **overrides)
     reset, step = jax.jit(env.reset), jax.jit(env.step)
@@ -109,7 +109,7 @@ def measure_setting(task: str, physics: str, overrides: dict, episodes: int) -> 
         seconds[0] += time.perf_counter() - t
         return state
 
-    seeds = range(SEED0, SEED0 + episodes)
+    seeds = range(parity.SCRIPTED_SEED0, parity.SCRIPTED_SEED0 + episodes)
     successes = scripted.port_successes(task, reset, timed_step, seeds)
     opt = env.mj_model.opt
     return {
@@ -127,19 +127,9 @@ def measure_setting(task: str, physics: str, overrides: dict, episodes: int) -> 
     }
 
 
-def p_value(a: list[int], b: list[int]) -> float:
-    """Chi-square two-proportion p-value, as the parity test computes it (1.0 when one
-    outcome never occurs in either)."""
-    import numpy as np
-    from scipy import stats
-
-    table = np.array([[sum(a), len(a) - sum(a)], [sum(b), len(b) - sum(b)]])
-    if not np.all(table.sum(0) > 0):
-        return 1.0
-    return float(stats.chi2_contingency(table)[1])
-
-
 def render(payload: dict) -> str:
+    from envs.fetch import parity
+
     ref = payload["reference"]
     rows = [
         [
@@ -150,7 +140,7 @@ def render(payload: dict) -> str:
             r["physics"]["contacts"],
             f"{r['success']:.2f}",
             f"{r['p_value']:.3g}",
-            "passes" if r["p_value"] > ALPHA else "fails",
+            "passes" if r["p_value"] > parity.SCRIPTED_ALPHA else "fails",
             r["differs_from_first"],
             f"{1e3 * r['trajectory']['grip_m']:.2f} / {1e3 * r['trajectory']['object_m']:.2f} "
             f"mm, {'passes' if r['trajectory']['passes'] else 'fails'}",
@@ -159,7 +149,7 @@ def render(payload: dict) -> str:
         for r in payload["settings"]
     ]
     header = ["setting", "substeps", "timestep", "Newton / line-search iterations", "contacts",
-              "port success", "p vs reference", f"test (alpha {ALPHA:g})",
+              "port success", "p vs reference", f"test (alpha {parity.SCRIPTED_ALPHA:g})",
               "episodes differing from the first setting",
               "trajectory test: gripper / object error", "CPU ms / step (one world)"]  # fmt: skip
     return "\n".join(
@@ -170,12 +160,13 @@ def render(payload: dict) -> str:
             f"Date: {payload['date']}; jax {payload['versions'].get('jax')}, mujoco "
             f"{payload['versions'].get('mujoco')}; ran on {payload['device']['device_kind']}.",
             "",
-            f"{payload['episodes']} episodes each, reset seeds {SEED0}..., the same seeds for "
-            f"every setting; gymnasium-robotics' own env (C MuJoCo, its physics): "
+            f"{payload['episodes']} episodes each, reset seeds {parity.SCRIPTED_SEED0}..., the "
+            f"same seeds for every setting; gymnasium-robotics' own env (C MuJoCo, its physics): "
             f"{sum(ref) / len(ref):.2f}. Base preset: `{payload['physics']}`. The trajectory "
             f"test: the largest gripper / object distance from the reference over "
-            f"{TRAJ_STEPS} random actions from its reset with seed {TRAJ_SEED} (passes within "
-            f"{1e3 * GRIP_ATOL:g} / {1e3 * OBJECT_ATOL:g} mm). The last column is one world "
+            f"{parity.TRAJECTORY_STEPS} random actions from its reset with seed "
+            f"{parity.TRAJECTORY_SEED} (passes within {1e3 * parity.GRIP_ATOL:g} / "
+            f"{1e3 * parity.OBJECT_ATOL:g} mm). The last column is one world "
             "stepped under `jit` on this machine's CPU, for orientation only (not a GPU "
             "figure; `benchmarks/envs.py` times settings batched on a GPU).",
             "",
@@ -194,13 +185,16 @@ def main(argv=None) -> None:
         help="comma-separated k=v overrides per setting ('preset': none); keys: "
         + ", ".join(OPTIONS),
     )  # fmt: skip
-    parser.add_argument("--episodes", type=int, default=100)
+    parser.add_argument(
+        "--episodes", type=int, default=None,
+        help="per setting (default: the parity test's, envs.fetch.parity.SCRIPTED_EPISODES)",
+    )  # fmt: skip
     parser.add_argument("--quick", action="store_true", help="2 episodes, one setting (smoke)")
     parser.add_argument("--out", default=str(_common.REPO_ROOT / "benchmarks" / "results"))
     args = parser.parse_args(argv)
     if args.quick:
         args.settings, args.episodes = args.settings[:1], 2
-    if args.episodes < 1:
+    if args.episodes is not None and args.episodes < 1:
         parser.error(f"--episodes must be >= 1, got {args.episodes}")
     import envs
 
@@ -210,9 +204,12 @@ def main(argv=None) -> None:
             envs.make_config(args.task, physics=args.physics, **overrides)
     except ValueError as err:
         parser.error(str(err))
-    from envs.fetch import scripted
+    from envs.fetch import parity, scripted
 
-    ref = scripted.reference_successes(args.task, range(SEED0, SEED0 + args.episodes))
+    if args.episodes is None:
+        args.episodes = parity.SCRIPTED_EPISODES
+    seeds = range(parity.SCRIPTED_SEED0, parity.SCRIPTED_SEED0 + args.episodes)
+    ref = scripted.reference_successes(args.task, seeds)
     print(f"{args.task} reference: {sum(ref) / len(ref):.2f}", flush=True)
     done = []
     for text, overrides in settings:
@@ -224,7 +221,7 @@ def main(argv=None) -> None:
                 "overrides": overrides,
                 **r,
                 "success": sum(r["successes"]) / args.episodes,
-                "p_value": p_value(ref, r["successes"]),
+                "p_value": parity.success_p_value(ref, r["successes"]),
                 "differs_from_first": sum(
                     a != b for a, b in zip(first, r["successes"], strict=True)
                 ),

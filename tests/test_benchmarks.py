@@ -842,15 +842,13 @@ def test_presets_settings_are_parsed_and_checked_before_anything_runs(
     assert not list(tmp_path.iterdir())
 
 
-def test_presets_p_value_and_table_match_the_parity_test():
-    from scipy import stats
-
+def test_presets_table_gives_the_parity_tests_verdicts():
     from benchmarks import presets
+    from envs.fetch import parity
 
     ref, port = [1] * 68 + [0] * 32, [1] * 30 + [0] * 70
-    want = stats.chi2_contingency([[68, 32], [30, 70]])[1]
-    assert want < presets.ALPHA and presets.p_value(ref, port) == pytest.approx(want)
-    assert presets.p_value([1, 1], [1, 1]) == 1.0  # no failure anywhere: nothing to test
+    want = parity.success_p_value(ref, port)
+    assert want < parity.SCRIPTED_ALPHA
     setting = {
         "label": "iterations=2", "success": 0.30, "p_value": want, "differs_from_first": 7,
         "step_ms": 20.5, "physics": {"n_substeps": 20, "timestep": 0.002, "iterations": 2,

@@ -21,7 +21,7 @@ from scipy import stats
 import envs
 from envs import reference
 from envs.fetch import base as fetch_base
-from envs.fetch import scripted
+from envs.fetch import parity, scripted
 from jaxher.testing import TraceCounter
 
 gym.register_envs(gymnasium_robotics)
@@ -427,19 +427,10 @@ def test_reset_observation_matches_reference(name):
         )
 
 
-# Closed-loop drift over TRAJ_STEPS random actions (MJX vs C on different edits of one XML):
-# the gripper drifts ~0.3 mm per step apart. Measured cause: on the same ported model MJX's
-# weld-row reference acceleration differs from C's once the arm moves (identical efc_pos, J
-# and D; aref differs by ~0.1%), a MJX-vs-C difference, not a port edit. C on the ported model
-# follows the reference within 0.15 mm (torso and head fixed, box gripper). Objects at rest
-# stay within float32 noise of the reference while untouched.
-TRAJ_STEPS = 6
-GRIP_ATOL = 3e-3
-OBJECT_ATOL = 1e-3
-
-
-# The "fast" physics presets must pass the same check, with the slow tests (two compiles a
-# task), as does the scripted-controller test that decides the object tasks' contact fidelity.
+# Drift from the reference over random actions, within envs.fetch.parity's tolerances (which
+# say why they are what they are). The "fast" physics presets must pass the same check, with
+# the slow tests (two compiles a task), as does the scripted-controller test that decides the
+# object tasks' contact fidelity.
 TRAJECTORY_CASES = [*_cases(CI_TASKS_NAMES, "reference"), *_cases((), "fast")]
 
 
@@ -447,16 +438,23 @@ TRAJECTORY_CASES = [*_cases(CI_TASKS_NAMES, "reference"), *_cases((), "fast")]
 def test_trajectory_matches_reference(name, physics):
     env, counters, fns = _cached(name, physics)
     run = reference.lockstep(
-        _ref(name), env, fns["step"], TRAJ_STEPS, seed=7, from_state=fns["from_state"]
+        _ref(name),
+        env,
+        fns["step"],
+        parity.TRAJECTORY_STEPS,
+        seed=parity.TRAJECTORY_SEED,
+        from_state=fns["from_state"],
     )
     for t, (state, ref_obs, _, _) in enumerate(run):
         got, want = np.asarray(state.obs["observation"]), ref_obs["observation"]
-        np.testing.assert_allclose(got[:3], want[:3], atol=GRIP_ATOL, err_msg=f"grip t={t}")
+        np.testing.assert_allclose(got[:3], want[:3], atol=parity.GRIP_ATOL, err_msg=f"grip t={t}")
         if env.task.has_object:
-            np.testing.assert_allclose(got[3:6], want[3:6], atol=OBJECT_ATOL, err_msg=f"obj {t}")
+            np.testing.assert_allclose(
+                got[3:6], want[3:6], atol=parity.OBJECT_ATOL, err_msg=f"obj t={t}"
+            )
         assert np.all(np.isfinite(got))
         assert int(state.info["steps"]) == t + 1
-    assert t == TRAJ_STEPS - 1 and counters["step"].count == 1
+    assert t == parity.TRAJECTORY_STEPS - 1 and counters["step"].count == 1
     np.testing.assert_allclose(state.obs["desired_goal"], ref_obs["desired_goal"], atol=POS_ATOL)
     if env.task.block_gripper:  # finger qpos pinned at 0 after every step (qvel is not)
         gripper_state = slice(9, 11) if env.task.has_object else slice(3, 5)
@@ -466,21 +464,49 @@ def test_trajectory_matches_reference(name, physics):
 # --- scripted controller, closed loop ---------------------------------------------------------
 
 
+def _yates_p_value(a, b):
+    """Pearson's chi-square on the 2 x 2 success table with Yates' correction, by hand."""
+    observed = np.array([[sum(a), len(a) - sum(a)], [sum(b), len(b) - sum(b)]], float)
+    expected = observed.sum(1, keepdims=True) * observed.sum(0) / observed.sum()
+    statistic = np.sum(np.maximum(np.abs(observed - expected) - 0.5, 0) ** 2 / expected)
+    return stats.chi2.sf(statistic, df=1)
+
+
+@pytest.mark.parametrize(
+    "a,b",
+    [
+        ([1] * 60 + [0] * 40, [1] * 45 + [0] * 55),
+        ([1] * 90 + [0] * 10, [1] * 70 + [0] * 30),  # rejected at SCRIPTED_ALPHA
+        ([1, 0, 1, 1], [0, 0, 1]),  # unequal lengths
+    ],
+)
+def test_success_p_value_is_yates_chi_square(a, b):
+    np.testing.assert_allclose(parity.success_p_value(a, b), _yates_p_value(a, b), rtol=1e-9)
+    assert parity.success_p_value(a, b) == parity.success_p_value(b, a)
+
+
+def test_success_p_value_separates_and_handles_degenerate_tables():
+    assert parity.success_p_value([1] * 90 + [0] * 10, [1] * 70 + [0] * 30) < parity.SCRIPTED_ALPHA
+    assert parity.success_p_value([1] * 100, [1] * 100) == 1.0  # nothing to tell apart
+    assert parity.success_p_value([0] * 5, [0] * 7) == 1.0
+    for bad in ([], [0, 2], [[0, 1]], [0.5]):
+        with pytest.raises(ValueError, match="non-empty sequence of 0 / 1"):
+            parity.success_p_value(bad, [0, 1])
+
+
 @pytest.mark.slow
 @pytest.mark.parametrize("physics", ["reference", "fast"])
 @pytest.mark.parametrize("name", ["FetchPush", "FetchPickAndPlace"])
 def test_scripted_success_matches_reference(name, physics):
-    """Same closed-loop success rate (two-proportion test, alpha 1e-3) over 100 episodes each."""
-    episodes = 100
-    seeds = range(10_000, 10_000 + episodes)
-    p_ref = np.mean(scripted.reference_successes(name, seeds))
+    """Same closed-loop success rate (envs.fetch.parity's two-proportion test) as the reference."""
+    seeds = range(parity.SCRIPTED_SEED0, parity.SCRIPTED_SEED0 + parity.SCRIPTED_EPISODES)
+    ref = scripted.reference_successes(name, seeds)
     _, _, fns = _cached(name, physics)
-    p_ours = np.mean(scripted.port_successes(name, fns["reset"], fns["step"], seeds))
+    ours = scripted.port_successes(name, fns["reset"], fns["step"], seeds)
+    p_value = parity.success_p_value(ref, ours)
     print(
-        f"{name} ({physics} physics): scripted success reference {p_ref:.2f}, "
-        f"port {p_ours:.2f} ({episodes} eps)"
+        f"{name} ({physics} physics): scripted success reference {np.mean(ref):.2f}, "
+        f"port {np.mean(ours):.2f} ({len(seeds)} eps, p {p_value:.3g})"
     )
-    assert p_ref > 0.5  # the controller solves the reference task
-    table = np.array([[p_ref, 1 - p_ref], [p_ours, 1 - p_ours]]) * episodes
-    if np.all(table.sum(0) > 0):
-        assert stats.chi2_contingency(table)[1] > ALPHA
+    assert np.mean(ref) > 0.5  # the controller solves the reference task
+    assert p_value > parity.SCRIPTED_ALPHA

@@ -3,7 +3,8 @@
 Stateless functions of the goal-env observation dict (numpy), usable on gymnasium-robotics
 and on the MJX port alike; they exist to compare closed-loop behaviour of the two
 (:func:`reference_successes` / :func:`port_successes`: the parity test of the physics presets,
-``tests/test_fetch.py``, and ``benchmarks/presets.py``).
+``tests/test_fetch.py``, and ``benchmarks/presets.py``, both judging by
+:mod:`envs.fetch.parity`).
 """
 
 from __future__ import annotations
