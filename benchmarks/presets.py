@@ -86,14 +86,15 @@ def trajectory_error(task: str, env, step) -> dict:
     return {"grip_m": grip, "object_m": obj, "passes": passes}
 
 
-def measure_setting(task: str, physics: str, overrides: dict, episodes: int) -> dict:
-    """The scripted controller's success and the trajectory test in the port under ``physics``
-    + ``overrides``, with its compile and per-step CPU time."""
+def measure_setting(task: str, physics: str, overrides: dict, seeds: range) -> dict:
+    """The scripted controller's success (one episode per reset seed of ``seeds``, the
+    reference's) and the trajectory test in the port under ``physics`` + ``overrides``, with
+    its compile and per-step CPU time."""
     import jax
     import jax.numpy as jnp
 
     import envs
-    from envs.fetch import parity, scripted
+    from envs.fetch import scripted
 
     env = envs.make(task, physics=physics, **overrides)
     reset, step = jax.jit(env.reset), jax.jit(env.step)
@@ -109,14 +110,13 @@ def measure_setting(task: str, physics: str, overrides: dict, episodes: int) -> 
         seconds[0] += time.perf_counter() - t
         return state
 
-    seeds = range(parity.SCRIPTED_SEED0, parity.SCRIPTED_SEED0 + episodes)
     successes = scripted.port_successes(task, reset, timed_step, seeds)
     opt = env.mj_model.opt
     return {
         "successes": successes,
         "trajectory": trajectory_error(task, env, step),
         "compile_s": compile_s,
-        "step_ms": 1e3 * seconds[0] / (episodes * scripted.EPISODE_STEPS),
+        "step_ms": 1e3 * seconds[0] / (len(seeds) * scripted.EPISODE_STEPS),
         "physics": {
             "n_substeps": env.config.n_substeps,
             "timestep": env.config.timestep,
@@ -213,7 +213,7 @@ def main(argv=None) -> None:
     print(f"{args.task} reference: {sum(ref) / len(ref):.2f}", flush=True)
     done = []
     for text, overrides in settings:
-        r = measure_setting(args.task, args.physics, overrides, args.episodes)
+        r = measure_setting(args.task, args.physics, overrides, seeds)
         first = done[0]["successes"] if done else r["successes"]
         done.append(
             {

@@ -52,8 +52,9 @@ def success_p_value(a: Sequence[int], b: Sequence[int]) -> float:
     """The chi-square two-proportion test's p-value for equal success rates.
 
     Pearson's chi-square test of homogeneity on the 2 x 2 table of successes and failures,
-    with Yates' continuity correction (``scipy.stats.chi2_contingency``'s default for one
-    degree of freedom).
+    with Yates' continuity correction (Yates, 1934, "Contingency tables involving small
+    numbers and the chi-square test": each |observed - expected| less 0.5, not below 0;
+    ``scipy.stats.chi2_contingency``'s default for one degree of freedom).
 
     Args:
       a: successes (0 / 1) of one setting, one per episode.
