@@ -24,7 +24,12 @@ from typing import Any, ClassVar
 
 import jax
 import jax.numpy as jnp
-from brax.envs.base import Env, State
+
+from envs import _quiet_mjx
+
+_quiet_mjx.import_mjx()  # before brax, whose envs.base imports MJX
+
+from brax.envs.base import Env, State  # noqa: E402
 
 __all__ = [
     "BATCHING",
