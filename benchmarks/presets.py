@@ -208,7 +208,7 @@ def main(argv=None) -> None:
 
     if args.episodes is None:
         args.episodes = parity.SCRIPTED_EPISODES
-    seeds = range(parity.SCRIPTED_SEED0, parity.SCRIPTED_SEED0 + args.episodes)
+    seeds = parity.scripted_seeds(args.episodes)
     ref = scripted.reference_successes(args.task, seeds)
     print(f"{args.task} reference: {sum(ref) / len(ref):.2f}", flush=True)
     done = []

@@ -494,12 +494,20 @@ def test_success_p_value_separates_and_handles_degenerate_tables():
             parity.success_p_value(bad, [0, 1])
 
 
+def test_scripted_seeds_start_at_the_first_seed():
+    assert list(parity.scripted_seeds(3)) == [parity.SCRIPTED_SEED0 + i for i in range(3)]
+    assert len(parity.scripted_seeds()) == parity.SCRIPTED_EPISODES
+    for bad in (0, -1, 2.0, True, "3"):
+        with pytest.raises(ValueError, match="episodes must be an int >= 1"):
+            parity.scripted_seeds(bad)
+
+
 @pytest.mark.slow
 @pytest.mark.parametrize("physics", ["reference", "fast"])
 @pytest.mark.parametrize("name", ["FetchPush", "FetchPickAndPlace"])
 def test_scripted_success_matches_reference(name, physics):
     """Same closed-loop success rate (envs.fetch.parity's two-proportion test) as the reference."""
-    seeds = range(parity.SCRIPTED_SEED0, parity.SCRIPTED_SEED0 + parity.SCRIPTED_EPISODES)
+    seeds = parity.scripted_seeds()
     ref = scripted.reference_successes(name, seeds)
     _, _, fns = _cached(name, physics)
     ours = scripted.port_successes(name, fns["reset"], fns["step"], seeds)

@@ -30,6 +30,7 @@ __all__ = [
     "SCRIPTED_SEED0",
     "TRAJECTORY_SEED",
     "TRAJECTORY_STEPS",
+    "scripted_seeds",
     "success_p_value",
 ]
 
@@ -46,6 +47,14 @@ OBJECT_ATOL = 1e-3  # m
 SCRIPTED_SEED0 = 10_000
 SCRIPTED_EPISODES = 100
 SCRIPTED_ALPHA = 1e-3
+
+
+def scripted_seeds(episodes: int = SCRIPTED_EPISODES) -> range:
+    """The reset seeds of the scripted-controller check's ``episodes`` episodes, from
+    :data:`SCRIPTED_SEED0` (the test and ``benchmarks/presets.py`` reset the same envs)."""
+    if not (isinstance(episodes, int) and not isinstance(episodes, bool) and episodes >= 1):
+        raise ValueError(f"episodes must be an int >= 1, got {episodes!r}")
+    return range(SCRIPTED_SEED0, SCRIPTED_SEED0 + episodes)
 
 
 def success_p_value(a: Sequence[int], b: Sequence[int]) -> float:
