@@ -3,11 +3,12 @@
 MJX 3.11's ``mujoco/mjx/warp/__init__.py`` tries ``import warp`` at import time and, where
 that fails, prints ``Failed to import warp: No module named 'warp'`` and the same for
 ``mujoco_warp`` to stdout. warp-lang is our optional ``[warp]`` extra, so in the default
-install every ``import envs`` (brax's ``envs.base`` imports MJX) printed what reads as an
-error though nothing is wrong; a run that asks for ``impl="warp"`` without warp-lang gets
-its own error that says what to install (:func:`envs.impl.check_options`). Only those two
-exact lines are dropped: anything else the import prints, including the same lines with
-another cause (warp-lang installed but failing to load), reaches stdout as before.
+install every ``import envs`` (through ``brax.envs.base``, which imports MJX) printed what
+reads as an error though nothing is wrong; a run that asks for ``impl="warp"`` without
+warp-lang gets its own error that says what to install (:func:`envs.impl.check_options`).
+Only those two exact lines are dropped: anything else the import prints, including the
+same lines with another cause (warp-lang installed but failing to load), reaches stdout as
+before.
 """
 
 from __future__ import annotations

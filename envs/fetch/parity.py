@@ -22,6 +22,8 @@ from collections.abc import Sequence
 
 import numpy as np
 
+from envs._checks import is_int
+
 __all__ = [
     "GRIP_ATOL",
     "OBJECT_ATOL",
@@ -52,7 +54,7 @@ SCRIPTED_ALPHA = 1e-3
 def scripted_seeds(episodes: int = SCRIPTED_EPISODES) -> range:
     """The reset seeds of the scripted-controller check's ``episodes`` episodes, from
     :data:`SCRIPTED_SEED0` (the test and ``benchmarks/presets.py`` reset the same envs)."""
-    if not (isinstance(episodes, int) and not isinstance(episodes, bool) and episodes >= 1):
+    if not (is_int(episodes) and episodes >= 1):
         raise ValueError(f"episodes must be an int >= 1, got {episodes!r}")
     return range(SCRIPTED_SEED0, SCRIPTED_SEED0 + episodes)
 
