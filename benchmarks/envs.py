@@ -34,7 +34,6 @@ sys.path.insert(0, str(pathlib.Path(__file__).resolve().parents[1]))  # checkout
 
 import jax
 import jax.numpy as jnp
-from mujoco import mjx
 
 import envs
 from benchmarks import _common
@@ -74,6 +73,10 @@ def bench_task(
     ]
     step, t_step = _compile(over_envs(env.step, mode), state, actions[0])
     substeps = env.config.n_substeps
+
+    # Imported here, after ``envs`` (which imports MJX quietly): a module-level import ahead
+    # of it would print MJX's "Failed to import warp" lines where warp-lang is absent.
+    from mujoco import mjx
 
     def raw_env_step(d):  # the physics of one env step, nothing else
         return jax.lax.fori_loop(0, substeps, lambda _, x: mjx.step(env.mjx_model, x), d)
