@@ -43,6 +43,9 @@
 #                cut short keeps it; warp-lang from runs/wq; merge the call's JSON into the
 #                committed envs-<gpu>.json with benchmarks/envs.py --merge)
 #   envs-hand-warp  the same for HandManipulateBlockRotateXYZ, "fast" preset, N = 16,384
+#   push-warp    the push stage's FetchPush run (her, 3 seeds, 280 s, the same sizes) on MuJoCo
+#                Warp (impl=warp, naconmax filled in by train.py), without SB3: time to 0.95
+#                where the env step is ~9x faster than on MJX's JAX code (warp-lang from runs/wq)
 #   compile      FetchPush epoch program at the push stage's sizes (one seed), test episodes
 #                in a separate vs a shared rollout (benchmarks/compile.py; two compiles)
 #   pnp-her      FetchPickAndPlace, her, 3 seeds, the push stage's sizes (curve against
@@ -69,7 +72,7 @@ stage=${1:?usage: campaign.sh STAGE [OUT]}
 out=${2:-${OUT:-benchmarks/results}}
 self="$(cd "$(dirname "$0")" && pwd)/$(basename "$0")"
 stages="reach reach-side push envs-fetch envs-solver envs-hand dpp samplers compile pnp-her pnp-dtgsh hand-her
-  hand-dtgsh pnp-both hand-both parts warp-physics envs-warp envs-hand-warp short"
+  hand-dtgsh pnp-both hand-both parts warp-physics envs-warp envs-hand-warp push-warp short"
 stages=$(echo $stages)
 if [[ " $stages " != *" $stage "* ]]; then  # before any install or compile
   echo "unknown stage '$stage'; stages: $stages" >&2
@@ -149,7 +152,7 @@ if [ -z "${DRY_RUN:-}" ] && ! python3 -c "import mujoco.mjx" 2>/dev/null; then
     install /tmp/site runs/wq/*.whl
   fi
 fi
-if [[ $stage == warp-physics || $stage == envs-warp || $stage == envs-hand-warp ]] && [ -z "${DRY_RUN:-}" ] \
+if [[ $stage == warp-physics || $stage == envs-warp || $stage == envs-hand-warp || $stage == push-warp ]] && [ -z "${DRY_RUN:-}" ] \
   && ! python3 -c "import warp" 2>/dev/null; then
   shipped=(runs/wq/*.whl)
   if [ ! -f "${shipped[0]}" ]; then
@@ -183,6 +186,8 @@ case $stage in
           --sb3-seeds 3 --sb3-threads 4 --sb3-budget 300 -- \
           $train_args --env FetchPush --env-option physics=fast --seeds 3 \
           --epochs 60 --time-budget 280 $big ;;
+  push-warp) run $train --env FetchPush --env-option physics=fast --env-option impl=warp \
+          --seeds 3 --epochs 60 --time-budget 280 $big --tag n512-warp ;;
   envs-fetch) run $envs --tasks FetchPush --physics fast --sizes 1536 16384 --contacts all touched ;;
   envs-solver) run $envs --tasks FetchPush --physics fast --sizes 16384 --ls-iterations 10 4 \
          --contacts all touched

@@ -10,10 +10,14 @@ process on ``jax.devices()[0]``:
     the action / mocap logic and the observation) and the physics steps/s it implies;
   - the raw baseline: ``jit(vmap(fori_loop(n_substeps, mjx.step)))`` on the same model,
     batch and substep count, i.e. the physics of one env step without the env's logic,
-    stepped from four states the env visited under random actions (rows before
-    2026-12-14 stepped it from the resting reset state, where the solver stops earlier);
+    timed alternately with the env step from the same states of one random-action rollout
+    (:func:`time_env_and_raw`; rows before 2026-12-14 stepped it from the resting reset
+    state, later ones with ``raw_from = "env-visited states"`` from the rollout's first four
+    states);
     ``wrapper overhead`` = env step time / raw time - 1 (``--no-raw`` skips it and its
     compile, for calls short of device time);
+  - on MuJoCo Warp, the worlds whose contact or constraint buffers overflowed in any step
+    of the rollout (``physics_overflow_worlds``; such a world's physics dropped contacts);
   (``lax.map`` instead of ``vmap`` on a CPU: vmap with the model closed over sends XLA's
   constant folding into compiles of many minutes, even for N = 2; ``envs.base.over_envs``)
   - compile time (lower + compile) of the batched reset, env step and raw step;
@@ -29,6 +33,9 @@ import argparse
 import json
 import pathlib
 import sys
+import time
+from collections.abc import Callable, Sequence
+from typing import Any
 
 sys.path.insert(0, str(pathlib.Path(__file__).resolve().parents[1]))  # checkout root
 
@@ -58,6 +65,85 @@ def _compile(fn, *args):
     return compiled, times["lower_s"] + times["compile_s"]
 
 
+RAW_FROM = "the env's timed states, alternating"
+"""``raw_from`` of rows whose raw loop was timed by :func:`time_env_and_raw`; earlier rows
+say ``"env-visited states"`` (the env's first four states, mostly from its untimed warm-up)
+or nothing (the resting reset state)."""
+
+
+def time_env_and_raw(
+    step: Callable,
+    raw: Callable | None,
+    state: Any,
+    actions: Sequence[Any],
+    *,
+    budget_s: float,
+    warmup: int = 2,
+    min_repeats: int = 5,
+    max_repeats: int = 200,
+    overflow: Callable | None = None,
+) -> dict:
+    """Wall time of the env step and of its raw physics from the same states, alternately.
+
+    Each round times ``raw(s.pipeline_state)`` and then ``step(s, action)`` from the same
+    state ``s``, and the next round starts from the step's result, so both see the states
+    of one random-action rollout. Why: MuJoCo Warp's work grows with the contacts and
+    constraint rows a state has (its buffers are filled, not fixed-size like MJX's JAX
+    code), so a raw loop stepped from the rollout's first states, near the resting reset
+    pose, can be cheaper than the later states the env step was timed on (on an H100 the
+    env step's fastest tenth was within 1-8% of such a raw loop's median, its median 29-55%
+    above it). Alternating also shares any drift of the card's clocks between the two.
+
+    Args:
+      step: the batched env step, ``(state, action) -> state``.
+      raw: the batched physics of one env step on ``state.pipeline_state``, or None (env
+        step only; ``"raw"`` is then None).
+      state: the batched reset state the rollout starts from.
+      actions: batched actions, used in turn.
+      budget_s: timing seconds (both calls of a round count), within the repeat bounds.
+      warmup: untimed rounds first (compiles and caches).
+      min_repeats, max_repeats: bounds on the timed rounds.
+      overflow: ``state -> per-world bool`` (MuJoCo Warp's ``physics_overflow``), read
+        outside the timed calls; None where the physics has no buffers to overflow.
+
+    Returns:
+      ``{"env": summary, "raw": summary or None, "overflow_worlds": worlds whose physics
+      overflowed in any timed or warm-up step (None without ``overflow``), "finite": the
+      last observation finite}``; summaries as ``_common.time_call``'s.
+    """
+    env_times: list[float] = []
+    raw_times: list[float] = []
+    flagged = None
+    start = time.perf_counter()
+    rounds = 0
+    while len(env_times) < max_repeats and (
+        len(env_times) < min_repeats or time.perf_counter() - start < budget_s
+    ):
+        timed = rounds >= warmup
+        if raw is not None:
+            t0 = time.perf_counter()
+            jax.block_until_ready(raw(state.pipeline_state))
+            if timed:
+                raw_times.append(time.perf_counter() - t0)
+        t0 = time.perf_counter()
+        state = jax.block_until_ready(step(state, actions[rounds % len(actions)]))
+        if timed:
+            env_times.append(time.perf_counter() - t0)
+        else:
+            start = time.perf_counter()  # the budget counts timed rounds only
+        if overflow is not None:
+            now = overflow(state)
+            flagged = now if flagged is None else jnp.logical_or(flagged, now)
+            jax.block_until_ready(flagged)
+        rounds += 1
+    return {
+        "env": _common._summary(env_times),
+        "raw": _common._summary(raw_times) if raw is not None else None,
+        "overflow_worlds": None if flagged is None else int(jnp.sum(flagged)),
+        "finite": bool(jnp.all(jnp.isfinite(state.obs["observation"]))),
+    }
+
+
 def bench_task(
     name: str, n: int, budget_s: float, overrides: dict, mode: str | None, raw: bool = True
 ) -> dict:
@@ -84,35 +170,28 @@ def bench_task(
     if raw:
         raw_fn, t_raw = _compile(over_envs(raw_env_step, mode), state.pipeline_state)
 
-    # Chain states so that every timed call starts from where the previous one ended.
-    holder = {"s": state, "i": 0, "visited": []}
-
-    def env_call():
-        holder["i"] += 1
-        holder["s"] = step(holder["s"], actions[holder["i"] % 4])
-        if len(holder["visited"]) < 4:
-            holder["visited"].append(holder["s"].pipeline_state)
-        return holder["s"].obs["observation"]
-
-    env_t = _common.time_call(env_call, [()], warmup=2, budget_s=budget_s)
-    # The raw loop starts from states the env visited under random actions (each with the
-    # controls of its last action), not from the resting reset state: the solver's work,
-    # which stops on its tolerance before the iteration cap, depends on the state.
-    finite = bool(jnp.all(jnp.isfinite(holder["s"].obs["observation"])))
+    timing = time_env_and_raw(
+        step,
+        (lambda d: raw_fn(d).qpos) if raw else None,
+        state,
+        actions,
+        budget_s=budget_s * (2 if raw else 1),  # as when each had its own budget
+        overflow=(lambda s: s.info["physics_overflow"]) if env.backend == "warp" else None,
+    )
+    env_t, raw_t = timing["env"], timing["raw"]
     env_sps = n / env_t["median_s"]
     baseline = {}
     if raw:
-        raw_t = _common.time_call(
-            lambda d: raw_fn(d).qpos, [(d,) for d in holder["visited"]], warmup=2, budget_s=budget_s
-        )
         raw_sps = n / raw_t["median_s"]
         baseline = {
             "raw_env_steps_per_s": raw_sps,
             "raw_physics_steps_per_s": raw_sps * substeps,
             "wrapper_overhead": env_t["median_s"] / raw_t["median_s"] - 1.0,
             "raw_step_time": raw_t,
-            "raw_from": "env-visited states",
+            "raw_from": RAW_FROM,
         }
+    if timing["overflow_worlds"] is not None:
+        baseline["physics_overflow_worlds"] = timing["overflow_worlds"]
     return {
         "task": name,
         "n": n,
@@ -132,7 +211,7 @@ def bench_task(
         "env_step_time": env_t,
         **baseline,
         "compile_s": {"reset": t_reset, "step": t_step, **({"raw_step": t_raw} if raw else {})},
-        "finite": finite,
+        "finite": timing["finite"],
         "memory": _common.device_memory(),
         "nv": int(env.mj_model.nv),
         "ngeom": int(env.mj_model.ngeom),
@@ -150,7 +229,9 @@ def render(payload: dict) -> str:
     def overhead(r):
         if "raw_env_steps_per_s" not in r:  # --no-raw, or the older one-physics-step baseline
             return "-"
-        rest = "" if r.get("raw_from") else " (from rest)"
+        rest = {RAW_FROM: "", "env-visited states": " (first states)"}.get(
+            r.get("raw_from"), " (from rest)"
+        )
         return f"{r['raw_env_steps_per_s']:,.0f} ({100 * r['wrapper_overhead']:+.0f}%){rest}"
 
     rows = [
@@ -164,6 +245,7 @@ def render(payload: dict) -> str:
             f"{r['compile_s']['reset']:.1f} / {r['compile_s']['step']:.1f} / "
             + (f"{r['compile_s']['raw_step']:.1f}" if "raw_step" in r["compile_s"] else "-"),
             mib(r),
+            (r.get("run") or payload).get("date", "-")[:10],
         ]
         for r in payload["results"]
     ]
@@ -177,6 +259,7 @@ def render(payload: dict) -> str:
             "raw env steps/s (env overhead)",
             "compile s",
             "device MiB in use",
+            "measured",
         ],
         rows,
     )
@@ -192,14 +275,35 @@ def render(payload: dict) -> str:
         f"is in `benchmarks/README.md`.\n\nCommand (latest run; each row's own is in the "
         f"JSON): "
         f"`{payload['command']}`\n\n{table}\n\n"
-        f"Raw = `vmap(fori_loop(n_substeps, mjx.step))` of the same model and batch, stepped "
-        f"from states the env visited under random actions; '(from rest)': an earlier "
-        f"version stepped it from the resting reset state, where the solver can stop before "
-        f"its iteration cap (older rows without a raw column measured one physics step per "
-        f"call). Compile column: batched "
+        f"Raw = `vmap(fori_loop(n_substeps, mjx.step))` of the same model and batch, timed "
+        f"alternately with the env step from the same states of one random-action rollout; "
+        f"'(first states)': an earlier version stepped it from the rollout's first four "
+        f"states only, near the resting reset pose, which on MuJoCo Warp (whose work grows "
+        f"with the contacts a state has) can be cheaper than the later ones the env step was "
+        f"timed on; '(from rest)': from the resting reset state, where the solver can stop "
+        f"before its iteration cap (older rows without a raw column measured one physics "
+        f"step per call). Compile column: batched "
         f"reset / env step / raw step. Peak device memory: {payload['memory']}\n"
+        + _overflow_note(payload["results"])
     )
     return md
+
+
+def _overflow_note(results: list[dict]) -> str:
+    """The summary's line on MuJoCo Warp's buffer overflows, for rows that counted them."""
+    counted = [r for r in results if "physics_overflow_worlds" in r]
+    if not counted:
+        return ""
+    bad = [
+        f"{r['task']} N={r['n']}: {r['physics_overflow_worlds']}"
+        for r in counted
+        if r["physics_overflow_worlds"]
+    ]
+    verdict = "overflowed in " + "; ".join(bad) if bad else "no world overflowed in any row"
+    return (
+        f"\nMuJoCo Warp rows: worlds whose contact or constraint buffers overflowed in any "
+        f"step of the timed rollout (their physics dropped contacts): {verdict}.\n"
+    )
 
 
 def plot(payload: dict, path: pathlib.Path) -> bool:
@@ -322,6 +426,9 @@ def main(argv=None) -> None:
             if "raw_env_steps_per_s" in r
             else "no raw loop"
         )
+        if "physics_overflow_worlds" in r:
+            baseline += f"; overflowed worlds {r['physics_overflow_worlds']}"
+
         print(
             f"{name} [{label}] N={n}: {r['env_steps_per_s']:,.0f} env steps/s, {baseline}; "
             f"compile step {r['compile_s']['step']:.1f} s; mem {r['memory']}",

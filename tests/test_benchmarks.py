@@ -329,6 +329,10 @@ def test_campaign_stages_check_their_input_and_both_runs_two_resumable_stages(tm
     dry = campaign("envs-hand-warp", str(tmp_path), DRY_RUN="1")
     assert dry.returncode == 0 and "--tasks HandManipulateBlockRotateXYZ" in dry.stdout
     assert "--impl warp jax" in dry.stdout and "--sizes 16384" in dry.stdout
+    dry = campaign("push-warp", str(tmp_path), DRY_RUN="1")
+    assert dry.returncode == 0 and "--env FetchPush" in dry.stdout
+    assert "--env-option impl=warp" in dry.stdout and "--tag n512-warp" in dry.stdout
+    assert "side_by_side" not in dry.stdout
     dry = campaign("short", str(tmp_path), DRY_RUN="1")
     samplers_line, envs_line = dry.stdout.splitlines()
     assert samplers_line.startswith("timeout 150 python3 benchmarks/samplers.py")
@@ -884,3 +888,43 @@ def test_envs_without_the_raw_loop_says_so_in_its_row_and_table(monkeypatch, tmp
     assert calls == [False]
     md = next(tmp_path.glob("envs-*.md")).read_text()
     assert "| FetchPush | 2 | physics=reference | 10 | 200 | - | 1.0 / 2.0 / - |" in md
+
+
+def test_env_and_raw_are_timed_alternately_from_the_same_rollout_states():
+    """The raw loop must step exactly the states the timed env steps started from (a raw
+    loop stepped from the rollout's first states only was cheaper on MuJoCo Warp than the
+    later states the env was timed on), and overflow counts every world flagged in any
+    step, read outside the timed calls."""
+    from typing import NamedTuple
+
+    import jax.numpy as jnp
+
+    from benchmarks import envs as envs_bench
+
+    class S(NamedTuple):
+        pipeline_state: jnp.ndarray
+        obs: dict
+        info: dict
+
+    started, raw_in = [], []
+
+    def step(s, a):
+        started.append(float(s.pipeline_state[0]))
+        d = s.pipeline_state + a
+        return S(d, {"observation": d}, {"physics_overflow": d > 3.5})
+
+    def raw(d):
+        raw_in.append(float(d[0]))
+        return d * 2.0
+
+    s0 = S(jnp.array([0.0, 0.5]), {"observation": jnp.zeros(2)}, {})
+    out = envs_bench.time_env_and_raw(
+        step, raw, s0, [jnp.ones(2)], budget_s=0.0, warmup=2, min_repeats=3,
+        overflow=lambda s: s.info["physics_overflow"],
+    )  # fmt: skip
+    assert raw_in == started == [0.0, 1.0, 2.0, 3.0, 4.0]  # 2 warm-up + 3 timed rounds
+    assert out["env"]["repeats"] == out["raw"]["repeats"] == 3
+    assert out["overflow_worlds"] == 2 and out["finite"]  # world 0 at 4.0 and 5.0, world 1
+    env_only = envs_bench.time_env_and_raw(step, None, s0, [jnp.ones(2)], budget_s=0.0)
+    assert env_only["raw"] is None and env_only["overflow_worlds"] is None
+    assert env_only["env"]["repeats"] == 5
