@@ -45,7 +45,8 @@
 #   envs-hand-warp  the same for HandManipulateBlockRotateXYZ, "fast" preset, N = 16,384
 #   push-warp    the push stage's FetchPush run (her, 3 seeds, 280 s, the same sizes) on MuJoCo
 #                Warp (impl=warp, naconmax filled in by train.py), without SB3: time to 0.95
-#                where the env step is ~9x faster than on MJX's JAX code (warp-lang from runs/wq)
+#                on physics whose env step ran 9.5x MJX's JAX code's at N = 16,384 (H100);
+#                the run steps 3 x 512 worlds (warp-lang from runs/wq)
 #   compile      FetchPush epoch program at the push stage's sizes (one seed), test episodes
 #                in a separate vs a shared rollout (benchmarks/compile.py; two compiles)
 #   pnp-her      FetchPickAndPlace, her, 3 seeds, the push stage's sizes (curve against

@@ -891,10 +891,10 @@ def test_envs_without_the_raw_loop_says_so_in_its_row_and_table(monkeypatch, tmp
 
 
 def test_env_and_raw_are_timed_alternately_from_the_same_rollout_states():
-    """The raw loop must step exactly the states the timed env steps started from (a raw
-    loop stepped from the rollout's first states only was cheaper on MuJoCo Warp than the
-    later states the env was timed on), and overflow counts every world flagged in any
-    step, read outside the timed calls."""
+    """The raw loop must step exactly the states the timed env steps started from (on
+    MuJoCo Warp, whose work follows a state's contacts, a raw loop stepped from the
+    rollout's first states only can be cheaper than the later states the env was timed on),
+    and overflow counts every world flagged in any step, read outside the timed calls."""
     from typing import NamedTuple
 
     import jax.numpy as jnp
