@@ -179,7 +179,7 @@ def time_call(
         t0 = time.perf_counter()
         jax.block_until_ready(fn(*args))
         times.append(time.perf_counter() - t0)
-    return _summary(times)
+    return summary(times)
 
 
 def per_unit(timing: dict[str, float], count: int) -> dict[str, float]:
@@ -195,10 +195,11 @@ def time_python(fn: Callable[[], Any], repeats: int) -> dict[str, float]:
         t0 = time.perf_counter()
         fn()
         times.append(time.perf_counter() - t0)
-    return _summary(times)
+    return summary(times)
 
 
-def _summary(times: list[float]) -> dict[str, float]:
+def summary(times: list[float]) -> dict[str, float]:
+    """Median / p10 / p90 seconds and the repeat count of wall times ``times``."""
     times = sorted(times)
     return {
         "median_s": statistics.median(times),

@@ -153,7 +153,7 @@ if [ -z "${DRY_RUN:-}" ] && ! python3 -c "import mujoco.mjx" 2>/dev/null; then
     install /tmp/site runs/wq/*.whl
   fi
 fi
-if [[ $stage == warp-physics || $stage == envs-warp || $stage == envs-hand-warp || $stage == push-warp ]] && [ -z "${DRY_RUN:-}" ] \
+if [[ $stage == *warp* ]] && [ -z "${DRY_RUN:-}" ] \
   && ! python3 -c "import warp" 2>/dev/null; then
   shipped=(runs/wq/*.whl)
   if [ ! -f "${shipped[0]}" ]; then
@@ -172,8 +172,9 @@ envs="python3 benchmarks/envs.py --out $out --append --budget 1.0"
 # 539 = 40 x 512 / 38 gradient steps of its batch: the same replay ratio, with the targets
 # updated every 40 steps as in the reference's cycle (without it, 2026-12-14: no learning in
 # 1.2M FetchPush env steps a seed, the targets moving once per 539 steps).
-big="--tag n512 --set train.num_envs=512 --set train.cycles_per_epoch=4 --set train.grad_steps_per_cycle=539
+n512="--set train.num_envs=512 --set train.cycles_per_epoch=4 --set train.grad_steps_per_cycle=539
   --set train.target_update_every=40"
+big="--tag n512 $n512"
 long="--resume runs/campaign/$stage --compile-cache runs/xla --gymnasium-eval $gym_eval"
 case $stage in
   reach) run $train --env FetchReach --env-option physics=fast --epochs 5 ;;
@@ -188,7 +189,7 @@ case $stage in
           $train_args --env FetchPush --env-option physics=fast --seeds 3 \
           --epochs 60 --time-budget 280 $big ;;
   push-warp) run $train --env FetchPush --env-option physics=fast --env-option impl=warp \
-          --seeds 3 --epochs 60 --time-budget 280 $big --tag n512-warp ;;
+          --seeds 3 --epochs 60 --time-budget 280 --tag n512-warp $n512 ;;
   envs-fetch) run $envs --tasks FetchPush --physics fast --sizes 1536 16384 --contacts all touched ;;
   envs-solver) run $envs --tasks FetchPush --physics fast --sizes 16384 --ls-iterations 10 4 \
          --contacts all touched

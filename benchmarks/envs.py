@@ -67,8 +67,8 @@ def _compile(fn, *args):
 
 RAW_FROM = "the env's timed states, alternating"
 """``raw_from`` of rows whose raw loop was timed by :func:`time_env_and_raw`; earlier rows
-say ``"env-visited states"`` (the env's first four states, mostly from its untimed warm-up)
-or nothing (the resting reset state)."""
+say ``"env-visited states"`` (the env's first four states, two of them from its untimed
+warm-up) or nothing (the resting reset state)."""
 
 
 def time_env_and_raw(
@@ -137,8 +137,8 @@ def time_env_and_raw(
             jax.block_until_ready(flagged)
         rounds += 1
     return {
-        "env": _common._summary(env_times),
-        "raw": _common._summary(raw_times) if raw is not None else None,
+        "env": _common.summary(env_times),
+        "raw": _common.summary(raw_times) if raw is not None else None,
         "overflow_worlds": None if flagged is None else int(jnp.sum(flagged)),
         "finite": bool(jnp.all(jnp.isfinite(state.obs["observation"]))),
     }
