@@ -56,6 +56,11 @@
 #   hand-dtgsh   (these four resume: call a stage again on the warm machine to extend its run;
 #                BUDGET=SECONDS sets their training time per call, default 240; GYM_EVAL=N
 #                scores the final policies in gymnasium-robotics' env, N episodes a seed)
+#   pnp-her-warp, pnp-dtgsh-warp, hand-her-warp, hand-dtgsh-warp
+#                the four resumable runs on MuJoCo Warp (impl=warp; warp-lang from runs/wq):
+#                Hand epochs took 8.2 s (her) and 12.1 s (dtgsh) there against 22 s and 29 s
+#                on MJX's JAX code (H200); the first epoch of a machine whose Warp kernel
+#                cache is empty built the kernels for 83 s (train.py now times that apart)
 #   pnp-both     pnp-her and pnp-dtgsh (hand-her and hand-dtgsh) at once, two processes on
 #   hand-both    the one GPU, each with 45 % of its memory: one call's start, cache loads and
 #                budget serve both curves. They do not fill each other's idle time: Hand
@@ -73,7 +78,8 @@ stage=${1:?usage: campaign.sh STAGE [OUT]}
 out=${2:-${OUT:-benchmarks/results}}
 self="$(cd "$(dirname "$0")" && pwd)/$(basename "$0")"
 stages="reach reach-side push envs-fetch envs-solver envs-hand dpp samplers compile pnp-her pnp-dtgsh hand-her
-  hand-dtgsh pnp-both hand-both parts warp-physics envs-warp envs-hand-warp push-warp short"
+  hand-dtgsh pnp-both hand-both parts warp-physics envs-warp envs-hand-warp push-warp pnp-her-warp
+  pnp-dtgsh-warp hand-her-warp hand-dtgsh-warp short"
 stages=$(echo $stages)
 if [[ " $stages " != *" $stage "* ]]; then  # before any install or compile
   echo "unknown stage '$stage'; stages: $stages" >&2
@@ -219,6 +225,12 @@ case $stage in
   hand-her|hand-dtgsh) run $train --env HandManipulateBlockRotateXYZ --env-option physics=fast \
          --seeds 3 --sampler "${stage#hand-}" --epochs 60 --time-budget "$budget" $big $long \
          ${BESIDE:+--beside "$BESIDE"} ${NO_PLOT:+--no-plot} ;;
+  pnp-her-warp|pnp-dtgsh-warp|hand-her-warp|hand-dtgsh-warp)
+    run_of=${stage%-warp}  # pnp-her, ...: the same run, on MuJoCo Warp
+    task=$([ "${run_of%%-*}" = pnp ] && echo FetchPickAndPlace || echo HandManipulateBlockRotateXYZ)
+    run $train --env "$task" --env-option physics=fast --env-option impl=warp --seeds 3 \
+         --sampler "${run_of#*-}" --epochs 60 --time-budget "$budget" --tag n512-warp $n512 \
+         $long ;;
   pnp-both|hand-both)
     task=${stage%-both} pids=() rc=0
     child() {  # child STAGE OTHER: one of the two runs, 45 % of the GPU's memory each

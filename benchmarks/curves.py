@@ -77,6 +77,8 @@ def load(paths) -> tuple[str, list[dict]]:
                 {
                     "sampler": r["sampler"],
                     "device": payload["device"]["device_kind"],
+                    # MJX's JAX code or MuJoCo Warp: the same physics, at different speeds
+                    "impl": (r.get("env_options") or {}).get("impl", "jax"),
                     "file": path.name,
                     "episode_length": r["episode_length"],
                     "curve": r["curve"],
@@ -110,6 +112,7 @@ def summarise(env: str, runs: list[dict]) -> dict:
             {
                 "sampler": r["sampler"],
                 "device": r["device"],
+                "impl": r["impl"],
                 "beside": r["beside"],
                 "file": r["file"],
                 "epochs": fin["epoch"],
@@ -127,6 +130,7 @@ def summarise(env: str, runs: list[dict]) -> dict:
         "common_env_steps_per_seed": common,
         "reference_env_steps_per_seed": REFERENCE_EPISODES * runs[0]["episode_length"],
         "one_card": len({r["device"] for r in runs}) == 1,
+        "one_impl": len({r["impl"] for r in runs}) == 1,
         "runs": rows,
     }
 
@@ -137,6 +141,7 @@ def markdown(summary: dict) -> str:
         [
             r["sampler"],
             r["device"],
+            r.get("impl", "jax"),
             "; ".join(r["beside"]) or "alone",
             r["epochs"],
             f"{r['env_steps_per_seed'] / 1e6:.2f}M",
@@ -166,6 +171,7 @@ def markdown(summary: dict) -> str:
                 [
                     "sampler",
                     "card",
+                    "MJX impl",
                     "device shared with",
                     "epochs",
                     "env steps a seed",
@@ -198,7 +204,9 @@ def plot(summary: dict, runs: list[dict], path: Path) -> bool:
     fig, axes = plt.subplots(1, panels, figsize=(5 * panels, 3.6), squeeze=False)
     axes = axes[0]
     for r in runs:
-        label = r["sampler"] if summary["one_card"] else f"{r['sampler']} ({r['device']})"
+        tags = [] if summary["one_impl"] else [r["impl"]]
+        tags += [] if summary["one_card"] else [r["device"]]
+        label = r["sampler"] + (f" ({', '.join(tags)})" if tags else "")
         colour = _common.plot_success(axes, r["curve"], label)
         pub = PUBLISHED.get(summary["env"], {}).get(r["sampler"])
         if pub is not None:  # where the paper's figure stands: after its 50 epochs

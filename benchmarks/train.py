@@ -7,7 +7,8 @@ One run on the default JAX device:
 
 1. builds the run exactly as ``jaxher train`` would (the backend's defaults, then
    ``--set`` overrides), with ``--seeds`` seeds vmapped in one program;
-2. compiles one epoch ahead of time (compile time reported apart);
+2. compiles one epoch ahead of time (compile time reported apart; on MuJoCo Warp, the first
+   launch of its kernels too, which the compile does not reach);
 3. trains epoch by epoch, recording test success against env steps and against training
    wall-clock, and the time to reach ``--target`` median success;
 4. times the pieces of a cycle on their own on the final state — the rollout of
@@ -265,6 +266,25 @@ def _restore(directory: Path, state, record, seeds: int):
     return state, {**saved, **current, "complete": False, "pieces": None}
 
 
+def _warp_first_launch(env, worlds: int) -> float:
+    """Seconds of a first batched ``reset`` and env ``step`` of ``worlds`` worlds on MuJoCo Warp.
+
+    Warp builds its CUDA kernels (or loads them from its kernel cache, ``~/.cache/warp``) at
+    their first launch, which XLA's ahead-of-time compile does not reach: on a machine with an
+    empty cache that took 83 s of HandManipulateBlockRotateXYZ's first epoch (H200,
+    2026-12-21). The figure includes the XLA compiles of the two small programs (seconds).
+    """
+    import jax
+    import jax.numpy as jnp
+
+    keys = jax.random.split(jax.random.key(0), worlds)
+    t0 = time.perf_counter()
+    state = jax.jit(jax.vmap(env.reset))(keys)
+    actions = jnp.zeros((worlds, env.action_size))
+    jax.block_until_ready(jax.jit(jax.vmap(env.step))(state, actions))
+    return time.perf_counter() - t0
+
+
 def _run_one(args, backend, sampler, on_epoch=lambda record: None):
     """Trains one sampler (``--seeds`` vmapped) and times its pieces; returns a record.
 
@@ -291,11 +311,18 @@ def _run_one(args, backend, sampler, on_epoch=lambda record: None):
     state = jax.jit(jax.vmap(trainer.init))(k_init)
     epoch_keys = lambda e: jax.vmap(jax.random.fold_in, in_axes=(0, None))(k_run, e)
 
+    # Before the epoch's compile, so that neither the compile time nor the first epoch carries
+    # MuJoCo Warp's kernel builds.
+    first_launch_s = _warp_first_launch(env, t_cfg.num_envs) if env.backend == "warp" else None
     t0 = time.perf_counter()
     run_epoch = jax.jit(jax.vmap(trainer.run_epoch), donate_argnums=0)
     compiled = run_epoch.lower(state, epoch_keys(0)).compile()
     compile_s = time.perf_counter() - t0
-    print(f"{t_cfg.env}/{sampler} on {backend}: {n} seed(s), compile {compile_s:.1f} s", flush=True)
+    launch = "" if first_launch_s is None else f" (+ {first_launch_s:.1f} s Warp first launch)"
+    print(
+        f"{t_cfg.env}/{sampler} on {backend}: {n} seed(s), compile {compile_s:.1f} s{launch}",
+        flush=True,
+    )
 
     record = {
         "sampler": sampler,
@@ -303,6 +330,7 @@ def _run_one(args, backend, sampler, on_epoch=lambda record: None):
         "config": dataclasses.asdict(cfg),
         "episode_length": d.episode_length,
         "compile_s": compile_s,
+        "warp_first_launch_s": first_launch_s,
         "reached_target": None,
         "curve": [],
         "pieces": None,
@@ -315,7 +343,12 @@ def _run_one(args, backend, sampler, on_epoch=lambda record: None):
     if saved is not None:
         state, record = _restore(saved, state, record, n)
     record["invocations"].append(
-        {"start_epoch": len(record["curve"]), "compile_s": compile_s, "beside": args.beside}
+        {
+            "start_epoch": len(record["curve"]),
+            "compile_s": compile_s,
+            "warp_first_launch_s": first_launch_s,
+            "beside": args.beside,
+        }
     )
     curve, reached = record["curve"], record["reached_target"]
     wall = curve[-1]["wall_s"] if curve else 0.0
@@ -398,7 +431,12 @@ def _markdown(args, payload, runs):
         rows.append(
             [
                 r["sampler"] + ("" if r.get("complete", True) else " (partial)"),
-                f"{r['compile_s']:.1f} s",
+                f"{r['compile_s']:.1f} s"
+                + (
+                    f" + {r['warp_first_launch_s']:.1f} s Warp first launch"
+                    if r.get("warp_first_launch_s") is not None
+                    else ""
+                ),
                 f"{fin['test_success_median']:.3f} (epoch {fin['epoch']}, {fin['wall_s']:.1f} s)",
                 f"{hit['wall_s']:.1f} s / epoch {hit['epoch']} / {hit['env_steps_per_seed']:.0f}"
                 if hit

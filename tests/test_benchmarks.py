@@ -188,6 +188,7 @@ def test_train_benchmark_resumed_over_two_invocations_is_the_uninterrupted_run(
     assert [i["beside"] for i in run["invocations"]] == [None, "x-run"]
     md = path.with_suffix(".md").read_text()
     assert "from epoch 0" in md and "the device alone" in md and "beside x-run" in md
+    assert run["warp_first_launch_s"] is None and "Warp first launch" not in md
     # 2 seeds x replay.capacity=2000 transitions, each at least an observation's float32s
     assert run["state_bytes"] > 2 * 2000 * 4 and "Memory: her: state 0.00" in md
     walls = [c["wall_s"] for c in run["curve"]]
@@ -213,6 +214,32 @@ def test_train_benchmark_resumed_over_two_invocations_is_the_uninterrupted_run(
     assert [c["epoch"] for c in third["runs"][0]["curve"]] == [1, 2, 3, 4]
     assert beside == [[]]  # epoch 3's checkpoint was gone when epoch 4's was written
     assert sorted(p.name for p in (tmp_path / "saved" / "her" / "state").iterdir()) == ["4"]
+
+
+def test_train_benchmark_times_warps_first_launch_apart_from_compile_and_epochs(
+    tmp_path, monkeypatch
+):
+    # MuJoCo Warp builds its kernels at their first launch, which the epoch's ahead-of-time
+    # compile does not reach: an env on Warp gets that launch timed before the compile and
+    # reported beside it. A PointReach that says it is on Warp stands in for one.
+    import envs
+    from benchmarks import train as train_bench
+
+    launched, first_launch = [], train_bench._warp_first_launch
+
+    def spy(env, worlds):
+        launched.append((env.backend, worlds))
+        return first_launch(env, worlds)
+
+    monkeypatch.setattr(train_bench, "_warp_first_launch", spy)
+    monkeypatch.setattr(type(envs.make("PointReach")), "backend", property(lambda _: "warp"))
+    payload, path = train_bench.run([*TRAIN_TINY, "--epochs", "1", "--out", str(tmp_path)])
+    run = payload["runs"][0]
+    assert launched == [("warp", 4)]  # once, over one seed's worlds (train.num_envs=4)
+    assert run["warp_first_launch_s"] > 0
+    assert run["invocations"][0]["warp_first_launch_s"] == run["warp_first_launch_s"]
+    md = path.with_suffix(".md").read_text()
+    assert f"{run['compile_s']:.1f} s + {run['warp_first_launch_s']:.1f} s Warp first launch" in md
 
 
 def test_train_benchmark_resume_frees_the_fresh_state_before_restoring_the_saved_one(tmp_path):
@@ -333,6 +360,14 @@ def test_campaign_stages_check_their_input_and_both_runs_two_resumable_stages(tm
     assert dry.returncode == 0 and "--env FetchPush" in dry.stdout
     assert "--env-option impl=warp" in dry.stdout and "--tag n512-warp" in dry.stdout
     assert "side_by_side" not in dry.stdout
+    for stage, env, sampler in (
+        ("hand-dtgsh-warp", "HandManipulateBlockRotateXYZ", "dtgsh"),
+        ("pnp-her-warp", "FetchPickAndPlace", "her"),
+    ):
+        dry = campaign(stage, str(tmp_path), DRY_RUN="1")
+        assert dry.returncode == 0 and f"--env {env} " in dry.stdout
+        assert f"--sampler {sampler} " in dry.stdout and "--env-option impl=warp" in dry.stdout
+        assert f"--resume runs/campaign/{stage} " in dry.stdout  # not the JAX run's
     dry = campaign("short", str(tmp_path), DRY_RUN="1")
     samplers_line, envs_line = dry.stdout.splitlines()
     assert samplers_line.startswith("timeout 150 python3 benchmarks/samplers.py")
@@ -563,11 +598,19 @@ def test_curves_compare_runs_at_the_env_steps_all_reached_and_refuse_mixed_input
     assert summary["reference_env_steps_per_seed"] == 50 * 50 * 2 * 16 * 50
     md = out.with_suffix(".md").read_text()
     assert (
-        "| her | GPU A | alone | 3 | 0.00M | 30 s | 0.500 (0.40, 0.50, 0.60) | 0.300 (epoch 2) |"
-        in md
+        "| her | GPU A | jax | alone | 3 | 0.00M | 30 s | 0.500 (0.40, 0.50, 0.60) "
+        "| 0.300 (epoch 2) |" in md
     )
-    assert "| dtgsh | GPU A | pnp-her | 2 |" in md  # once, however many calls it shared
+    assert "| dtgsh | GPU A | jax | pnp-her | 2 |" in md  # once, however many calls it shared
     assert "compare across rows (one card) that had the same company" in md
+
+    assert summary["one_impl"]
+    on_warp = json.loads((tmp_path / "a.json").read_text())
+    on_warp["runs"][0]["env_options"] = {"physics": "fast", "impl": "warp"}
+    (tmp_path / "w.json").write_text(json.dumps(on_warp))
+    summary = curves.summarise(*curves.load([her, str(tmp_path / "w.json")]))
+    assert [r["impl"] for r in summary["runs"]] == ["jax", "warp"] and not summary["one_impl"]
+    assert "| her | GPU A | warp | alone | 3 |" in curves.markdown(summary)
 
     other_card = _train_file(tmp_path / "c.json", "FetchPickAndPlace", "her", "GPU B", [0.1])
     md = curves.markdown(curves.summarise(*curves.load([dtgsh, other_card])))
