@@ -152,12 +152,19 @@ def bench_task(
         mode = default_batching(env)  # lax.map for MJX's JAX code on a CPU, else vmap
     keys = jax.random.split(jax.random.key(0), n)
     reset, t_reset = _compile(over_envs(env.reset, mode), keys)
+    # First calls timed apart: MuJoCo Warp builds its kernels at their first launch (or loads
+    # them from its kernel cache), which XLA's compile above does not reach.
+    t0 = time.perf_counter()
     state = jax.block_until_ready(reset(keys))
+    first_reset = time.perf_counter() - t0
     actions = [
         jax.random.uniform(jax.random.key(i), (n, env.action_size), minval=-1.0, maxval=1.0)
         for i in range(4)
     ]
     step, t_step = _compile(over_envs(env.step, mode), state, actions[0])
+    t0 = time.perf_counter()
+    jax.block_until_ready(step(state, actions[0]))  # not donated: the rollout starts at state
+    first_step = time.perf_counter() - t0
     substeps = env.config.n_substeps
 
     # Imported here, after ``envs`` (which imports MJX quietly): a module-level import ahead
@@ -211,6 +218,7 @@ def bench_task(
         "env_step_time": env_t,
         **baseline,
         "compile_s": {"reset": t_reset, "step": t_step, **({"raw_step": t_raw} if raw else {})},
+        "first_call_s": {"reset": first_reset, "step": first_step},
         "finite": timing["finite"],
         "memory": _common.device_memory(),
         "nv": int(env.mj_model.nv),
@@ -234,6 +242,12 @@ def render(payload: dict) -> str:
         )
         return f"{r['raw_env_steps_per_s']:,.0f} ({100 * r['wrapper_overhead']:+.0f}%){rest}"
 
+    def first_calls(r):  # Warp's kernel builds (JAX rows: a step's time, not worth a column)
+        first = r.get("first_call_s")
+        if first is None or r.get("overrides", {}).get("impl") != "warp":
+            return ""
+        return f"; first calls {first['reset']:.1f} / {first['step']:.1f}"
+
     rows = [
         [
             r["task"],
@@ -243,7 +257,8 @@ def render(payload: dict) -> str:
             f"{r['env_physics_steps_per_s']:,.0f}",
             overhead(r),
             f"{r['compile_s']['reset']:.1f} / {r['compile_s']['step']:.1f} / "
-            + (f"{r['compile_s']['raw_step']:.1f}" if "raw_step" in r["compile_s"] else "-"),
+            + (f"{r['compile_s']['raw_step']:.1f}" if "raw_step" in r["compile_s"] else "-")
+            + first_calls(r),
             mib(r),
             (r.get("run") or payload).get("date", "-")[:10],
         ]
@@ -283,8 +298,10 @@ def render(payload: dict) -> str:
         f"timed on; '(from rest)': from the resting reset state, where the solver can stop "
         f"before its iteration cap (older rows without a raw column measured one physics "
         f"step per call). Compile column: batched "
-        f"reset / env step / raw step. Peak device memory: {payload['memory']}\n"
-        + _overflow_note(payload["results"])
+        f"reset / env step / raw step, XLA's lowering and compile; MuJoCo Warp rows then give "
+        f"the first calls of the reset and the env step, seconds that build Warp's kernels "
+        f"(or load them from its kernel cache, ~/.cache/warp) at their first launch. Peak "
+        f"device memory: {payload['memory']}\n" + _overflow_note(payload["results"])
     )
     return md
 

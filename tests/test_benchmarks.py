@@ -931,6 +931,13 @@ def test_envs_without_the_raw_loop_says_so_in_its_row_and_table(monkeypatch, tmp
     assert calls == [False]
     md = next(tmp_path.glob("envs-*.md")).read_text()
     assert "| FetchPush | 2 | physics=reference | 10 | 200 | - | 1.0 / 2.0 / - |" in md
+    assert "; first calls" not in md  # a JAX row's first call is one step's time
+    # On MuJoCo Warp the first calls build its kernels: the row shows them.
+    payload = json.loads(next(tmp_path.glob("envs-*.json")).read_text())
+    (row,) = payload["results"]
+    row["overrides"]["impl"] = "warp"
+    row["first_call_s"] = {"reset": 41.5, "step": 38.25}
+    assert "| 1.0 / 2.0 / -; first calls 41.5 / 38.2 |" in envs_bench.render(payload)
 
 
 def test_env_and_raw_are_timed_alternately_from_the_same_rollout_states():
