@@ -219,18 +219,14 @@ case $stage in
          $big ;;
   # Repeated calls on one warm machine continue the run (runs/ is git-ignored, so it stays
   # there between calls); a fresh machine starts it again (see "invocations" in the JSON).
-  pnp-her|pnp-dtgsh) run $train --env FetchPickAndPlace --env-option physics=fast --seeds 3 \
-         --sampler "${stage#pnp-}" --epochs 60 --time-budget "$budget" $big $long \
-         ${BESIDE:+--beside "$BESIDE"} ${NO_PLOT:+--no-plot} ;;
-  hand-her|hand-dtgsh) run $train --env HandManipulateBlockRotateXYZ --env-option physics=fast \
-         --seeds 3 --sampler "${stage#hand-}" --epochs 60 --time-budget "$budget" $big $long \
-         ${BESIDE:+--beside "$BESIDE"} ${NO_PLOT:+--no-plot} ;;
-  pnp-her-warp|pnp-dtgsh-warp|hand-her-warp|hand-dtgsh-warp)
-    run_of=${stage%-warp}  # pnp-her, ...: the same run, on MuJoCo Warp
+  pnp-her|pnp-dtgsh|hand-her|hand-dtgsh|pnp-her-warp|pnp-dtgsh-warp|hand-her-warp|hand-dtgsh-warp)
+    run_of=${stage%-warp}  # pnp-her-warp: pnp-her's run on MuJoCo Warp
     task=$([ "${run_of%%-*}" = pnp ] && echo FetchPickAndPlace || echo HandManipulateBlockRotateXYZ)
-    run $train --env "$task" --env-option physics=fast --env-option impl=warp --seeds 3 \
-         --sampler "${run_of#*-}" --epochs 60 --time-budget "$budget" --tag n512-warp $n512 \
-         $long ;;
+    sizes=$([ "$run_of" = "$stage" ] && echo "$big" \
+      || echo "--env-option impl=warp --tag n512-warp $n512")
+    run $train --env "$task" --env-option physics=fast $sizes --seeds 3 \
+         --sampler "${run_of#*-}" --epochs 60 --time-budget "$budget" $long \
+         ${BESIDE:+--beside "$BESIDE"} ${NO_PLOT:+--no-plot} ;;
   pnp-both|hand-both)
     task=${stage%-both} pids=() rc=0
     child() {  # child STAGE OTHER: one of the two runs, 45 % of the GPU's memory each

@@ -141,7 +141,7 @@ def markdown(summary: dict) -> str:
         [
             r["sampler"],
             r["device"],
-            r.get("impl", "jax"),
+            r["impl"],
             "; ".join(r["beside"]) or "alone",
             r["epochs"],
             f"{r['env_steps_per_seed'] / 1e6:.2f}M",
