@@ -101,6 +101,11 @@ def at_env_steps(curve, steps: float) -> dict | None:
     return below[-1] if below else None
 
 
+def first_reaching(curve, success: float) -> dict | None:
+    """The first epoch of ``curve`` whose median test success is >= ``success`` (None: none)."""
+    return next((c for c in curve if c["test_success_median"] >= success), None)
+
+
 def summarise(env: str, runs: list[dict]) -> dict:
     common = min(r["curve"][-1]["env_steps_per_seed"] for r in runs)
     published = PUBLISHED.get(env, {})
@@ -108,6 +113,7 @@ def summarise(env: str, runs: list[dict]) -> dict:
     for r in runs:
         fin, eq = r["curve"][-1], at_env_steps(r["curve"], common)
         pub = published.get(r["sampler"])
+        hit = None if pub is None else first_reaching(r["curve"], pub[0])
         rows.append(
             {
                 "sampler": r["sampler"],
@@ -123,6 +129,11 @@ def summarise(env: str, runs: list[dict]) -> dict:
                 "at_common_steps_median": None if eq is None else eq["test_success_median"],
                 "at_common_steps_epoch": None if eq is None else eq["epoch"],
                 "published": None if pub is None else {"mean": pub[0], "std": pub[1]},
+                # Where the run first matched the published final figure: the paper's claim
+                # in this run's epochs, seconds and env steps.
+                "reached_published": None
+                if hit is None
+                else {k: hit[k] for k in ("epoch", "wall_s", "env_steps_per_seed")},
             }
         )
     return {
@@ -151,6 +162,7 @@ def markdown(summary: dict) -> str:
             else f"{r['at_common_steps_median']:.3f} (epoch {r['at_common_steps_epoch']})",
             "-" if r["published"] is None
             else f"{r['published']['mean']:.2f} +- {r['published']['std']:.2f}",
+            _reached(r),
             f"`{r['file']}`",
         ]
         for r in s["runs"]
@@ -179,6 +191,7 @@ def markdown(summary: dict) -> str:
                     "final median (seeds)",
                     f"median at {s['common_env_steps_per_seed'] / 1e6:.2f}M env steps a seed",
                     "DTGSH Table 1 (50 epochs)",
+                    "first median >= Table 1's mean (epoch, training, env steps a seed)",
                     "file",
                 ],
                 rows,
@@ -191,6 +204,14 @@ def markdown(summary: dict) -> str:
     )
 
 
+def _reached(row: dict) -> str:
+    hit = row.get("reached_published")  # absent in a summary written before the column
+    if hit is None:
+        return "-" if row["published"] is None else "not reached"
+    steps = hit["env_steps_per_seed"] / 1e6
+    return f"epoch {hit['epoch']}, {hit['wall_s']:.0f} s, {steps:.2f}M"
+
+
 def plot(summary: dict, runs: list[dict], path: Path) -> bool:
     try:
         import matplotlib
@@ -201,7 +222,7 @@ def plot(summary: dict, runs: list[dict], path: Path) -> bool:
 
     # Seconds on different cards are not comparable: then the env steps panel alone.
     panels = 2 if summary["one_card"] else 1
-    fig, axes = plt.subplots(1, panels, figsize=(5 * panels, 3.6), squeeze=False)
+    fig, axes = plt.subplots(1, panels, figsize=(5 * panels + 2.8, 3.6), squeeze=False)
     axes = axes[0]
     for r in runs:
         tags = [] if summary["one_impl"] else [r["impl"]]
@@ -213,13 +234,18 @@ def plot(summary: dict, runs: list[dict], path: Path) -> bool:
             x = summary["reference_env_steps_per_seed"]
             axes[0].errorbar(x, pub[0], yerr=pub[1], color=colour, marker="x", capsize=3)
     _common.style_success_axes(axes)
-    axes[0].legend(
-        loc="upper left", fontsize=8, title="x: DTGSH Table 1, 50 epochs", title_fontsize=7
+    # Beside the panels: with six runs a legend inside covers the curves' middle.
+    axes[-1].legend(
+        loc="upper left",
+        bbox_to_anchor=(1.02, 1.0),
+        fontsize=8,
+        title="x: DTGSH Table 1, 50 epochs",
+        title_fontsize=7,
     )
     sep = " " if panels == 2 else "\n"
     fig.suptitle(f"{summary['env']}{sep}(median of seeds, band = min-max)")
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
+    fig.savefig(path, dpi=110, bbox_inches="tight")
     plt.close(fig)
     return True
 

@@ -2,16 +2,17 @@
 
 The device machine lacks mujoco, mujoco-mjx, warp-lang, brax (``envs`` builds on its ``Env``),
 jaxopt (which brax imports), trimesh (MJX's meshes) and gymnasium-robotics (for the assets):
-``WARP_STAGES_NEED``, checked before anything is packed. Together their wheels are ~190 MB,
-three calls' worth of the 64 MiB a call carries. Most of that is deflate-compressed shared
-objects (warp.so alone is 278 MiB unpacked) and assets no jaxher env reads (gymnasium-robotics'
-Adroit and Kitchen models). This script rewrites each wheel with the members it lists in
-``DROP`` left out (and their RECORD rows), LZMA-compressed (a zip method pip reads), bundles
-the wheels in one tar and splits that with ``benchmarks/split_wheel.sh`` into ``.wq/1``,
-``.wq/2``, ...: two calls for the Warp stages' wheels instead of four. The campaign's ``parts``
-stage joins the parts on the warm machine, checks the SHA-256 and unpacks the wheels into
-``runs/wq``, from where every later stage of that machine installs them with no ``carry`` at
-all::
+``WARP_STAGES_NEED``; a training stage's evaluation in gymnasium-robotics' own env also needs
+gymnasium, glfw and pettingzoo, ``GYMNASIUM_EVAL_NEEDS``. Both are checked before packing.
+Together their wheels are ~190 MB, three calls' worth of the 64 MiB a call carries. Most of
+that is deflate-compressed shared objects (warp.so alone is 278 MiB unpacked) and assets no
+jaxher env reads (gymnasium-robotics' Adroit and Kitchen models). This script rewrites each
+wheel with the members it lists in ``DROP`` left out (and their RECORD rows), LZMA-compressed
+(a zip method pip reads), bundles the wheels in one tar and splits that with
+``benchmarks/split_wheel.sh`` into ``.wq/1``, ``.wq/2``, ...: two calls for the Warp stages'
+wheels instead of four. The campaign's ``parts`` stage joins the parts on the warm machine,
+checks the SHA-256 and unpacks the wheels into ``runs/wq``, from where every later stage of
+that machine installs them with no ``carry`` at all::
 
     python3 benchmarks/pack_wheels.py WHEEL... [--part-mb 60]
     run(command="bash benchmarks/campaign.sh parts && bash benchmarks/campaign.sh samplers $OUT",
@@ -49,6 +50,19 @@ WARP_STAGES_NEED = (
     "mujoco_mjx",
     "trimesh",
     "warp_lang",
+)
+
+# What the training stages' GYM_EVAL (train.py --gymnasium-eval: envs.reference) imports
+# beyond those: gymnasium, glfw (gymnasium's MuJoCo renderer, imported with the env even when
+# nothing is drawn), and pettingzoo, which gymnasium-robotics imports at its own import (its
+# multi-agent envs). The 2026-12-21 bundle lacked them, and two Hand runs on Warp failed
+# at their evaluation, after the training; a test builds the reference env with only the GPU
+# image and both tuples importable.
+GYMNASIUM_EVAL_NEEDS = (
+    "farama_notifications",
+    "glfw",
+    "gymnasium",
+    "pettingzoo",
 )
 
 # Members no device stage imports or reads: Warp's examples and tests, and the
@@ -142,11 +156,12 @@ def main(argv=None) -> int:
     twice = sorted({n for n in names if names.count(n) > 1})
     if twice:  # pip refuses two versions of one distribution in one install
         parser.error(f"more than one wheel of {', '.join(twice)}")
-    missing = [n for n in WARP_STAGES_NEED if n not in names]
+    missing = [n for n in WARP_STAGES_NEED + GYMNASIUM_EVAL_NEEDS if n not in names]
     if missing and not args.partial:
         parser.error(
-            f"the Warp stages also import {', '.join(missing)}, which the GPU image lacks: add "
-            "their wheels (benchmarks/README.md downloads them into .whl/) or pass --partial"
+            f"the Warp stages (and their GYM_EVAL) also import {', '.join(missing)}, which the "
+            "GPU image lacks: add their wheels (benchmarks/README.md downloads them into .whl/) "
+            "or pass --partial"
         )
     if not 1 <= args.part_mb <= 60:
         parser.error(

@@ -125,6 +125,14 @@ def _args(argv=None):
                 reference.check(args.env, physics)
         except ValueError as err:
             p.error(str(err))
+        try:  # or the run's evaluation fails after all its training (2026-12-21, H200)
+            reference.require()
+        except ImportError as err:
+            p.error(
+                f"--gymnasium-eval {args.gymnasium_eval} needs gymnasium-robotics' envs, which do "
+                f"not import here ({err}); install gymnasium-robotics with its dependencies (on "
+                "the device, benchmarks/pack_wheels.py ships them with the Warp wheels)"
+            )
     return args
 
 

@@ -26,6 +26,7 @@ __all__ = [
     "lockstep",
     "make_reference",
     "reference_id",
+    "require",
     "set_physics",
 ]
 
@@ -75,6 +76,24 @@ def set_physics(env: Any, values: dict[str, Any]) -> None:
     env.model.opt.jacobian = JACOBIANS[values.get("jacobian", "auto")]
 
 
+def require() -> Any:
+    """Imports what :func:`make_reference` builds on and returns ``gymnasium``.
+
+    For a check before long work (a training run that ends with a gymnasium evaluation):
+    gymnasium-robotics imports all its envs at its own import, its multi-agent MuJoCo ones
+    included, so a machine without ``pettingzoo`` (one its wheels were shipped to without their
+    dependencies) fails only there, after the training.
+
+    Raises:
+      ModuleNotFoundError: naming the module that is missing.
+    """
+    import gymnasium
+    import gymnasium_robotics
+
+    gymnasium.register_envs(gymnasium_robotics)
+    return gymnasium
+
+
 def make_reference(name: str, physics: str = "reference") -> Any:
     """gymnasium-robotics' env for ``name`` (``gymnasium.make``: time limit included) with the
     port's physics preset ``physics`` applied to its model (``"reference"``: unchanged).
@@ -83,11 +102,7 @@ def make_reference(name: str, physics: str = "reference") -> Any:
       ValueError: for an env without a reference, or a preset ``name`` does not define.
     """
     values = check(name, physics)
-    import gymnasium
-    import gymnasium_robotics
-
-    gymnasium.register_envs(gymnasium_robotics)
-    env = gymnasium.make(reference_id(name))
+    env = require().make(reference_id(name))
     if values is not None:
         set_physics(env.unwrapped, values)
     return env

@@ -488,6 +488,7 @@ def test_wheels_packed_for_the_device_lose_only_the_dropped_members_and_install(
     short = sh(*pack, str(gym), str(other))
     assert short.returncode == 2 and "also import brax, jaxopt, mujoco," in short.stderr
     assert "gymnasium_robotics" not in short.stderr.split("also import")[1]
+    assert "farama_notifications, glfw, gymnasium, pettingzoo," in short.stderr  # GYM_EVAL's
     assert not (tmp_path / ".wq").exists()
     done = sh(*pack, str(gym), str(other), "--part-mb", "1", "--partial")
     assert done.returncode == 0 and "2 parts" in done.stdout, done.stderr
@@ -546,6 +547,62 @@ except ModuleNotFoundError:
 """
 
 
+_GYMNASIUM_EVAL_ON_THE_GPU_IMAGE = """
+import importlib.metadata as md, pathlib, sys
+
+from benchmarks.pack_wheels import GYMNASIUM_EVAL_NEEDS, WARP_STAGES_NEED, normalise
+from jaxher.testing import refuse_imports
+
+lines = pathlib.Path("benchmarks/gpu_image_packages.txt").read_text().splitlines()
+allowed = {normalise(n) for n in lines if n and not n.startswith("#")} | set(WARP_STAGES_NEED)
+if sys.argv[1] == "shipped":
+    allowed |= set(GYMNASIUM_EVAL_NEEDS)
+refused = {
+    top
+    for top, dists in md.packages_distributions().items()
+    if not {normalise(d) for d in dists} & allowed and top not in ("benchmarks", "envs", "jaxher")
+}
+refuse_imports(refused, "not on the GPU image")
+from benchmarks import train
+
+try:
+    train._args(["--env", "HandManipulateBlockRotateXYZ", "--gymnasium-eval", "1"])
+except SystemExit as stop:
+    sys.exit(stop.code)
+from envs import reference
+
+reference.make_reference("HandManipulateBlockRotateXYZ", "fast").close()
+print("built")
+"""
+
+
+@pytest.mark.parametrize("wheels", ["shipped", "without GYMNASIUM_EVAL_NEEDS"])
+def test_a_training_stages_gymnasium_eval_needs_only_the_gpu_image_and_the_shipped_wheels(wheels):
+    """train.py --gymnasium-eval (campaign.sh GYM_EVAL) builds gymnasium-robotics' env on the
+    device from the GPU image and the wheels pack_wheels ships; without GYMNASIUM_EVAL_NEEDS
+    it stops at its arguments, naming the missing module, before anything is trained."""
+    import os
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    out = subprocess.run(
+        [sys.executable, "-c", _GYMNASIUM_EVAL_ON_THE_GPU_IMAGE, wheels],
+        capture_output=True,
+        text=True,
+        timeout=300,
+        cwd=Path(__file__).parents[1],
+        env={**os.environ, "JAX_PLATFORMS": "cpu"},
+    )
+    if wheels == "shipped":
+        assert out.returncode == 0, out.stderr[-3000:]
+        assert out.stdout.splitlines()[-1] == "built"
+    else:
+        assert out.returncode == 2, out.stderr[-3000:]
+        assert "--gymnasium-eval 1 needs gymnasium-robotics' envs" in out.stderr
+        assert "No module named 'gymnasium' (not on the GPU image)" in out.stderr
+
+
 def test_the_warp_stages_import_nothing_but_the_gpu_image_and_what_pack_wheels_ships():
     """The Warp stages run on the GPU image from the wheels of pack_wheels.WARP_STAGES_NEED
     alone: imported here with every other installed distribution refused, they build the
@@ -595,6 +652,7 @@ def test_curves_compare_runs_at_the_env_steps_all_reached_and_refuse_mixed_input
     assert by["her"]["final_median"] == 0.5 and by["her"]["at_common_steps_median"] == 0.3
     assert by["dtgsh"]["at_common_steps_epoch"] == 2
     assert by["dtgsh"]["published"] == {"mean": 0.94, "std": 0.01}  # DTGSH Table 1
+    assert by["her"]["reached_published"] is None  # 0.89: never
     assert summary["reference_env_steps_per_seed"] == 50 * 50 * 2 * 16 * 50
     md = out.with_suffix(".md").read_text()
     assert (
@@ -602,6 +660,13 @@ def test_curves_compare_runs_at_the_env_steps_all_reached_and_refuse_mixed_input
         "| 0.300 (epoch 2) |" in md
     )
     assert "| dtgsh | GPU A | jax | pnp-her | 2 |" in md  # once, however many calls it shared
+    assert "| 0.94 +- 0.01 | not reached |" in md
+    fast = _train_file(tmp_path / "g.json", "FetchPickAndPlace", "her", "GPU A", [0.5, 0.9, 0.95])
+    (row,) = curves.summarise(*curves.load([fast]))["runs"]
+    assert row["reached_published"] == {"epoch": 2, "wall_s": 20.0, "env_steps_per_seed": 2000}
+    assert "| 0.89 +- 0.03 | epoch 2, 20 s, 0.00M |" in curves.markdown(
+        curves.summarise(*curves.load([fast]))
+    )
     assert "compare across rows (one card) that had the same company" in md
 
     assert summary["one_impl"]
