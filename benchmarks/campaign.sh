@@ -55,7 +55,8 @@
 #   hand-her     HandManipulateBlockRotateXYZ, her / dtgsh, 3 seeds each, the same sizes
 #   hand-dtgsh   (these four resume: call a stage again on the warm machine to extend its run;
 #                BUDGET=SECONDS sets their training time per call, default 240; GYM_EVAL=N
-#                scores the final policies in gymnasium-robotics' env, N episodes a seed)
+#                scores the final policies in gymnasium-robotics' env, N episodes a seed;
+#                BUDGET=0 GYM_EVAL=N scores the saved run without training or compiling)
 #   pnp-her-warp, pnp-dtgsh-warp, hand-her-warp, hand-dtgsh-warp
 #                the four resumable runs on MuJoCo Warp (impl=warp; warp-lang from runs/wq):
 #                Hand epochs took 8.2 s (her) and 12.1 s (dtgsh) there against 22 s and 29 s
@@ -87,9 +88,10 @@ if [[ " $stages " != *" $stage "* ]]; then  # before any install or compile
 fi
 # Training seconds per call of the resumable stages: shorter calls lose less when a machine
 # is taken back mid-call (nothing comes back then), at one more compile-cache load each.
+# BUDGET=0 with GYM_EVAL=N trains nothing and scores the saved run (no epoch compiled).
 budget=${BUDGET:-240}
-if ! [[ $budget =~ ^[1-9][0-9]*$ ]]; then
-  echo "BUDGET must be a whole number of seconds > 0, got '$budget'" >&2
+if ! [[ $budget =~ ^(0|[1-9][0-9]*)$ ]]; then
+  echo "BUDGET must be a whole number of seconds >= 0, got '$budget'" >&2
   exit 2
 fi
 # Episodes a seed of the final policies in gymnasium-robotics' own env, under its physics and
@@ -98,6 +100,10 @@ fi
 gym_eval=${GYM_EVAL:-0}
 if ! [[ $gym_eval =~ ^[0-9]+$ ]]; then
   echo "GYM_EVAL must be a whole number of episodes >= 0, got '$gym_eval'" >&2
+  exit 2
+fi
+if [ "$budget" = 0 ] && [ "$gym_eval" = 0 ]; then
+  echo "BUDGET=0 trains nothing; with GYM_EVAL=0 the call would do nothing: give GYM_EVAL=N" >&2
   exit 2
 fi
 cd "$(dirname "$0")/.."

@@ -22,7 +22,9 @@ seeds, and puts them side by side. ``--resume DIR`` lets one run span several in
 run saved in ``DIR/<sampler>`` (the vmapped state as an orbax checkpoint, the curve so far)
 and saves it again when its ``--time-budget`` is spent; the curve's seconds are training
 seconds summed over the invocations, and every invocation's compile is listed apart
-(``--compile-cache DIR`` turns the later ones into cache loads). Writes
+(``--compile-cache DIR`` turns the later ones into cache loads). ``--time-budget 0`` with
+``--gymnasium-eval N`` trains nothing: it scores the saved run's policies in
+gymnasium-robotics' env, without the epoch program's compile. Writes
 ``benchmarks/results/train-<env>-<samplers>-<device>.json`` / ``.md`` and a plot ``.png``
 (success vs env steps and vs seconds) when matplotlib is available.
 """
@@ -63,7 +65,8 @@ def _args(argv=None):
         "--time-budget",
         type=float,
         default=None,
-        help="stop training after this many seconds of wall-clock (of this invocation's epochs)",
+        help="stop training after this many seconds of wall-clock (of this invocation's "
+        "epochs); 0 with --resume and --gymnasium-eval: train nothing, score the saved run",
     )
     p.add_argument(
         "--resume",
@@ -116,6 +119,14 @@ def _args(argv=None):
     _common.check_tag(p, args.tag)
     if args.gymnasium_eval < 0:
         p.error(f"--gymnasium-eval must be >= 0, got {args.gymnasium_eval}")
+    if args.time_budget is not None and args.time_budget < 0:
+        p.error(f"--time-budget must be >= 0 seconds, got {args.time_budget}")
+    if args.time_budget == 0 and not (args.resume and args.gymnasium_eval):
+        p.error(
+            "--time-budget 0 trains nothing: it scores a saved run, so it needs --resume DIR "
+            f"and --gymnasium-eval EPISODES > 0 (got --resume {args.resume}, "
+            f"--gymnasium-eval {args.gymnasium_eval})"
+        )
     args.gymnasium_physics = tuple(args.gymnasium_physics.split(","))
     if args.gymnasium_eval:
         from envs import reference
@@ -319,18 +330,22 @@ def _run_one(args, backend, sampler, on_epoch=lambda record: None):
     state = jax.jit(jax.vmap(trainer.init))(k_init)
     epoch_keys = lambda e: jax.vmap(jax.random.fold_in, in_axes=(0, None))(k_run, e)
 
-    # Before the epoch's compile, so that neither the compile time nor the first epoch carries
-    # MuJoCo Warp's kernel builds.
-    first_launch_s = _warp_first_launch(env, t_cfg.num_envs) if env.backend == "warp" else None
-    t0 = time.perf_counter()
-    run_epoch = jax.jit(jax.vmap(trainer.run_epoch), donate_argnums=0)
-    compiled = run_epoch.lower(state, epoch_keys(0)).compile()
-    compile_s = time.perf_counter() - t0
-    launch = "" if first_launch_s is None else f" (+ {first_launch_s:.1f} s Warp first launch)"
-    print(
-        f"{t_cfg.env}/{sampler} on {backend}: {n} seed(s), compile {compile_s:.1f} s{launch}",
-        flush=True,
-    )
+    score_only = args.time_budget == 0  # the saved run's policies, no epoch: no compile
+    first_launch_s = compile_s = None
+    if not score_only:
+        # Before the epoch's compile, so that neither the compile time nor the first epoch
+        # carries MuJoCo Warp's kernel builds.
+        if env.backend == "warp":
+            first_launch_s = _warp_first_launch(env, t_cfg.num_envs)
+        t0 = time.perf_counter()
+        run_epoch = jax.jit(jax.vmap(trainer.run_epoch), donate_argnums=0)
+        compiled = run_epoch.lower(state, epoch_keys(0)).compile()
+        compile_s = time.perf_counter() - t0
+        launch = "" if first_launch_s is None else f" (+ {first_launch_s:.1f} s Warp first launch)"
+        print(
+            f"{t_cfg.env}/{sampler} on {backend}: {n} seed(s), compile {compile_s:.1f} s{launch}",
+            flush=True,
+        )
 
     record = {
         "sampler": sampler,
@@ -350,18 +365,23 @@ def _run_one(args, backend, sampler, on_epoch=lambda record: None):
     saved = Path(args.resume) / sampler if args.resume else None
     if saved is not None:
         state, record = _restore(saved, state, record, n)
-    record["invocations"].append(
-        {
-            "start_epoch": len(record["curve"]),
-            "compile_s": compile_s,
-            "warp_first_launch_s": first_launch_s,
-            "beside": args.beside,
-        }
-    )
+    if score_only and not record["curve"]:
+        raise SystemExit(
+            f"--time-budget 0: {saved} holds no saved {sampler} run to score; train one first"
+        )
+    if not score_only:  # an invocation is a stretch of training
+        record["invocations"].append(
+            {
+                "start_epoch": len(record["curve"]),
+                "compile_s": compile_s,
+                "warp_first_launch_s": first_launch_s,
+                "beside": args.beside,
+            }
+        )
     curve, reached = record["curve"], record["reached_target"]
     wall = curve[-1]["wall_s"] if curve else 0.0
     this_call = 0.0
-    for e in range(len(curve), t_cfg.epochs):
+    for e in range(len(curve), 0 if score_only else t_cfg.epochs):
         t0 = time.perf_counter()
         state, m = compiled(state, epoch_keys(e))
         m = jax.device_get(m)
@@ -398,9 +418,10 @@ def _run_one(args, backend, sampler, on_epoch=lambda record: None):
         on_epoch(record)
         if args.time_budget is not None and this_call > args.time_budget:
             break
-    record["invocations"][-1]["memory"] = _common.device_memory()
-    if saved is not None:
-        _save(saved, state, record)
+    if not score_only:
+        record["invocations"][-1]["memory"] = _common.device_memory()
+        if saved is not None:
+            _save(saved, state, record)
     if args.gymnasium_eval:
         # A list, kept across --resume: each call's last epoch scored, so a resumed run's file
         # still holds the earlier calls' evaluations.

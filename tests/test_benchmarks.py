@@ -160,8 +160,11 @@ TRAIN_TINY = [
 
 
 def test_train_benchmark_resumed_over_two_invocations_is_the_uninterrupted_run(
-    tmp_path, monkeypatch
+    tmp_path, monkeypatch, capsys
 ):
+    import jax
+    import numpy as np
+
     from benchmarks import train as train_bench
     from envs import reference
 
@@ -169,11 +172,12 @@ def test_train_benchmark_resumed_over_two_invocations_is_the_uninterrupted_run(
     # Each call's gymnasium evaluation must survive the resume; PointReach has no
     # gymnasium-robotics env, so the evaluation is a stand-in that records its epoch.
     monkeypatch.setattr(reference, "check", lambda env, physics: None)
-    monkeypatch.setattr(
-        train_bench,
-        "_gymnasium_eval",
-        lambda args, trainer, state, n: {"episodes": 1, "gym_id": "stand-in", "physics": {}},
-    )
+
+    def stand_in(args, trainer, state, n):  # a fingerprint of the state it scored
+        total = sum(float(np.asarray(x, float).sum()) for x in jax.tree.leaves(state))
+        return {"episodes": 1, "gym_id": "stand-in", "physics": {}, "state_sum": total}
+
+    monkeypatch.setattr(train_bench, "_gymnasium_eval", stand_in)
     resume = ["--resume", str(tmp_path / "saved"), "--out", str(tmp_path / "b")]
     resume += ["--gymnasium-eval", "1"]
     first, _ = train_bench.run([*TRAIN_TINY, "--epochs", "3", "--time-budget", "1e-9", *resume])
@@ -193,6 +197,28 @@ def test_train_benchmark_resumed_over_two_invocations_is_the_uninterrupted_run(
     assert run["state_bytes"] > 2 * 2000 * 4 and "Memory: her: state 0.00" in md
     walls = [c["wall_s"] for c in run["curve"]]
     assert walls == sorted(walls)  # training seconds add up over the invocations
+    # --time-budget 0 scores the saved run again and trains nothing: the same state as the
+    # last call's evaluation, no epoch, no invocation, no compile.
+    capsys.readouterr()
+    scored, _ = train_bench.run([*TRAIN_TINY, "--epochs", "3", *resume, "--time-budget", "0"])
+    again = scored["runs"][0]
+    assert again["curve"] == run["curve"] and again["invocations"] == run["invocations"]
+    evals = again["gymnasium_evals"]
+    assert [g["epoch"] for g in evals] == [1, 3, 3]
+    assert evals[2]["state_sum"] == evals[1]["state_sum"] != evals[0]["state_sum"]
+    said = capsys.readouterr().out
+    assert "resumed at epoch 3" in said and "seed(s), compile" not in said
+    for bad, says in [
+        (["--time-budget", "0", "--gymnasium-eval", "1"], "--resume None"),
+        (["--time-budget", "0", "--resume", str(tmp_path / "saved")], "--gymnasium-eval 0"),
+        (["--time-budget", "-1"], "must be >= 0 seconds, got -1.0"),
+    ]:
+        with pytest.raises(SystemExit):
+            train_bench._args([*TRAIN_TINY, *bad])
+        assert says in capsys.readouterr().err
+    with pytest.raises(SystemExit, match="holds no saved her run to score"):
+        train_bench.run([*TRAIN_TINY, "--resume", str(tmp_path / "none"), "--time-budget", "0",
+                         "--gymnasium-eval", "1", "--out", str(tmp_path / "c")])  # fmt: skip
     with pytest.raises(SystemExit, match="another config"):
         train_bench.run([*TRAIN_TINY, "--epochs", "4", "--set", "train.batch_size=8", *resume])
     # A disk too full for a second checkpoint: the old one goes before the new one is written,
@@ -334,6 +360,11 @@ def test_campaign_stages_check_their_input_and_both_runs_two_resumable_stages(tm
     assert "hand-both" in bad.stderr
     bad = campaign("hand-her", str(tmp_path), BUDGET="5m")
     assert bad.returncode == 2 and "BUDGET" in bad.stderr and "'5m'" in bad.stderr
+    idle = campaign("hand-her", str(tmp_path), BUDGET="0")
+    assert idle.returncode == 2 and "give GYM_EVAL=N" in idle.stderr
+    scores = campaign("pnp-her-warp", str(tmp_path), DRY_RUN="1", BUDGET="0", GYM_EVAL="20")
+    assert scores.returncode == 0 and "--time-budget 0 " in scores.stdout, scores.stderr
+    assert "--gymnasium-eval 20" in scores.stdout
     dry = campaign("hand-both", str(tmp_path), DRY_RUN="1", BUDGET="60", GYM_EVAL="4")
     assert dry.returncode == 0, dry.stderr
     assert not list(tmp_path.iterdir()), "a dry run writes nothing"
