@@ -434,8 +434,8 @@ def _run_one(args, backend, sampler, on_epoch=lambda record: None):
     throughput = _throughput(curve, t_cfg, d.episode_length, n)
     epoch_s = throughput["epoch_s_median"]
     rollout_steps = t_cfg.num_envs * d.episode_length * n
-    pieces = None
-    if not args.no_pieces:
+    pieces = record.get("pieces")
+    if not (args.no_pieces or score_only):  # a scoring call times nothing
         one = jax.tree.map(lambda x: x[0], state) if n == 1 else state
         pieces = _pieces(train.make_cycle_pieces(cfg, env), one, jax.random.key(1), n)
         cycle_s = pieces["rollout"]["median_s"] + pieces["grad_steps"]["median_s"]

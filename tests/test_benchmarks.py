@@ -200,7 +200,9 @@ def test_train_benchmark_resumed_over_two_invocations_is_the_uninterrupted_run(
     # --time-budget 0 scores the saved run again and trains nothing: the same state as the
     # last call's evaluation, no epoch, no invocation, no compile.
     capsys.readouterr()
-    scored, _ = train_bench.run([*TRAIN_TINY, "--epochs", "3", *resume, "--time-budget", "0"])
+    monkeypatch.setattr(train_bench, "_pieces", lambda *a: pytest.fail("a scoring call timed"))
+    timed = [a for a in TRAIN_TINY if a != "--no-pieces"]  # pieces asked for: still none
+    scored, _ = train_bench.run([*timed, "--epochs", "3", *resume, "--time-budget", "0"])
     again = scored["runs"][0]
     assert again["curve"] == run["curve"] and again["invocations"] == run["invocations"]
     evals = again["gymnasium_evals"]
