@@ -205,7 +205,7 @@ def markdown(summary: dict) -> str:
 
 
 def _reached(row: dict) -> str:
-    hit = row.get("reached_published")  # absent in a summary written before the column
+    hit = row["reached_published"]
     if hit is None:
         return "-" if row["published"] is None else "not reached"
     steps = hit["env_steps_per_seed"] / 1e6

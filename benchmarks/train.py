@@ -381,7 +381,7 @@ def _run_one(args, backend, sampler, on_epoch=lambda record: None):
     curve, reached = record["curve"], record["reached_target"]
     wall = curve[-1]["wall_s"] if curve else 0.0
     this_call = 0.0
-    for e in range(len(curve), 0 if score_only else t_cfg.epochs):
+    for e in range(len(curve), len(curve) if score_only else t_cfg.epochs):
         t0 = time.perf_counter()
         state, m = compiled(state, epoch_keys(e))
         m = jax.device_get(m)
@@ -434,7 +434,7 @@ def _run_one(args, backend, sampler, on_epoch=lambda record: None):
     throughput = _throughput(curve, t_cfg, d.episode_length, n)
     epoch_s = throughput["epoch_s_median"]
     rollout_steps = t_cfg.num_envs * d.episode_length * n
-    pieces = record.get("pieces")
+    pieces = None
     if not (args.no_pieces or score_only):  # a scoring call times nothing
         one = jax.tree.map(lambda x: x[0], state) if n == 1 else state
         pieces = _pieces(train.make_cycle_pieces(cfg, env), one, jax.random.key(1), n)

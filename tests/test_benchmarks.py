@@ -695,11 +695,10 @@ def test_curves_compare_runs_at_the_env_steps_all_reached_and_refuse_mixed_input
     assert "| dtgsh | GPU A | jax | pnp-her | 2 |" in md  # once, however many calls it shared
     assert "| 0.94 +- 0.01 | not reached |" in md
     fast = _train_file(tmp_path / "g.json", "FetchPickAndPlace", "her", "GPU A", [0.5, 0.9, 0.95])
-    (row,) = curves.summarise(*curves.load([fast]))["runs"]
+    reached = curves.summarise(*curves.load([fast]))
+    (row,) = reached["runs"]
     assert row["reached_published"] == {"epoch": 2, "wall_s": 20.0, "env_steps_per_seed": 2000}
-    assert "| 0.89 +- 0.03 | epoch 2, 20 s, 0.00M |" in curves.markdown(
-        curves.summarise(*curves.load([fast]))
-    )
+    assert "| 0.89 +- 0.03 | epoch 2, 20 s, 0.00M |" in curves.markdown(reached)
     assert "compare across rows (one card) that had the same company" in md
 
     assert summary["one_impl"]
