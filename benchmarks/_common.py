@@ -128,10 +128,11 @@ def command_line() -> str:
 _ENV_VARS = ("XLA_FLAGS", "JAX_PLATFORMS", "CUDA_VISIBLE_DEVICES", "PYTHONPATH")
 
 
-def metadata(**extra: Any) -> dict[str, Any]:
-    """Device, versions, command, relevant environment variables and UTC date."""
+def metadata(device: dict[str, Any] | None = None, **extra: Any) -> dict[str, Any]:
+    """Device (``device_info()`` unless given, e.g. by a process that ran the measurement),
+    versions, command, relevant environment variables and UTC date."""
     return {
-        "device": device_info(),
+        "device": device_info() if device is None else device,
         "versions": versions(),
         "command": command_line(),
         "env": {v: os.environ[v] for v in _ENV_VARS if v in os.environ},

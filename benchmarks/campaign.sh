@@ -49,6 +49,14 @@
 #                the run steps 3 x 512 worlds (warp-lang from runs/wq)
 #   compile      FetchPush epoch program at the push stage's sizes (one seed), test episodes
 #                in a separate vs a shared rollout (benchmarks/compile.py; two compiles)
+#   determinism  FetchPickAndPlace on MuJoCo Warp, her, 3 seeds, 512 envs a seed, 2 cycles an
+#                epoch: does one seed give the same env rollout and the same 2 epochs twice in a
+#                process and across fresh processes, under XLA's default and its
+#                deterministic-ops setting (benchmarks/determinism.py; warp-lang from runs/wq;
+#                a replay of the 2 epochs' 204,800 transitions a seed, which every process
+#                hashes after each epoch, instead of the runs' 19M)
+#   determinism-point  the same for the learner alone: PointReach (pure JAX, no wheels, no
+#                MJX), the GPU defaults of jaxher train, 3 seeds
 #   pnp-her      FetchPickAndPlace, her, 3 seeds, the push stage's sizes (curve against
 #   pnp-dtgsh    DTGSH's table); dtgsh the same, in its own call (two compiles of ~4 min
 #                do not fit one call)
@@ -80,7 +88,8 @@ out=${2:-${OUT:-benchmarks/results}}
 self="$(cd "$(dirname "$0")" && pwd)/$(basename "$0")"
 stages="reach reach-side push envs-fetch envs-solver envs-hand dpp samplers compile pnp-her pnp-dtgsh hand-her
   hand-dtgsh pnp-both hand-both parts warp-physics envs-warp envs-hand-warp push-warp pnp-her-warp
-  pnp-dtgsh-warp hand-her-warp hand-dtgsh-warp short"
+  pnp-dtgsh-warp hand-her-warp hand-dtgsh-warp short determinism
+  determinism-point"
 stages=$(echo $stages)
 if [[ " $stages " != *" $stage "* ]]; then  # before any install or compile
   echo "unknown stage '$stage'; stages: $stages" >&2
@@ -165,7 +174,7 @@ if [ -z "${DRY_RUN:-}" ] && ! python3 -c "import mujoco.mjx" 2>/dev/null; then
     install /tmp/site runs/wq/*.whl
   fi
 fi
-if [[ $stage == *warp* ]] && [ -z "${DRY_RUN:-}" ] \
+if [[ $stage == *warp* || $stage == determinism ]] && [ -z "${DRY_RUN:-}" ] \
   && ! python3 -c "import warp" 2>/dev/null; then
   shipped=(runs/wq/*.whl)
   if [ ! -f "${shipped[0]}" ]; then
@@ -221,6 +230,12 @@ case $stage in
   short) run timeout 150 python3 benchmarks/samplers.py --out "$out" --samplers her,dtgsh,dtgsh-lowrank \
            || echo "short: samplers.py stopped at 150 s; its files hold the samplers that finished"
          run $envs --tasks HandManipulateBlockRotateXYZ --physics reference --sizes 16384 ;;
+  determinism) run python3 benchmarks/determinism.py --out "$out" --env FetchPickAndPlace \
+         --env-option physics=fast --env-option impl=warp --tag n512 $n512 \
+         --set train.cycles_per_epoch=2 --set replay.capacity=204800 --seeds 3 --epochs 2 \
+         --settings default deterministic-ops ;;
+  determinism-point) run python3 benchmarks/determinism.py --out "$out" --env PointReach \
+         --seeds 3 --epochs 2 --settings default deterministic-ops ;;
   compile) run python3 benchmarks/compile.py --out "$out" --env FetchPush --env-option physics=fast \
          $big ;;
   # Repeated calls on one warm machine continue the run (runs/ is git-ignored, so it stays

@@ -13,7 +13,9 @@ Compiled programs are kept in a persistent XLA cache (``--compile-cache DIR``; d
 ``$JAXHER_COMPILE_CACHE`` or ``~/.cache/jaxher/xla``; ``none`` turns it off), so a rerun or a
 resume of the same configuration skips the minutes an MJX training epoch takes to compile.
 On a CPU the programs compile under XLA's older loop-fusion code generator and LLVM -O1
-(:func:`xla_compiler_options`), which compile them in 0.6-0.8x of XLA's default time there.
+(:func:`xla_compiler_options`), which compile them in 0.6-0.8x of XLA's default time there;
+on a GPU with XLA's deterministic ops, so that a rerun with the same seed gives the same
+result even where it compiles afresh.
 
 Every option is validated before anything is compiled. Ctrl-C finishes the epoch in
 flight, saves a checkpoint and exits; a second Ctrl-C aborts at once (the last committed
@@ -100,6 +102,13 @@ def _enable_compile_cache(flag: str | None) -> str | None:
 # code generation is ~85 % of a learner compile there; the matmuls are library calls).
 CPU_COMPILER_OPTIONS: dict[str, Any] = {FUSION_EMITTERS: False, BACKEND_OPT_LEVEL: 1}
 
+# XLA's compile option for a GPU, unless $XLA_FLAGS names it: deterministic implementations of
+# the ops that otherwise use atomics (scatter), and no autotuning, whose timing-based choice of
+# kernels made two fresh compiles of one PointReach train program part on an H200 (the same
+# seed, different results; benchmarks/results/determinism-pointreach-nvidia-h200.md).
+DETERMINISTIC_OPS = "xla_gpu_deterministic_ops"
+GPU_COMPILER_OPTIONS: dict[str, Any] = {DETERMINISTIC_OPS: True}
+
 
 def xla_compiler_options(backend: str, xla_flags: str) -> dict[str, Any]:
     """XLA compile options for the programs ``jaxher train`` / ``eval`` compile on ``backend``.
@@ -110,16 +119,25 @@ def xla_compiler_options(backend: str, xla_flags: str) -> dict[str, Any]:
     programs in 0.77x (FetchReach) and 0.72x (PointReach) of XLA's default time on a 2-core
     CPU, a 2-seed vmapped PointReach train in 0.61x, run times within ~12 %
     (``benchmarks/results/xla-cpu-cpu.md``). Float32 rounding differs from the default's, so
-    a run is deterministic per device *and* setting. An option that ``xla_flags`` (the
-    process's ``$XLA_FLAGS``) already names is left to it; other backends get ``{}``.
+    a run is deterministic per device *and* setting.
+
+    On a GPU: :data:`GPU_COMPILER_OPTIONS`, ``xla_gpu_deterministic_ops=True``. Under XLA's
+    default a compiled program repeats itself bit for bit, but a fresh compile (a new process
+    without the compile cache, another machine) may autotune other kernels and give another
+    result for the same seed; with the option both fresh compiles agreed
+    (``benchmarks/determinism.py``, H200). Its cost in speed is not measured yet (the
+    ``determinism`` stage of ``benchmarks/campaign.sh`` times the epochs of both);
+    ``XLA_FLAGS=--xla_gpu_deterministic_ops=false`` restores XLA's default.
+
+    An option that ``xla_flags`` (the process's ``$XLA_FLAGS``) already names is left to it;
+    other backends get ``{}``.
 
     Args:
       backend: ``jax.default_backend()``.
       xla_flags: the value of ``$XLA_FLAGS`` ("" when unset).
     """
-    if backend != "cpu":
-        return {}
-    return {k: v for k, v in CPU_COMPILER_OPTIONS.items() if k not in xla_flags}
+    options = {"cpu": CPU_COMPILER_OPTIONS, "gpu": GPU_COMPILER_OPTIONS}.get(backend, {})
+    return {k: v for k, v in options.items() if k not in xla_flags}
 
 
 def xla_flags_with(options: dict[str, Any], xla_flags: str) -> str:

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import shlex
 
 import pytest
 
@@ -380,6 +381,15 @@ def test_campaign_stages_check_their_input_and_both_runs_two_resumable_stages(tm
         assert f"--beside hand-{other}" in log and "--no-plot" in log
     assert "benchmarks/curves.py" in dry.stdout  # the two curves together at the end
     assert "train-handmanipulateblockrotatexyz-" in dry.stdout
+    from benchmarks import determinism as det
+
+    for stage in ("determinism", "determinism-point"):  # the commands parse and validate
+        dry = campaign(stage, str(tmp_path), DRY_RUN="1")
+        assert dry.returncode == 0 and "benchmarks/determinism.py" in dry.stdout, dry.stderr
+        args = det._args(shlex.split(dry.stdout.split("benchmarks/determinism.py", 1)[1]))
+        assert args.settings == ["default", "deterministic-ops"] and args.seeds == 3
+        if args.env == "PointReach":  # the Warp stage's options need warp-lang to check
+            det._check(args)
     dry = campaign("warp-physics", str(tmp_path), DRY_RUN="1")
     assert dry.returncode == 0 and "benchmarks/warp_physics.py" in dry.stdout
     assert "--warp-box-box primitive ccd" in dry.stdout
@@ -1075,3 +1085,169 @@ def test_env_and_raw_are_timed_alternately_from_the_same_rollout_states():
     env_only = envs_bench.time_env_and_raw(step, None, s0, [jnp.ones(2)], budget_s=0.0)
     assert env_only["raw"] is None and env_only["overflow_worlds"] is None
     assert env_only["env"]["repeats"] == 5
+
+
+def test_determinism_digests_and_differences_are_exact():
+    import jax
+    import numpy as np
+
+    from benchmarks import determinism as det
+
+    a = [np.arange(6, dtype=np.float32).reshape(2, 3), np.array([1, 2], dtype=np.int32)]
+    b = [x.copy() for x in a]
+    assert det.digest(a) == det.digest(b) and det.max_abs_diff(a, b) == 0.0
+    b[0][1, 2] = np.nextafter(b[0][1, 2], np.float32(10))  # one ulp
+    assert det.digest(a) != det.digest(b)
+    assert det.max_abs_diff(a, b) == pytest.approx(4.76837158203125e-07)
+    b = [x.copy() for x in a]
+    b[1][0] = 4
+    assert det.max_abs_diff(a, b) == 3.0
+    # NaN where both have NaN is no difference; NaN against a number is
+    nan = [np.array([np.nan, 1.0])]
+    assert det.max_abs_diff(nan, [np.array([np.nan, 1.0])]) == 0.0
+    assert det.max_abs_diff(nan, [np.array([0.0, 1.0])]) == float("inf")
+    # same bytes, other shape or dtype: another digest
+    assert det.digest([a[0].reshape(3, 2)]) != det.digest([a[0]])
+    assert det.digest([a[1].view(np.float32)]) != det.digest([a[1]])
+    keys = det.host_arrays({"k": jax.random.key(3), "x": jax.numpy.ones(2)})
+    assert [k.dtype for k in keys] == [np.uint32, np.float32]
+
+
+def _det_process(setting, env_digest="e1", train_digest="t1", differing_epoch=None):
+    digests = {p: train_digest for p in ("learner", "stats", "buffer", "sampler", "metrics")}
+    epoch = {"digests": digests, "test_success_per_seed": [0.5], "epoch_s": 1.5}
+    return {
+        "setting": setting,
+        "ok": True,
+        "pid": 7,
+        "seconds": 1.0,
+        "device": {"platform": "cpu", "device_kind": "cpu", "slug": "cpu"},
+        "env_options": {},
+        "sizes": {
+            "n_envs": 4,
+            "steps": 3,
+            "num_envs": 4,
+            "cycles_per_epoch": 1,
+            "grad_steps_per_cycle": 1,
+            "batch_size": 8,
+        },
+        "env": {"digests": [env_digest, env_digest], "max_abs_diff": 0.0},
+        "train": {
+            "first_differing_epoch": differing_epoch,
+            "digest": train_digest,
+            "compile_s": 2.0,
+            "runs": [[epoch], [epoch]],
+            "max_abs_diff_last_epoch": {"learner": 0.0 if differing_epoch is None else 1e-6},
+        },
+    }
+
+
+def test_determinism_summary_tells_a_process_apart_from_a_rerun():
+    from benchmarks import determinism as det
+
+    s = det.summarise(
+        [
+            _det_process("default"),
+            _det_process("default", train_digest="t2"),  # a rerun that parted
+            _det_process("deterministic-ops", differing_epoch=1),
+            {"setting": "deterministic-ops", "ok": False, "returncode": 1, "error": "x"},
+            {"setting": "exclude-nondeterministic-ops", "ok": False},
+        ]
+    )
+    assert s["default"] == {
+        "processes": 2,
+        "failed": 0,
+        "env_in_process": True,
+        "env_across_processes": True,
+        "train_in_process": True,
+        "train_across_processes": False,
+    }
+    # one process finished: no across-process verdict; its two runs parted in epoch 1
+    assert s["deterministic-ops"]["train_in_process"] is False
+    assert s["deterministic-ops"]["train_across_processes"] is None
+    assert s["deterministic-ops"]["failed"] == 1
+    assert s["exclude-nondeterministic-ops"]["env_in_process"] is None
+
+
+def test_determinism_main_writes_after_each_process_and_keeps_failures(tmp_path, monkeypatch):
+    from benchmarks import determinism as det
+
+    made = iter(
+        [
+            {
+                "setting": "default",
+                "ok": False,
+                "returncode": 1,
+                "error": "Unknown flag",
+                "seconds": 2.0,
+            },
+            _det_process("default"),
+            _det_process("deterministic-ops", env_digest="e2"),
+            _det_process("deterministic-ops", env_digest="e3"),
+        ]
+    )
+    monkeypatch.setattr(det, "_run_child", lambda argv, setting: next(made))
+    argv = ["--out", str(tmp_path), "--settings", "default", "deterministic-ops"]
+    assert det.main(argv) == 0
+    (path,) = tmp_path.glob("determinism-pointreach-cpu.json")
+    payload = json.loads(path.read_text())
+    assert payload["complete"] is True and len(payload["processes"]) == 4
+    assert payload["summary"]["deterministic-ops"]["env_across_processes"] is False
+    md = path.with_suffix(".md").read_text()
+    assert "| deterministic-ops | yes | **no** |" in md
+    assert "| 2.0 s | 1.50 s |" in md  # compile and median epoch, side by side per setting
+    assert "default failed (rc 1): `Unknown flag`" in md
+    # no process finished: nothing to name the file after, nothing written, exit 1
+    monkeypatch.setattr(
+        det,
+        "_run_child",
+        lambda argv, setting: {
+            "setting": setting,
+            "ok": False,
+            "returncode": 1,
+            "error": "e",
+            "seconds": 1.0,
+        },
+    )
+    assert det.main(["--out", str(tmp_path / "none"), "--processes", "1"]) == 1
+    assert not (tmp_path / "none").exists()
+
+
+def test_determinism_arguments_name_the_bad_value_and_the_allowed_ones(capsys):
+    from benchmarks import determinism as det
+
+    with pytest.raises(SystemExit):
+        det._args(["--settings", "default", "fast"])
+    err = capsys.readouterr().err
+    assert "unknown 'fast'" in err and "deterministic-ops" in err
+    for bad in (["--processes", "0"], ["--epochs", "0"], ["--settings", "default", "default"]):
+        with pytest.raises(SystemExit):
+            det._args(bad)
+    with pytest.raises(ValueError, match="NoSuchEnv"):
+        det.main(["--env", "NoSuchEnv", "--processes", "1"])
+
+
+def test_determinism_child_repeats_a_cpu_run_bit_for_bit():
+    import jax
+
+    from benchmarks import determinism as det
+
+    sizes = [a for a in TRAIN_TINY[5:] if a != "--set"]  # the --set pairs
+    args = det._args(
+        ["--seeds", "2", "--epochs", "2", "--steps", "5", "--child", "default"]
+        + [f"--set={kv}" for kv in sizes]
+    )
+    cached = jax.config.jax_enable_compilation_cache
+    try:
+        r = det.child(args)
+    finally:
+        jax.config.update("jax_enable_compilation_cache", cached)
+    assert r["env"]["digests"][0] == r["env"]["digests"][1] and r["env"]["max_abs_diff"] == 0
+    t = r["train"]
+    assert t["first_differing_epoch"] is None
+    assert set(t["max_abs_diff_last_epoch"].values()) == {0.0}
+    assert len(t["runs"]) == 2 and [len(run) for run in t["runs"]] == [2, 2]
+    assert all(x["epoch_s"] > 0 for run in t["runs"] for x in run)
+    # the epochs did change the state: equal digests are not of an untouched state
+    assert t["runs"][0][0]["digests"]["learner"] != t["runs"][0][1]["digests"]["learner"]
+    assert r["sizes"]["n_envs"] == 2 * 4

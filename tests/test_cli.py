@@ -84,7 +84,7 @@ def test_same_seed_same_metrics(tmp_path):
     assert _untimed(_rows(a)) == _untimed(_rows(b))
 
 
-def test_xla_compiler_options_are_cpu_only_and_leave_what_xla_flags_names():
+def test_xla_compiler_options_per_backend_leave_what_xla_flags_names():
     both = {"xla_cpu_use_fusion_emitters": False, "xla_backend_optimization_level": 1}
     assert cli.xla_compiler_options("cpu", "") == both
     assert cli.xla_compiler_options("cpu", "--xla_force_host_platform_device_count=2") == both
@@ -96,8 +96,24 @@ def test_xla_compiler_options_are_cpu_only_and_leave_what_xla_flags_names():
     }
     named = "--xla_backend_optimization_level=3 --xla_cpu_use_fusion_emitters=true"
     assert cli.xla_compiler_options("cpu", named) == {}
-    assert cli.xla_compiler_options("gpu", "") == {}
+    assert cli.xla_compiler_options("gpu", "") == {"xla_gpu_deterministic_ops": True}
+    assert cli.xla_compiler_options("gpu", "--xla_gpu_deterministic_ops=false") == {}
+    assert cli.xla_compiler_options("gpu", "--xla_cpu_use_fusion_emitters=true") == {
+        "xla_gpu_deterministic_ops": True
+    }
     assert cli.xla_compiler_options("tpu", "") == {}
+
+
+def test_the_gpu_option_is_one_this_jaxlib_knows():
+    import jax
+    import jax.numpy as jnp
+
+    # A name XLA no longer had would fail every GPU compile of jaxher train ("No such compile
+    # option"); the option set parses on any backend, so a CPU compile checks the name.
+    f = jax.jit(lambda x: x @ x, compiler_options=cli.GPU_COMPILER_OPTIONS)
+    assert float(f(jnp.ones((2, 2))).sum()) == 8.0
+    with pytest.raises(Exception, match="No such compile option"):
+        jax.jit(lambda x: x + 1, compiler_options={"xla_gpu_no_such_option": True})(1.0)
 
 
 def test_xla_flags_with_writes_the_options_as_xla_reads_them():
