@@ -53,7 +53,7 @@
 #                epoch: does one seed give the same env rollout and the same 2 epochs twice in a
 #                process and across fresh processes, under XLA's default and its
 #                deterministic-ops setting (benchmarks/determinism.py; warp-lang from runs/wq;
-#                a replay of the 2 epochs' 204,800 transitions a seed, which every process
+#                a replay of the 2 epochs' 102,400 transitions a seed, which every process
 #                hashes after each epoch, instead of the runs' 19M)
 #   determinism-point  the same for the learner alone: PointReach (pure JAX, no wheels, no
 #                MJX), the GPU defaults of jaxher train, 3 seeds
@@ -231,8 +231,8 @@ case $stage in
            || echo "short: samplers.py stopped at 150 s; its files hold the samplers that finished"
          run $envs --tasks HandManipulateBlockRotateXYZ --physics reference --sizes 16384 ;;
   determinism) run python3 benchmarks/determinism.py --out "$out" --env FetchPickAndPlace \
-         --env-option physics=fast --env-option impl=warp --tag n512 $n512 \
-         --set train.cycles_per_epoch=2 --set replay.capacity=204800 --seeds 3 --epochs 2 \
+         --env-option physics=fast --env-option impl=warp --tag n512-c2 $n512 \
+         --set train.cycles_per_epoch=2 --set replay.capacity=102400 --seeds 3 --epochs 2 \
          --settings default deterministic-ops ;;
   determinism-point) run python3 benchmarks/determinism.py --out "$out" --env PointReach \
          --seeds 3 --epochs 2 --settings default deterministic-ops ;;

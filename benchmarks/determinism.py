@@ -5,9 +5,10 @@
         [--settings default exclude-nondeterministic-ops deterministic-ops] [--processes 2]
 
 For each XLA setting (``XLA_FLAGS`` of the process; see ``SETTINGS``), ``--processes`` fresh
-processes each, one after the other. Every process compiles from scratch (the persistent
-compilation cache is off, so XLA's GPU autotuning runs again in each, as on a new machine)
-and runs, twice in the process from the same keys:
+processes each, one after the other. Every process compiles its XLA programs from scratch
+(the persistent compilation cache is off, so XLA's GPU autotuning runs again in each, as on
+a new machine; MuJoCo Warp's kernels still load from its own cache, ``~/.cache/warp``) and
+runs, twice in the process from the same keys:
 
 - **env**: ``jit`` of ``n`` envs' reset and ``--steps`` random-action env steps (the run's
   batching: vmap, or ``lax.map`` for MJX's JAX code on a CPU), ``n`` the run's ``num_envs``
@@ -76,6 +77,12 @@ def _args(argv=None):
     p.add_argument("--processes", type=int, default=2, help="fresh processes per setting")
     _common.add_tag_argument(p)
     p.add_argument("--out", default=str(_common.REPO_ROOT / "benchmarks" / "results"))
+    p.add_argument(
+        "--markdown-only",
+        metavar="FILE.json",
+        default=None,
+        help="measure nothing: write FILE.md again from FILE.json (this revision's table)",
+    )
     p.add_argument("--child", default=None, help=argparse.SUPPRESS)  # one process's setting
     args = p.parse_args(argv)
     for name, low in (("--seeds", 1), ("--epochs", 1), ("--steps", 1), ("--processes", 1)):
@@ -119,20 +126,20 @@ def digest_of(digests: dict[str, str]) -> str:
 
 
 def max_abs_diff(a, b) -> float:
-    """Largest absolute difference between two lists of arrays of equal shapes (0.0 where
-    every element is bitwise equal; inf where a NaN or an integer pattern differs)."""
+    """Largest absolute difference between two lists of arrays of equal shapes: 0.0 where
+    every pair of elements is equal (NaN with NaN, inf with the same inf; -0.0 with 0.0, which
+    only the digests tell apart), inf where a NaN or an inf meets another value."""
     import numpy as np
 
     worst = 0.0
     for x, y in zip(a, b, strict=True):
         if x.tobytes() == y.tobytes():
             continue
-        if np.issubdtype(x.dtype, np.floating):
-            both_nan = np.isnan(x) & np.isnan(y)
-            d = np.where(both_nan, 0.0, np.abs(x.astype(np.float64) - y.astype(np.float64)))
-            worst = max(worst, float(np.nanmax(np.where(np.isnan(d), np.inf, d))))
-        else:
-            worst = max(worst, float(np.max(np.abs(x.astype(np.float64) - y.astype(np.float64)))))
+        x64, y64 = x.astype(np.float64), y.astype(np.float64)
+        same = (x64 == y64) | (np.isnan(x64) & np.isnan(y64))
+        with np.errstate(invalid="ignore"):  # inf - inf
+            d = np.where(same, 0.0, np.abs(x64 - y64))
+        worst = max(worst, float(np.max(np.where(np.isnan(d), np.inf, d), initial=0.0)))
     return worst
 
 
@@ -256,6 +263,7 @@ def child(args) -> dict:
     t = cfg.train
     return {
         "setting": args.child,
+        "xla_flags": os.environ.get("XLA_FLAGS", ""),
         "pid": os.getpid(),
         "device": _common.device_info(),
         "env_options": env_options,
@@ -327,6 +335,11 @@ def _yes(value) -> str:
     return "-" if value is None else ("yes" if value else "**no**")
 
 
+def _median_epoch(runs) -> str:
+    times = [x["epoch_s"] for run in runs for x in run if "epoch_s" in x]
+    return f"{statistics.median(times):.2f} s" if times else "-"  # files before epochs were timed
+
+
 def _markdown(payload) -> str:
     rows = []
     for p in payload["processes"]:
@@ -335,7 +348,8 @@ def _markdown(payload) -> str:
             continue
         e, t = p["env"], p["train"]
         worst = max(t["max_abs_diff_last_epoch"].values())
-        differing = [k for k, v in t["max_abs_diff_last_epoch"].items() if v]
+        last = [run[-1]["digests"] for run in t["runs"]]
+        differing = [k for k in last[0] if last[0][k] != last[1][k]]
         rows.append(
             [
                 p["setting"],
@@ -346,7 +360,7 @@ def _markdown(payload) -> str:
                 "-" if t["first_differing_epoch"] is None else t["first_differing_epoch"],
                 f"{worst:.3g}" + (f" ({', '.join(differing)})" if differing else ""),
                 f"{t['compile_s']:.1f} s",
-                f"{statistics.median(x['epoch_s'] for run in t['runs'] for x in run):.2f} s",
+                _median_epoch(t["runs"]),
                 f"{p['seconds']:.0f} s",
             ]
         )
@@ -440,7 +454,15 @@ def main(argv=None) -> int:
     if args.child is not None:
         print(_RESULT + json.dumps(child(args)), flush=True)
         return 0
-    options = _check(args)
+    if args.markdown_only is not None:
+        path = Path(args.markdown_only)
+        path.with_suffix(".md").write_text(_markdown(json.loads(path.read_text())) + "\n")
+        print(f"wrote {path.with_suffix('.md')}")
+        return 0
+    try:
+        options = _check(args)
+    except ValueError as err:  # an unknown env, option or override, named by envs / config
+        raise SystemExit(f"determinism.py: {err}") from None
     forwarded = list(sys.argv[1:] if argv is None else argv)
     name = _common.run_name(
         "determinism", args.env, options.get("physics"), options.get("impl"), tag=args.tag

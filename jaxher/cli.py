@@ -103,9 +103,9 @@ def _enable_compile_cache(flag: str | None) -> str | None:
 CPU_COMPILER_OPTIONS: dict[str, Any] = {FUSION_EMITTERS: False, BACKEND_OPT_LEVEL: 1}
 
 # XLA's compile option for a GPU, unless $XLA_FLAGS names it: deterministic implementations of
-# the ops that otherwise use atomics (scatter), and no autotuning, whose timing-based choice of
-# kernels made two fresh compiles of one PointReach train program part on an H200 (the same
-# seed, different results; benchmarks/results/determinism-pointreach-nvidia-h200.md).
+# the ops that otherwise use atomics (scatter), and no autotuning. Two fresh compiles of one
+# PointReach train program gave two results for one seed on an H200 (each repeated itself),
+# and agreed with it (benchmarks/results/determinism-pointreach-nvidia-h200.md).
 DETERMINISTIC_OPS = "xla_gpu_deterministic_ops"
 GPU_COMPILER_OPTIONS: dict[str, Any] = {DETERMINISTIC_OPS: True}
 
@@ -122,12 +122,12 @@ def xla_compiler_options(backend: str, xla_flags: str) -> dict[str, Any]:
     a run is deterministic per device *and* setting.
 
     On a GPU: :data:`GPU_COMPILER_OPTIONS`, ``xla_gpu_deterministic_ops=True``. Under XLA's
-    default a compiled program repeats itself bit for bit, but a fresh compile (a new process
-    without the compile cache, another machine) may autotune other kernels and give another
-    result for the same seed; with the option both fresh compiles agreed
-    (``benchmarks/determinism.py``, H200). Its cost in speed is not measured yet (the
-    ``determinism`` stage of ``benchmarks/campaign.sh`` times the epochs of both);
-    ``XLA_FLAGS=--xla_gpu_deterministic_ops=false`` restores XLA's default.
+    default the PointReach train program repeated itself bit for bit within a process on an
+    H200, but a fresh compile (a new process without the compile cache) gave another result
+    for the same seed, most likely from autotuning's timing-based choice of kernels; with the
+    option two fresh compiles agreed (``benchmarks/determinism.py``). Its cost in run time
+    is not measured yet (the ``determinism`` stage of ``benchmarks/campaign.sh`` times the
+    epochs of both); ``XLA_FLAGS=--xla_gpu_deterministic_ops=false`` restores XLA's default.
 
     An option that ``xla_flags`` (the process's ``$XLA_FLAGS``) already names is left to it;
     other backends get ``{}``.
@@ -472,14 +472,25 @@ def _summary(cfg, derived, env_options, backend: str, run_path: str, devices: in
     return "\n".join(lines)
 
 
+_OPTION_WORDS = {
+    FUSION_EMITTERS: "fusion emitters off",
+    BACKEND_OPT_LEVEL: "LLVM -O{}",
+    DETERMINISTIC_OPS: "deterministic ops",
+}
+
+
 def _describe(xla_options: dict[str, Any]) -> str:
+    """The compile options of :func:`xla_compiler_options` in words, for the run's header."""
     if not xla_options:
         return ""
-    words = {FUSION_EMITTERS: "fusion emitters off", BACKEND_OPT_LEVEL: "LLVM -O{}"}
-    said = ", ".join(words[k].format(v) for k, v in xla_options.items())
+    said = ", ".join(_OPTION_WORDS[k].format(v) for k, v in xla_options.items())
+    if DETERMINISTIC_OPS in xla_options:
+        why, example = "one result per seed in a fresh compile too", f"{DETERMINISTIC_OPS}=false"
+    else:
+        why, example = "faster compiles", f"{BACKEND_OPT_LEVEL}=3"
     return (
-        f"; XLA CPU: {said} (faster compiles; XLA_FLAGS naming an option, e.g. "
-        f"--{BACKEND_OPT_LEVEL}=3, restores XLA's default for it)"
+        f"; XLA: {said} ({why}; XLA_FLAGS naming an option, e.g. --{example}, restores XLA's "
+        "default for it)"
     )
 
 

@@ -390,6 +390,15 @@ def test_campaign_stages_check_their_input_and_both_runs_two_resumable_stages(tm
         assert args.settings == ["default", "deterministic-ops"] and args.seeds == 3
         if args.env == "PointReach":  # the Warp stage's options need warp-lang to check
             det._check(args)
+        else:  # the overrides do not: the later --set of a key wins over the n512 sizes
+            from jaxher.cli import parse_pairs
+            from jaxher.config import Config, with_overrides
+
+            t = with_overrides(Config(), parse_pairs(args.overrides, "--set")).train
+            assert (t.num_envs, t.cycles_per_epoch, t.grad_steps_per_cycle) == (512, 2, 539)
+            replay = with_overrides(Config(), parse_pairs(args.overrides, "--set")).replay
+            # the replay holds the epochs' 50-step episodes exactly: none of it hashed empty
+            assert replay.capacity == args.epochs * t.cycles_per_epoch * t.num_envs * 50
     dry = campaign("warp-physics", str(tmp_path), DRY_RUN="1")
     assert dry.returncode == 0 and "benchmarks/warp_physics.py" in dry.stdout
     assert "--warp-box-box primitive ccd" in dry.stdout
@@ -1106,6 +1115,10 @@ def test_determinism_digests_and_differences_are_exact():
     nan = [np.array([np.nan, 1.0])]
     assert det.max_abs_diff(nan, [np.array([np.nan, 1.0])]) == 0.0
     assert det.max_abs_diff(nan, [np.array([0.0, 1.0])]) == float("inf")
+    inf = [np.array([np.inf, 1.0])]
+    assert det.max_abs_diff(inf, [np.array([np.inf, 2.0])]) == 1.0  # inf meets inf: equal
+    assert det.max_abs_diff([np.array([-0.0])], [np.array([0.0])]) == 0.0
+    assert det.digest([np.array([-0.0])]) != det.digest([np.array([0.0])])
     # same bytes, other shape or dtype: another digest
     assert det.digest([a[0].reshape(3, 2)]) != det.digest([a[0]])
     assert det.digest([a[1].view(np.float32)]) != det.digest([a[1]])
@@ -1187,8 +1200,17 @@ def test_determinism_main_writes_after_each_process_and_keeps_failures(tmp_path,
         ]
     )
     monkeypatch.setattr(det, "_run_child", lambda argv, setting: next(made))
+    writes, write = [], det._common.write_results
+    monkeypatch.setattr(
+        det._common,
+        "write_results",
+        lambda out, name, payload, md: (
+            writes.append(len(payload["processes"])) or write(out, name, payload, md)
+        ),
+    )
     argv = ["--out", str(tmp_path), "--settings", "default", "deterministic-ops"]
     assert det.main(argv) == 0
+    assert writes == [2, 3, 4]  # after each process once one has finished
     (path,) = tmp_path.glob("determinism-pointreach-cpu.json")
     payload = json.loads(path.read_text())
     assert payload["complete"] is True and len(payload["processes"]) == 4
@@ -1197,6 +1219,9 @@ def test_determinism_main_writes_after_each_process_and_keeps_failures(tmp_path,
     assert "| deterministic-ops | yes | **no** |" in md
     assert "| 2.0 s | 1.50 s |" in md  # compile and median epoch, side by side per setting
     assert "default failed (rc 1): `Unknown flag`" in md
+    path.with_suffix(".md").write_text("stale")
+    assert det.main(["--markdown-only", str(path)]) == 0
+    assert path.with_suffix(".md").read_text() == md  # the same table from the JSON alone
     # no process finished: nothing to name the file after, nothing written, exit 1
     monkeypatch.setattr(
         det,
@@ -1223,7 +1248,7 @@ def test_determinism_arguments_name_the_bad_value_and_the_allowed_ones(capsys):
     for bad in (["--processes", "0"], ["--epochs", "0"], ["--settings", "default", "default"]):
         with pytest.raises(SystemExit):
             det._args(bad)
-    with pytest.raises(ValueError, match="NoSuchEnv"):
+    with pytest.raises(SystemExit, match="NoSuchEnv"):
         det.main(["--env", "NoSuchEnv", "--processes", "1"])
 
 
@@ -1251,3 +1276,48 @@ def test_determinism_child_repeats_a_cpu_run_bit_for_bit():
     # the epochs did change the state: equal digests are not of an untouched state
     assert t["runs"][0][0]["digests"]["learner"] != t["runs"][0][1]["digests"]["learner"]
     assert r["sizes"]["n_envs"] == 2 * 4
+
+
+def test_determinism_child_processes_get_their_setting_and_report_back(tmp_path, monkeypatch):
+    from benchmarks import determinism as det
+
+    # A stand-in child: echoes its argv and XLA_FLAGS as the result line, or fails.
+    fake = tmp_path / "child.py"
+    fake.write_text(
+        "import json, os, sys\n"
+        "if '--fail' in sys.argv: sys.exit('no such flag')\n"
+        "print('noise'); print('DETERMINISM-RESULT ' + json.dumps("
+        "{'argv': sys.argv[1:], 'flags': os.environ['XLA_FLAGS']}))\n"
+    )
+    monkeypatch.setattr(det, "__file__", str(fake))
+    monkeypatch.setenv("XLA_FLAGS", "--xla_force_host_platform_device_count=1")
+    r = det._run_child(["--seeds", "3"], "deterministic-ops")
+    assert r["ok"] and r["argv"] == ["--seeds", "3", "--child", "deterministic-ops"]
+    assert r["flags"] == (
+        "--xla_force_host_platform_device_count=1 --xla_gpu_deterministic_ops=true"
+    )
+    bad = det._run_child(["--fail"], "default")
+    assert not bad["ok"] and bad["returncode"] == 1 and "no such flag" in bad["error"]
+
+
+def test_determinism_parent_leaves_the_device_to_its_processes(tmp_path):
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    # In a fresh interpreter: main() with the children stubbed must start no JAX backend
+    # (on a GPU that would take most of its memory from the processes it starts).
+    code = (
+        "import sys; from benchmarks import determinism as det\n"
+        f"sys.path.insert(0, {str(Path(__file__).parent)!r}); import test_benchmarks as tb\n"
+        "det._run_child = lambda argv, setting: tb._det_process(setting)\n"
+        f"assert det.main(['--out', {str(tmp_path)!r}, '--processes', '1']) == 0\n"
+        "from jax._src import xla_bridge\n"
+        "assert not xla_bridge._backends, xla_bridge._backends\n"
+    )
+    root = Path(__file__).parents[1]
+    r = subprocess.run(
+        [sys.executable, "-c", code], cwd=root, capture_output=True, text=True, timeout=120
+    )
+    assert r.returncode == 0, r.stderr[-2000:]
+    assert list(tmp_path.glob("determinism-pointreach-cpu.json"))

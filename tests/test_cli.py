@@ -116,6 +116,17 @@ def test_the_gpu_option_is_one_this_jaxlib_knows():
         jax.jit(lambda x: x + 1, compiler_options={"xla_gpu_no_such_option": True})(1.0)
 
 
+def test_every_option_of_every_backend_is_described_in_the_run_header():
+    # the header names each option jaxher compiles with, and how to turn it off
+    for backend, off in (("cpu", "--xla_backend_optimization_level=3"),
+                         ("gpu", "--xla_gpu_deterministic_ops=false")):  # fmt: skip
+        said = cli._describe(cli.xla_compiler_options(backend, ""))
+        assert off in said, said
+    assert "deterministic ops (one result per seed" in cli._describe(cli.GPU_COMPILER_OPTIONS)
+    assert cli._describe({}) == ""
+    assert set(cli._OPTION_WORDS) >= {*cli.CPU_COMPILER_OPTIONS, *cli.GPU_COMPILER_OPTIONS}
+
+
 def test_xla_flags_with_writes_the_options_as_xla_reads_them():
     both = cli.xla_compiler_options("cpu", "")
     assert cli.xla_flags_with(both, "") == (
@@ -145,7 +156,7 @@ def test_train_and_eval_compile_with_the_cpu_options_when_xla_flags_leave_them(
     both = {"xla_cpu_use_fusion_emitters": False, "xla_backend_optimization_level": 1}
     assert seen == [both, both, both]
     assert json.loads((run / "config.json").read_text())["xla_options"] == both
-    assert "XLA CPU: fusion emitters off, LLVM -O1" in capsys.readouterr().out
+    assert "XLA: fusion emitters off, LLVM -O1 (faster compiles" in capsys.readouterr().out
     assert len(_rows(run)) == 1
 
 
