@@ -37,6 +37,33 @@ def add_tag_argument(parser) -> None:
     )
 
 
+def add_override_arguments(parser) -> None:
+    """``--set KEY=VALUE`` (config overrides, ``args.overrides``) and ``--env-option KEY=VALUE``
+    (``envs.make`` overrides), each repeatable; parsed by ``jaxher.cli.parse_pairs``."""
+    parser.add_argument("--set", action="append", default=[], dest="overrides", metavar="KEY=VALUE")
+    parser.add_argument("--env-option", action="append", default=[], metavar="KEY=VALUE")
+
+
+def run_config(args, backend: str, fixed: dict[str, Any] | None = None):
+    """A benchmark run's config and env options, from ``args.env``, ``args.seeds``,
+    ``args.overrides`` and ``args.env_option``.
+
+    The config is ``jaxher.cli.backend_defaults`` for ``backend``, then ``fixed`` (e.g. the
+    sampler), then the ``--set`` pairs. The env options get ``naconmax`` for ``impl="warp"``:
+    one batched Warp call steps the rollouts of all ``args.seeds`` vmapped seeds.
+    """
+    from envs import impl as mjx_impl
+    from jaxher.cli import backend_defaults, parse_pairs
+    from jaxher.config import Config, largest_env_batch, with_overrides
+
+    overrides = {"train.env": args.env, **backend_defaults(backend, args.env), **(fixed or {})}
+    overrides.update(parse_pairs(args.overrides, "--set"))
+    cfg = with_overrides(Config(), overrides)
+    worlds = args.seeds * largest_env_batch(cfg.train)
+    options = parse_pairs(args.env_option, "--env-option")
+    return cfg, mjx_impl.with_naconmax(args.env, options, worlds)
+
+
 def check_tag(parser, tag: str) -> None:
     """Rejects a ``--tag`` that would not make a plain file name."""
     if not all(c.isalnum() or c in "-_." for c in tag):

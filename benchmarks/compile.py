@@ -34,8 +34,7 @@ MODES = ("separate", "shared")
 def _args(argv=None):
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--env", default="FetchReach")
-    p.add_argument("--env-option", action="append", default=[], metavar="KEY=VALUE")
-    p.add_argument("--set", action="append", default=[], dest="overrides", metavar="KEY=VALUE")
+    _common.add_override_arguments(p)
     p.add_argument("--seeds", type=int, default=1, help="seeds vmapped in the epoch program")
     _common.add_tag_argument(p)
     p.add_argument(

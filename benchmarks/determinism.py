@@ -62,8 +62,7 @@ _RESULT = "DETERMINISM-RESULT "
 def _args(argv=None):
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--env", default="PointReach")
-    p.add_argument("--env-option", action="append", default=[], metavar="KEY=VALUE")
-    p.add_argument("--set", action="append", default=[], dest="overrides", metavar="KEY=VALUE")
+    _common.add_override_arguments(p)
     p.add_argument("--seeds", type=int, default=1, help="seeds vmapped in the train program")
     p.add_argument("--epochs", type=int, default=2, help="epochs of each training run")
     p.add_argument("--steps", type=int, default=50, help="env steps of each env rollout")
@@ -143,21 +142,6 @@ def max_abs_diff(a, b) -> float:
     return worst
 
 
-def _config(args):
-    import jax
-
-    from envs import impl as mjx_impl
-    from jaxher.cli import backend_defaults, parse_pairs
-    from jaxher.config import Config, largest_env_batch, with_overrides
-
-    overrides = {"train.env": args.env, **backend_defaults(jax.default_backend(), args.env)}
-    overrides.update(parse_pairs(args.overrides, "--set"))
-    cfg = with_overrides(Config(), overrides)
-    worlds = args.seeds * largest_env_batch(cfg.train)  # Warp: one call steps every seed
-    options = parse_pairs(args.env_option, "--env-option")
-    return cfg, mjx_impl.with_naconmax(args.env, options, worlds)
-
-
 def _env_runs(env, n: int, steps: int) -> dict:
     """Two runs of one compiled reset + ``steps`` random-action env steps of ``n`` envs."""
     import jax
@@ -212,14 +196,8 @@ def _train_runs(cfg, env, seeds: int, epochs: int) -> dict:
             t0 = time.perf_counter()
             state, metrics = jax.block_until_ready(epoch(state, epoch_keys))
             epoch_s = time.perf_counter() - t0
-            parts = {
-                "learner": state.learner,
-                "stats": state.stats,
-                "buffer": state.buffer,
-                "sampler": state.sampler,
-                "metrics": metrics,
-            }
-            arrays = {k: host_arrays(v) for k, v in parts.items()}
+            parts = (state.learner, state.stats, state.buffer, state.sampler, metrics)
+            arrays = {k: host_arrays(v) for k, v in zip(PARTS, parts, strict=True)}
             success = metrics.get("test_success_rate")
             per_epoch.append(
                 {
@@ -258,9 +236,10 @@ def child(args) -> dict:
     import envs
 
     jax.config.update("jax_enable_compilation_cache", False)  # a fresh compile per process
-    cfg, env_options = _config(args)
+    cfg, env_options = _common.run_config(args, jax.default_backend())
     env = envs.make(args.env, **env_options)
     t = cfg.train
+    n_envs = args.seeds * t.num_envs  # the env rollout steps every seed's envs at once
     return {
         "setting": args.child,
         "xla_flags": os.environ.get("XLA_FLAGS", ""),
@@ -268,14 +247,14 @@ def child(args) -> dict:
         "device": _common.device_info(),
         "env_options": env_options,
         "sizes": {
-            "n_envs": args.seeds * t.num_envs,
+            "n_envs": n_envs,
             "steps": args.steps,
             **{
                 k: getattr(t, k)
                 for k in ("num_envs", "cycles_per_epoch", "grad_steps_per_cycle", "batch_size")
             },
         },
-        "env": _env_runs(env, args.seeds * cfg.train.num_envs, args.steps),
+        "env": _env_runs(env, n_envs, args.steps),
         "train": _train_runs(cfg, env, args.seeds, args.epochs),
     }
 

@@ -54,8 +54,9 @@ def _args(argv=None):
         "--time-budget", type=float, default=None, help="most training seconds per device count"
     )
     p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--set", action="append", default=[], dest="overrides", metavar="KEY=VALUE")
-    p.add_argument("--env-option", action="append", default=[], metavar="KEY=VALUE")
+    from benchmarks import _common  # imports no JAX: safe before --fake-cpu-devices acts
+
+    _common.add_override_arguments(p)
     p.add_argument(
         "--fake-cpu-devices",
         type=int,

@@ -52,8 +52,7 @@ def _args(argv=None):
     p.add_argument("--seeds", type=int, default=1, help="seeds vmapped in one program")
     p.add_argument("--epochs", type=int, default=None)
     p.add_argument("--target", type=float, default=0.9, help="median test success to time")
-    p.add_argument("--set", action="append", default=[], dest="overrides", metavar="KEY=VALUE")
-    p.add_argument("--env-option", action="append", default=[], metavar="KEY=VALUE")
+    _common.add_override_arguments(p)
     p.add_argument("--out", default=str(_common.REPO_ROOT / "benchmarks" / "results"))
     _common.add_tag_argument(p)
     p.add_argument(
@@ -179,20 +178,10 @@ def _gymnasium_eval(args, trainer, state, n_seeds: int) -> dict:
 
 
 def _config(args, backend, sampler):
-    from envs import impl as mjx_impl
-    from jaxher.cli import backend_defaults, parse_pairs
-    from jaxher.config import Config, largest_env_batch, with_overrides
-
-    overrides = {"train.env": args.env, "train.sampler": sampler}
-    overrides.update(backend_defaults(backend, args.env))
+    fixed = {"train.sampler": sampler}
     if args.epochs is not None:
-        overrides["train.epochs"] = args.epochs
-    overrides.update(parse_pairs(args.overrides, "--set"))
-    cfg = with_overrides(Config(), overrides)
-    # impl=warp: one batched Warp call steps every seed's rollout (the seeds are vmapped).
-    worlds = args.seeds * largest_env_batch(cfg.train)
-    options = parse_pairs(args.env_option, "--env-option")
-    return cfg, mjx_impl.with_naconmax(args.env, options, worlds)
+        fixed["train.epochs"] = args.epochs
+    return _common.run_config(args, backend, fixed)
 
 
 def _pieces(pieces, state, key, n_seeds):
