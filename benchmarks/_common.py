@@ -3,7 +3,7 @@
 Benchmarks run from a checkout (``python benchmarks/<name>.py`` or
 ``PYTHONPATH=. python benchmarks/<name>.py``); each script puts the checkout root on
 ``sys.path`` before importing ``benchmarks._common`` and ``jaxher``, so neither needs to be
-pip-installed (e.g. in the GPU image).
+pip-installed (e.g. on a machine that has only the dependencies).
 """
 
 from __future__ import annotations
@@ -30,6 +30,16 @@ def slugify(name: str) -> str:
     return re.sub(r"[^a-z0-9]+", "-", name.lower()).strip("-")
 
 
+def name_list(text: str) -> list[str]:
+    """An argparse type: one or more distinct comma-separated names (e.g. ``her,dtgsh``)."""
+    import argparse
+
+    names = [t.strip() for t in text.split(",") if t.strip()]
+    if not names or len(set(names)) != len(names):
+        raise argparse.ArgumentTypeError(f"needs distinct comma-separated names, got {text!r}")
+    return names
+
+
 def add_tag_argument(parser) -> None:
     """``--tag``: a suffix of the results file name (validated by :func:`check_tag`)."""
     parser.add_argument(
@@ -44,24 +54,209 @@ def add_override_arguments(parser) -> None:
     parser.add_argument("--env-option", action="append", default=[], metavar="KEY=VALUE")
 
 
-def run_config(args, backend: str, fixed: dict[str, Any] | None = None):
-    """A benchmark run's config and env options, from ``args.env``, ``args.seeds``,
-    ``args.overrides`` and ``args.env_option``.
+def add_preset_argument(parser) -> None:
+    """``--preset`` (default ``auto``): the sizes and physics ``jaxher.presets.resolve`` starts
+    from, before ``--set`` / ``--env-option``; checked by ``resolve`` (no JAX import here)."""
+    parser.add_argument(
+        "--preset",
+        default="auto",
+        help="auto (cpu on a CPU, fast on a GPU), cpu, fast, reference or smoke (jaxher.presets)",
+    )
 
-    The config is ``jaxher.cli.backend_defaults`` for ``backend``, then ``fixed`` (e.g. the
-    sampler), then the ``--set`` pairs. The env options get ``naconmax`` for ``impl="warp"``:
-    one batched Warp call steps the rollouts of all ``args.seeds`` vmapped seeds.
+
+def run_plan(args, fixed: dict[str, Any] | None = None, *, sampler=None, backend=None):
+    """A benchmark run's :class:`jaxher.presets.Plan`, from ``args.env``, ``args.preset``
+    (default ``auto``), ``args.seeds`` (default 1), ``args.overrides`` and ``args.env_option``.
+
+    ``jaxher.presets.resolve`` gives the preset's sizes for ``backend`` (default: JAX's), then
+    ``fixed``, then the ``--set`` pairs, the sampler's options, and the env options
+    (MuJoCo Warp's ``naconmax`` for the worlds of all vmapped seeds).
+
+    Raises:
+      ValueError: for an unknown env, preset, sampler, key or option, or a bad value.
     """
-    from envs import impl as mjx_impl
-    from jaxher.cli import backend_defaults, parse_pairs
-    from jaxher.config import Config, largest_env_batch, with_overrides
+    from jaxher import presets
+    from jaxher.cli import parse_pairs
 
-    overrides = {"train.env": args.env, **backend_defaults(backend, args.env), **(fixed or {})}
-    overrides.update(parse_pairs(args.overrides, "--set"))
-    cfg = with_overrides(Config(), overrides)
-    worlds = args.seeds * largest_env_batch(cfg.train)
-    options = parse_pairs(args.env_option, "--env-option")
-    return cfg, mjx_impl.with_naconmax(args.env, options, worlds)
+    return presets.resolve(
+        args.env,
+        preset=getattr(args, "preset", "auto"),
+        sampler=sampler,
+        seeds=getattr(args, "seeds", 1),
+        overrides={**(fixed or {}), **parse_pairs(args.overrides, "--set")},
+        env_options=parse_pairs(args.env_option, "--env-option"),
+        backend=backend,
+    )
+
+
+def run_record(plan, run_dir, target: float | None = None, summary=None) -> dict[str, Any]:
+    """A :mod:`jaxher.runner` run directory as the training benchmarks record it.
+
+    ``summary``: the run's summary (default: its ``summary.json``, {} before the first epoch).
+    The record holds the plan (``sampler``, ``preset``, ``seeds``, ``env_options``,
+    ``config``), the run's ``status``, its ``invocations`` (the calls that trained it), the
+    first compile's ``compile_s`` and ``warp_first_launch_s``, the ``episode_length``, the
+    ``curve`` (one row per epoch: ``epoch``, ``env_steps_per_seed``, ``wall_s`` (training
+    seconds, summed over the calls), ``epoch_s``, ``test_success_median``,
+    ``test_success_per_seed``, ``critic_loss_median``, each ``sampler_*`` check per seed),
+    ``reached_target`` (:func:`reached`), ``throughput`` and ``gymnasium_evals`` (the runner's
+    gymnasium-robotics scores of the final policies).
+    """
+    import dataclasses
+
+    from jaxher.rundir import RunDir
+
+    run = RunDir(run_dir)
+    epochs = run.read_epochs()
+    summary = (run.read_summary() or {}) if summary is None else summary
+    curve = [
+        {
+            "epoch": e["epoch"],
+            "env_steps_per_seed": e["env_steps_per_seed"],
+            "wall_s": e["train_s"],
+            "epoch_s": e["epoch_s"],
+            "test_success_median": e["median"]["test_success_rate"],
+            "test_success_per_seed": e["per_seed"]["test_success_rate"],
+            "critic_loss_median": e["median"]["critic_loss"],
+            **{k: v for k, v in e["per_seed"].items() if k.startswith("sampler_")},
+        }
+        for e in epochs
+    ]
+    length = None
+    if epochs:  # env_steps = episodes * T
+        last = epochs[-1]["per_seed"]
+        length = round(last["env_steps"][0] / last["episodes"][0])
+    calls = summary.get("invocations", [])
+    first = next((c for c in calls if c.get("compile_s") is not None), {})
+    t = plan.config.train
+    return {
+        "sampler": t.sampler,
+        "run_dir": str(run_dir),
+        "status": summary.get("status"),
+        "preset": plan.preset,
+        "seeds": list(plan.seeds),
+        "env_options": dict(plan.env_options),
+        "config": dataclasses.asdict(plan.config),
+        "episode_length": length,
+        "compile_s": first.get("compile_s"),
+        "warp_first_launch_s": first.get("first_launch_s"),
+        "invocations": calls,
+        "reached_target": reached(curve, target),
+        "curve": curve,
+        "throughput": throughput(curve, t, length, len(plan.seeds)) if curve else {},
+        "gymnasium_evals": [summary["gymnasium"]] if "gymnasium" in summary else [],
+    }
+
+
+def train_run(plan, run_dir, *, target: float | None = None, **options: Any):
+    """Trains ``plan`` through :mod:`jaxher.runner` in ``run_dir``: ``runner.start`` where the
+    directory holds no run, ``runner.resume`` of the same run where it does (``plan``'s epochs
+    may extend it; one that reached ``target`` in an earlier call trains no further: it is
+    only scored, with ``gymnasium_eval``, or returned). ``options``: the runner's.
+
+    Raises:
+      ValueError: for a directory that holds another run, and as ``runner.start`` does.
+    """
+    from jaxher import runner
+    from jaxher.rundir import RunDir
+
+    if not RunDir(run_dir).exists():
+        return runner.start(plan, run_dir, target=target, **options)
+    if not runner.read_plan(run_dir).same_run(plan):
+        raise ValueError(f"{run_dir} holds another run than this one; give another directory")
+    if run_record(plan, run_dir, target)["reached_target"]:
+        options["time_budget"] = 0
+    return runner.resume(run_dir, epochs=plan.config.train.epochs, target=target, **options)
+
+
+def train_plans(plans, run_dirs, write, *, finish=None, target=None, **options: Any):
+    """Trains each plan in turn in its run directory (:func:`train_run`); returns their records
+    (:func:`run_record`, ``complete`` True).
+
+    ``write(records)`` is called after every epoch with the records so far, the running
+    one's ``complete`` False, so that a call cut short keeps its results file;
+    ``finish(record, result)`` returns a finished run's record, e.g. with more timings of
+    its final state (``result.state``). A run interrupted by a signal stops the series.
+
+    Raises:
+      ValueError: for any plan that ``make_train`` rejects, before the first one trains.
+    """
+    check_plans(plans)
+    records: list[dict[str, Any]] = []
+    for plan, run_dir in zip(plans, run_dirs, strict=True):
+
+        def on_epoch(_, plan=plan, run_dir=run_dir):
+            write([*records, {**run_record(plan, run_dir), "complete": False}])
+
+        result = train_run(plan, run_dir, target=target, callbacks=(on_epoch,), **options)
+        record = {**run_record(plan, run_dir, target, result.summary), "complete": True}
+        records.append(finish(record, result) if finish else record)
+        if result.status in ("interrupted", "terminated"):
+            break
+    return records
+
+
+def check_plans(plans) -> None:
+    """Builds each plan's trainer (:func:`jaxher.train.make_train`: everything validated,
+    nothing traced or compiled), so that a bad plan fails before the ones before it train.
+
+    Raises:
+      ValueError: naming what ``make_train`` rejects.
+    """
+    import envs
+    from jaxher.train import make_train
+
+    built: dict[str, Any] = {}
+    for plan in plans:
+        key = json.dumps([plan.config.train.env, dict(plan.env_options)], sort_keys=True)
+        if key not in built:
+            built[key] = envs.make(plan.config.train.env, **plan.env_options)
+        make_train(plan.config, built[key])
+
+
+def markdown_header(title: str, payload: dict[str, Any]) -> list[str]:
+    """A results file's first lines: its title, and the payload's command, versions and date."""
+    return [
+        f"# {title}",
+        "",
+        f"Command: `{payload['command']}`  ",
+        f"Versions: {payload['versions']}  ",
+        f"Date: {payload['date']}  ",
+    ]
+
+
+def plot_runs(records, path, labels, title: str) -> bool:
+    """The curves of ``records``' run directories in one ``.png`` (:func:`jaxher.plot.plot_runs`);
+    False, with a line on stderr, without matplotlib."""
+    from jaxher import plot
+
+    try:
+        plot.plot_runs([r["run_dir"] for r in records], path, labels, title)
+    except ImportError as err:
+        print(f"no plot: {err}", file=sys.stderr)
+        return False
+    return True
+
+
+def reached(curve, target: float | None) -> dict[str, float] | None:
+    """The first row of ``curve`` whose median test success is >= ``target``, as ``epoch``,
+    ``wall_s`` and ``env_steps_per_seed`` (None: not reached, or no target)."""
+    if target is None:
+        return None
+    hit = next((c for c in curve if c["test_success_median"] >= target), None)
+    return None if hit is None else {k: hit[k] for k in ("epoch", "wall_s", "env_steps_per_seed")}
+
+
+def throughput(curve, train, episode_length: int, seeds: int) -> dict[str, float]:
+    """Median epoch seconds of ``curve`` and the env and gradient steps a second in training
+    (all ``seeds``) of a run of ``train`` (its ``TrainConfig``) sizes."""
+    epoch_s = statistics.median(r["epoch_s"] for r in curve)
+    cycles = train.cycles_per_epoch * seeds
+    return {
+        "epoch_s_median": epoch_s,
+        "env_steps_per_s_in_training": cycles * train.num_envs * episode_length / epoch_s,
+        "grad_steps_per_s_in_training": cycles * train.grad_steps_per_cycle / epoch_s,
+    }
 
 
 def check_tag(parser, tag: str) -> None:

@@ -10,12 +10,13 @@ two copies, with ``"shared"`` one (see :class:`jaxher.config.TrainConfig`). The 
 measures what sharing saves. In one run on the default JAX device, for each mode: the
 lowering and XLA compile time of ``jit(vmap(run_epoch))`` over ``--seeds`` seeds (the
 program ``benchmarks/train.py`` runs), and with ``--rollout`` those of the cycles' rollout
-alone. Sizes come from ``jaxher.cli.backend_defaults`` for the backend, under ``--set``.
-Every program is compiled from scratch: the persistent compilation cache is switched off.
+alone. The run is resolved by ``jaxher.presets.resolve`` (``--preset``, then ``--set`` and
+``--env-option``). Every program is compiled from scratch: the persistent compilation cache
+is switched off.
 
 Writes ``<out>/compile-<env>[-<physics>][-<tag>]-<device>.json`` / ``.md`` after each mode
-(a FetchPush epoch compiles for minutes on an H100: a call that times out in the second
-keeps the first, ``complete`` false).
+(a FetchPush epoch compiles for minutes on a GPU: a run stopped in the second keeps the
+first, ``complete`` false).
 """
 
 from __future__ import annotations
@@ -34,6 +35,7 @@ MODES = ("separate", "shared")
 def _args(argv=None):
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--env", default="FetchReach")
+    _common.add_preset_argument(p)
     _common.add_override_arguments(p)
     p.add_argument("--seeds", type=int, default=1, help="seeds vmapped in the epoch program")
     _common.add_tag_argument(p)
@@ -143,23 +145,15 @@ def main(argv=None) -> int:
 
 
 def _run(args) -> int:
-    import jax
-
     import envs
-    from jaxher.cli import backend_defaults, parse_pairs
-    from jaxher.config import Config, with_overrides
+    from jaxher.config import with_overrides
 
-    env_options = parse_pairs(args.env_option, "--env-option")
-    overrides = parse_pairs(args.overrides, "--set")
+    try:
+        plan = _common.run_plan(args)
+    except ValueError as err:
+        raise SystemExit(f"compile.py: {err}") from None
+    env_options, base = dict(plan.env_options), plan.config
     env = envs.make(args.env, **env_options)
-    base = with_overrides(
-        Config(),
-        {
-            **backend_defaults(jax.default_backend(), args.env),
-            "train.env": args.env,
-            **overrides,
-        },
-    )
     t = base.train
     fields = ("num_envs", "n_test_episodes", "cycles_per_epoch", "grad_steps_per_cycle")
     sizes = {k: getattr(t, k) for k in (*fields, "batch_size")}

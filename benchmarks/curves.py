@@ -4,8 +4,9 @@
         benchmarks/results/train-handmanipulateblockrotatexyz-*-nvidia-h200.json \\
         [--out benchmarks/results]
 
-Each ``benchmarks/train.py`` run writes its own file (one sampler, one card, often several
-resumed calls). This reads any number of them for one env and writes
+Each ``benchmarks/train.py`` invocation writes its own file (one or more samplers, one card,
+runs that may have been continued over several calls). This reads any number of them for
+one env, in the current format or an earlier one (the same ``curve`` keys), and writes
 ``<out>/curves-<env>.{json,md,png}``: median test success (band: min-max over seeds) against
 env steps per seed, and against training seconds only where every file ran on the same card
 (seconds on different cards are not comparable); the median of each run at the largest env
@@ -82,7 +83,7 @@ def load(paths) -> tuple[str, list[dict]]:
                     "file": path.name,
                     "episode_length": r["episode_length"],
                     "curve": r["curve"],
-                    # What shared the device in any of the run's calls (train.py --beside).
+                    # What shared the device in any of the run's calls, where a file says.
                     "beside": sorted(
                         {i["beside"] for i in r.get("invocations", []) if i.get("beside")}
                     ),
@@ -176,8 +177,8 @@ def markdown(summary: dict) -> str:
         [
             f"# Learning curves: {s['env']}",
             "",
-            "Median test success over the seeds of each run (3 vmapped seeds in the campaign), "
-            f"read from the files named below. {seconds}",
+            "Median test success over the vmapped seeds of each run, read from the files "
+            f"named below. {seconds}",
             "",
             _common.markdown_table(
                 [

@@ -15,10 +15,10 @@ runs, twice in the process from the same keys:
   times ``--seeds``; compared: the final observations (``obs``: observation, achieved and
   desired goal);
 - **train**: ``jit(vmap(init))`` of ``--seeds`` seeds, then ``--epochs`` epochs of
-  ``jit(vmap(run_epoch))`` (the program ``benchmarks/train.py`` runs, sizes from
-  ``jaxher.cli.backend_defaults`` under ``--set``); compared after each epoch: the learner
-  (networks, targets, Adam), normaliser statistics, replay buffer, sampler state and the
-  epoch's metrics.
+  ``jit(vmap(run_epoch))`` (the epoch program ``benchmarks/train.py`` trains, the run
+  resolved by ``jaxher.presets.resolve`` from ``--preset``, ``--set`` and ``--env-option``);
+  compared after each epoch: the learner (networks, targets, Adam), normaliser statistics,
+  replay buffer, sampler state and the epoch's metrics.
 
 Each is summarised by SHA-256 digests of its arrays' bytes: equal digests across the two runs
 of a process say the compiled program is deterministic; equal digests across processes say
@@ -62,6 +62,7 @@ _RESULT = "DETERMINISM-RESULT "
 def _args(argv=None):
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--env", default="PointReach")
+    _common.add_preset_argument(p)
     _common.add_override_arguments(p)
     p.add_argument("--seeds", type=int, default=1, help="seeds vmapped in the train program")
     p.add_argument("--epochs", type=int, default=2, help="epochs of each training run")
@@ -236,7 +237,8 @@ def child(args) -> dict:
     import envs
 
     jax.config.update("jax_enable_compilation_cache", False)  # a fresh compile per process
-    cfg, env_options = _common.run_config(args, jax.default_backend())
+    plan = _common.run_plan(args)
+    cfg, env_options = plan.config, dict(plan.env_options)
     env = envs.make(args.env, **env_options)
     t = cfg.train
     n_envs = args.seeds * t.num_envs  # the env rollout steps every seed's envs at once
@@ -413,19 +415,10 @@ def _markdown(payload) -> str:
     )
 
 
-def _check(args) -> dict:
-    """The env, its options and the overrides, validated without touching a device (the
-    parent must leave the accelerator's memory to its processes): the env options."""
-    import envs
-    from envs import impl as mjx_impl
-    from jaxher.cli import parse_pairs
-    from jaxher.config import Config, with_overrides
-
-    options = parse_pairs(args.env_option, "--env-option")
-    # naconmax for the check only: each process fills in its own from the run's sizes
-    envs.make_config(args.env, **mjx_impl.with_naconmax(args.env, options, 1))
-    with_overrides(Config(), {"train.env": args.env, **parse_pairs(args.overrides, "--set")})
-    return options
+def _check(args) -> None:
+    """The env, preset, options and overrides, validated without touching a device (the
+    parent leaves the accelerator's memory to its processes, which resolve the run for it)."""
+    _common.run_plan(args, backend="cpu")
 
 
 def main(argv=None) -> int:
@@ -439,13 +432,10 @@ def main(argv=None) -> int:
         print(f"wrote {path.with_suffix('.md')}")
         return 0
     try:
-        options = _check(args)
+        _check(args)
     except ValueError as err:  # an unknown env, option or override, named by envs / config
         raise SystemExit(f"determinism.py: {err}") from None
     forwarded = list(sys.argv[1:] if argv is None else argv)
-    name = _common.run_name(
-        "determinism", args.env, options.get("physics"), options.get("impl"), tag=args.tag
-    )
     processes, path = [], None
     runs = [(s, i) for s in args.settings for i in range(args.processes)]
     for setting, i in runs:
@@ -461,6 +451,9 @@ def main(argv=None) -> int:
         first = next((q for q in processes if q["ok"]), None)
         if first is None:  # the device, sizes and file name come from a finished process
             continue
+        options = first["env_options"]
+        physics, impl = options.get("physics"), options.get("impl")
+        name = _common.run_name("determinism", args.env, physics, impl, tag=args.tag)
         payload = _common.metadata(
             device=first["device"],  # the parent leaves the accelerator to its processes
             benchmark="determinism",

@@ -859,8 +859,8 @@ def to_markdown(payload: dict) -> str:
             "## (f) Low-rank sampler: pivoted Cholesky of rank r (one DTGSH minibatch)",
             "",
             "trace(E) / floor over 8 candidate sets (`dpp.lowrank_certificate`), E = L - G G^T"
-            " and floor = rtol x the largest eigenvalue of G^T G, the sampler's own floor"
-            " (results before 2026-12-16 took L's largest eigenvalue): at most 1 means the"
+            " and floor = rtol x the largest eigenvalue of G^T G, the sampler's own floor:"
+            " at most 1 means the"
             " draw is as exact as the exact sampler's (its kernel within [-trace(E), floor]"
             " of L); above 1 it is a Nystrom approximation of the RBF k-DPP.",
             "",

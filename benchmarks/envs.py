@@ -11,9 +11,8 @@ process on ``jax.devices()[0]``:
   - the raw baseline: ``jit(vmap(fori_loop(n_substeps, mjx.step)))`` on the same model,
     batch and substep count, i.e. the physics of one env step without the env's logic,
     timed alternately with the env step from the same states of one random-action rollout
-    (:func:`time_env_and_raw`; rows before 2026-12-14 stepped it from the resting reset
-    state, later ones with ``raw_from = "env-visited states"`` from the rollout's first four
-    states);
+    (:func:`time_env_and_raw`; each row's ``raw_from`` says where its raw loop started,
+    :data:`RAW_FROM`);
     ``wrapper overhead`` = env step time / raw time - 1 (``--no-raw`` skips it and its
     compile, for calls short of device time);
   - on MuJoCo Warp, the worlds whose contact or constraint buffers overflowed in any step
@@ -388,8 +387,8 @@ def main(argv=None) -> None:
     parser.add_argument("--append", action="store_true", help="merge into an existing JSON")
     parser.add_argument(
         "--merge", nargs="+", metavar="JSON", default=None,
-        help="measure nothing: merge these results files (a device call's) into --out's file "
-        "of their device, rows measured again replaced",
+        help="measure nothing: merge these results files (e.g. from another machine) into "
+        "--out's file of their device, rows measured again replaced",
     )  # fmt: skip
     parser.add_argument("--out", default=str(pathlib.Path(__file__).parent / "results"))
     args = parser.parse_args(argv)
@@ -451,8 +450,8 @@ def main(argv=None) -> None:
             f"compile step {r['compile_s']['step']:.1f} s; mem {r['memory']}",
             flush=True,
         )
-        # Rewritten after every case: a device call cut off by its time limit keeps
-        # the cases it finished.
+        # Rewritten after every case: a run cut off by a time limit keeps the cases it
+        # finished.
         json_path, md_path = _write(args, results)
     print(f"wrote {json_path} and {md_path}")
 
@@ -504,7 +503,7 @@ def _write(args, results: list[dict]):
 
 
 def merge_files(paths: list[str], out: str) -> list[pathlib.Path]:
-    """Merges results files (e.g. a device call's ``$OUT``) into ``out``'s file of their
+    """Merges results files (e.g. written on another machine) into ``out``'s file of their
     device (``envs-<slug>.json``, re-rendered with its plot); returns the paths written."""
     written = []
     for path in paths:

@@ -18,9 +18,9 @@ ReLU, Adam; :mod:`jaxher.ddpg`) at the same batch size. The buffer holds 20,000 
 timing budget.
 
 Writes ``<out>/samplers-<device>.json`` (raw numbers, metadata) and ``.md`` after each
-sampler, so a run cut short (a device call that times out) keeps the samplers it
-finished (``complete`` false, the ones measured listed). ``her``, the ratios' baseline,
-runs first, then the ``VARIANTS`` (the options measured on fewest cards), then the rest;
+sampler, so a run cut short (e.g. by a time limit) keeps the samplers it finished
+(``complete`` false, the ones measured listed). ``her``, the ratios' baseline, runs first,
+then the ``VARIANTS``, then the rest;
 ``--samplers`` runs a subset (``her`` is always added).
 """
 

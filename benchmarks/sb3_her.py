@@ -23,9 +23,8 @@ separate env with the same normalisation, so the curve's seconds are training ti
 evaluation: ``<out>/sb3-her-<env>-seed<seed>-cpu.json`` / ``.md``.
 
 Needs ``torch``, ``stable-baselines3``, ``gymnasium``, ``gymnasium-robotics`` and
-``mujoco`` (on the GPU image only torch is present; carry the others as wheels, see
-``benchmarks/README.md``). Runs on the CPU only (``device="cpu"``), and never touches JAX's
-GPU backend, so it can run beside a GPU job on the same machine
+``mujoco`` (``pip install -e ".[sb3]"``). Runs on the CPU only (``device="cpu"``), and never
+touches JAX's GPU backend, so it can run beside a GPU job on the same machine
 (``benchmarks/side_by_side.py``).
 """
 

@@ -5,8 +5,10 @@
     python benchmarks/scaling.py --fake-cpu-devices 4 --env PointReach --epochs 2   # smoke
 
 For each device count ``D`` (default 1, 2, 4, ... up to every local device) one run with
-``train.shards = D`` on ``D`` devices (:mod:`jaxher.train`), built as ``jaxher train``
-would (the backend's defaults, then ``--set`` overrides):
+``train.shards = D`` on ``D`` devices (:mod:`jaxher.train`), resolved as ``jaxher train``
+resolves it (:func:`jaxher.presets.resolve`: ``--preset``, then ``--set`` and
+``--env-option``; MJX's JAX code where the preset would pick MuJoCo Warp, which runs on one
+device) and trained by :mod:`jaxher.runner` in ``<runs>/<env>-<sampler>-d<D>``:
 
 - ``--mode weak`` (default): the base config is *per device*: ``num_envs``, ``batch_size``,
   ``n_test_episodes`` and ``replay.capacity`` are multiplied by ``D`` (the reference's way of
@@ -14,7 +16,8 @@ would (the backend's defaults, then ``--set`` overrides):
 - ``--mode strong``: the base config is global and split over the ``D`` devices.
 
 Each run compiles one epoch ahead of time (compile time reported apart), then trains until
-the median test success reaches ``--target`` or ``--epochs`` / ``--time-budget`` run out,
+the median test success reaches ``--target`` or ``--epochs`` / ``--time-budget`` run out
+(the budget in training seconds),
 and reports env steps/s and gradient steps/s (global: each step is one of the global batch)
 from the median epoch time, and the wall-clock and env steps to the target. Writes
 ``benchmarks/results/scaling-<device>.json`` / ``.md`` (env and mode inside; ``--out``
@@ -27,10 +30,9 @@ a smoke test of the multi-device program, not a measurement (the devices share t
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import os
 import sys
-import time
+import tempfile
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
@@ -56,6 +58,7 @@ def _args(argv=None):
     p.add_argument("--seed", type=int, default=0)
     from benchmarks import _common  # imports no JAX: safe before --fake-cpu-devices acts
 
+    _common.add_preset_argument(p)
     _common.add_override_arguments(p)
     p.add_argument(
         "--fake-cpu-devices",
@@ -65,6 +68,12 @@ def _args(argv=None):
         help="run on N fake CPU devices (a smoke test)",
     )
     p.add_argument("--out", default=None, help="default benchmarks/results")
+    p.add_argument(
+        "--runs",
+        default=None,
+        metavar="DIR",
+        help="where the run directories go (default: a temporary directory, removed after)",
+    )
     return p.parse_args(argv)
 
 
@@ -82,90 +91,59 @@ def _device_counts(text, available):
     return counts
 
 
-def _config(args, backend, env_name, devices):
-    """The run's config for ``devices`` devices (one shard each), scaled per ``--mode``."""
-    from jaxher.cli import backend_defaults, parse_pairs
-    from jaxher.config import Config, with_overrides
+def _plan(args, env_name, devices):
+    """The run's plan for ``devices`` devices (one shard each), scaled per ``--mode``."""
+    from jaxher import presets
+    from jaxher.cli import parse_pairs
 
-    overrides = {"train.env": env_name, "train.sampler": args.sampler}
-    overrides.update(backend_defaults(backend, env_name))
-    if args.epochs is not None:
-        overrides["train.epochs"] = args.epochs
-    overrides.update(parse_pairs(args.overrides, "--set"))
-    base = with_overrides(Config(), overrides)
-    scaled = {"train.shards": devices}
+    fixed = {} if args.epochs is None else {"train.epochs": args.epochs}
+    overrides = {**fixed, **parse_pairs(args.overrides, "--set")}
+    env_options = parse_pairs(args.env_option, "--env-option")
+    kw = dict(preset=args.preset, sampler=args.sampler, seed=args.seed, env_options=env_options)
+    base = presets.resolve(env_name, overrides=overrides, **kw)
+    if base.env_options.get("impl") == "warp" and "impl" not in env_options:
+        env_options["impl"] = "jax"  # MuJoCo Warp runs on one device: every count on MJX's JAX
+        base = presets.resolve(env_name, overrides=overrides, **kw)
+    scaled = {**overrides, "train.shards": devices}
     if args.mode == "weak":  # the base sizes are one device's
         for key in SIZES:
             section, name = key.split(".")
-            scaled[key] = getattr(getattr(base, section), name) * devices
-    return with_overrides(base, scaled)
+            scaled[key] = getattr(getattr(base.config, section), name) * devices
+    return presets.resolve(env_name, overrides=scaled, devices=devices, **kw)
 
 
-def _run(args, backend, env_name, devices):
-    import jax
+def _run(args, env_name, devices, runs):
+    """One device count's run through ``jaxher.runner``, and its throughput."""
     import numpy as np
 
-    import envs
-    from jaxher.cli import parse_pairs
-    from jaxher.train import make_train
+    from benchmarks import _common
+    from jaxher import runner
 
-    cfg = _config(args, backend, env_name, devices)
-    env = envs.make(env_name, **parse_pairs(args.env_option, "--env-option"))
-    trainer = make_train(cfg, env, devices=devices)
-    t, d = cfg.train, trainer.derived
-    k_init, k_run = jax.random.split(jax.random.key(args.seed))
-    state = jax.jit(trainer.init)(k_init)
-    t0 = time.perf_counter()
-    run_epoch = (
-        jax.jit(trainer.run_epoch, donate_argnums=0)
-        .lower(state, jax.random.fold_in(k_run, 0))
-        .compile()
+    plan = _plan(args, env_name, devices)
+    t = plan.config.train
+    run_dir = Path(runs) / f"{env_name}-{args.sampler}-d{devices}"
+    print(f"{env_name} on {devices} device(s): {t.num_envs} envs, batch {t.batch_size}", flush=True)
+    result = runner.start(
+        plan, run_dir, target=args.target, time_budget=args.time_budget, devices=devices
     )
-    compile_s = time.perf_counter() - t0
-    print(
-        f"{env_name} on {devices} device(s): {t.num_envs} envs, batch {t.batch_size}, "
-        f"compile {compile_s:.1f} s",
-        flush=True,
-    )
-    curve, wall, reached = [], 0.0, None
-    for e in range(t.epochs):
-        t0 = time.perf_counter()
-        state, m = run_epoch(state, jax.random.fold_in(k_run, e))
-        m = jax.device_get(m)
-        dt = time.perf_counter() - t0
-        wall += dt
-        row = {
-            "epoch": e + 1,
-            "epoch_s": dt,
-            "wall_s": wall,
-            "env_steps": float(m["env_steps"]),
-            "test_success_rate": float(m["test_success_rate"]),
-            "critic_loss": float(m["critic_loss"]),
-        }
-        curve.append(row)
-        print(
-            f"  epoch {e + 1:3d}  test success {row['test_success_rate']:.3f}  {dt:.2f} s",
-            flush=True,
-        )
-        if reached is None and row["test_success_rate"] >= args.target:
-            reached = {"epoch": e + 1, "wall_s": wall, "env_steps": row["env_steps"]}
-            break
-        if args.time_budget is not None and wall > args.time_budget:
-            break
+    record = _common.run_record(plan, run_dir, args.target, result.summary)
+    curve = record["curve"]
     # the first epoch may include one-off work (transfers, allocation): median of the rest
     times = [r["epoch_s"] for r in curve[1:]] or [curve[0]["epoch_s"]]
     epoch_s = float(np.median(times))
     grad_steps = t.cycles_per_epoch * t.grad_steps_per_cycle
     return {
         "devices": devices,
-        "config": dataclasses.asdict(cfg),
-        "episode_length": d.episode_length,
-        "compile_s": compile_s,
+        "run_dir": str(run_dir),
+        "config": record["config"],
+        "env_options": record["env_options"],
+        "episode_length": record["episode_length"],
+        "compile_s": record["compile_s"],
         "epoch_s_median": epoch_s,
-        "env_steps_per_s": t.cycles_per_epoch * t.num_envs * d.episode_length / epoch_s,
+        "env_steps_per_s": t.cycles_per_epoch * t.num_envs * record["episode_length"] / epoch_s,
         "grad_steps_per_s": grad_steps / epoch_s,
         "transitions_sampled_per_s": grad_steps * t.batch_size / epoch_s,
-        "reached_target": reached,
+        "reached_target": record["reached_target"],
         "curve": curve,
     }
 
@@ -187,10 +165,10 @@ def _markdown(args, payload, runs):
                 f"{r['env_steps_per_s']:,.0f}",
                 f"{r['grad_steps_per_s']:,.1f}",
                 f"{r['env_steps_per_s'] / base['env_steps_per_s']:.2f}x",
-                f"{hit['wall_s']:.1f} s / epoch {hit['epoch']} / {hit['env_steps']:,.0f}"
+                f"{hit['wall_s']:.1f} s / epoch {hit['epoch']} / {hit['env_steps_per_seed']:,.0f}"
                 if hit
                 else "not reached",
-                f"{last['test_success_rate']:.3f} (epoch {last['epoch']})",
+                f"{last['test_success_median']:.3f} (epoch {last['epoch']})",
             ]
         )
     t = base["config"]["train"]
@@ -255,8 +233,9 @@ def main(argv=None) -> int:
     env_name = args.env or ("PointReach" if backend == "cpu" else "FetchPush")
     counts = _device_counts(args.devices, jax.local_device_count())
     try:
-        runs = [_run(args, backend, env_name, d) for d in counts]
-    except ValueError as err:  # a config the device counts do not divide
+        with tempfile.TemporaryDirectory(prefix="scaling-") as tmp:
+            runs = [_run(args, env_name, d, args.runs or tmp) for d in counts]
+    except ValueError as err:  # a config the device counts do not divide, a run dir in use
         raise SystemExit(f"scaling: {err}") from None
     payload = _common.metadata(
         benchmark="scaling",

@@ -4,13 +4,15 @@
         -- --env FetchPush --env-option physics=fast --seeds 3 --time-budget 300
 
 Everything after ``--`` goes to ``benchmarks/train.py`` (our run, on the default JAX
-device). Before it starts, ``--sb3-seeds`` processes of ``benchmarks/sb3_her.py`` are
-launched on the same machine, one seed each with ``--sb3-threads`` torch threads, so both
-sides train at the same time on disjoint hardware (the JAX job keeps one host thread busy
-feeding the GPU; its compile also uses host cores, before its clock starts). When both are
-done, the curves are put on one time axis: for each success level, the training seconds
-until the *median over seeds* first reaches it, and their ratio. Both sides' seconds are
-training time: ours excludes compilation, SB3's excludes its evaluation episodes.
+device, in fresh run directories: a temporary ``--runs`` unless one is given, so that both
+sides start from scratch at the same time). Before it starts, ``--sb3-seeds`` processes of
+``benchmarks/sb3_her.py`` are launched on the same machine, one seed each with
+``--sb3-threads`` torch threads, so both sides train at the same time on disjoint hardware
+(the JAX job keeps one host thread busy feeding the GPU; its compile also uses host cores,
+before its clock starts). When both are done, the curves are put on one time axis: for each
+success level, the training seconds until the *median over seeds* first reaches it, and
+their ratio. Both sides' seconds are training time: ours excludes compilation, SB3's
+excludes its evaluation episodes.
 
 Writes ``<out>/side-by-side-<run>-<device>.json`` / ``.md`` (the SB3 curves inside; ``<run>``
 is ``benchmarks/train.py``'s run name, tag included) next to that script's files; the per-seed
@@ -228,9 +230,12 @@ def main(argv=None) -> int:
         ]
         log = open(Path(tempfile.gettempdir()) / f"sb3-seed{seed}.log", "w")
         procs.append((subprocess.Popen(cmd, env=env, stdout=log, stderr=subprocess.STDOUT), log))
+    runs = None if "--runs" in train_argv else tempfile.TemporaryDirectory(prefix="sbs-")
     try:
-        payload, json_path = train.run(train_argv)
+        payload, json_path = train.run([*train_argv, *(["--runs", runs.name] if runs else [])])
     finally:
+        if runs is not None:
+            runs.cleanup()
         for p, log in procs:
             try:
                 p.wait(timeout=args.sb3_budget * 1.5 + 120)

@@ -10,24 +10,30 @@ arena), with the reference's batch 256 and replay ratio:
   update per cycle (every 40 steps);
 - ``big cycle``: 13x the cycle, 26 episodes then 520 gradient steps, one target update per
   cycle (every 520 steps), i.e. what scaling ``num_envs`` and ``grad_steps_per_cycle`` alone
-  does (the first GPU FetchPush run);
+  does;
 - ``big cycle, targets every 40``: the same with ``train.target_update_every = 40``.
 
-Every run collects ~100 episodes and takes ~2,000 gradient steps per epoch. Writes
-``<out>/target-pace-pointpush-<device>.json`` / ``.md`` (and a ``.png`` with matplotlib).
+Every run collects ~100 episodes and takes ~2,000 gradient steps per epoch. Each is the
+``cpu`` preset of :mod:`jaxher.presets` under the sizes above, ``--seeds`` seeds vmapped,
+trained by :mod:`jaxher.runner` in ``<runs>/<variant>`` (default: a temporary directory).
+Writes ``<out>/target-pace-pointpush-<device>.json`` / ``.md`` (and a ``.png`` with
+matplotlib).
 """
 
 from __future__ import annotations
 
 import argparse
+import re
 import sys
+import tempfile
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from benchmarks import _common
 
-ENV_OPTIONS = ("box=0.4", "min_goal_distance=0.15", "max_step=0.05")
+ENV_OPTIONS = {"box": 0.4, "min_goal_distance": 0.15, "max_step": 0.05}
+FIXED = {"replay.capacity": 1_000_000, "train.n_test_episodes": 100, "train.batch_size": 256}
 VARIANTS = (
     ("reference", {"train.num_envs": 2, "train.cycles_per_epoch": 50,
                    "train.grad_steps_per_cycle": 40}),
@@ -44,21 +50,11 @@ def _args(argv=None):
     p.add_argument("--epochs", type=int, default=25)
     p.add_argument("--seeds", type=int, default=3)
     p.add_argument("--out", default=str(_common.REPO_ROOT / "benchmarks" / "results"))
+    p.add_argument("--runs", default=None, metavar="DIR", help="where the run directories go")
     args = p.parse_args(argv)
     if args.epochs < 1 or args.seeds < 1:
         p.error(f"--epochs and --seeds must be >= 1, got {args.epochs}, {args.seeds}")
     return args
-
-
-def _train_argv(args, overrides):
-    argv = ["--env", "PointPush", "--seeds", str(args.seeds), "--epochs", str(args.epochs)]
-    argv += ["--no-pieces", "--set", "replay.capacity=1000000"]
-    argv += ["--set", "train.n_test_episodes=100"]
-    for option in ENV_OPTIONS:
-        argv += ["--env-option", option]
-    for key, value in overrides.items():
-        argv += ["--set", f"{key}={value}"]
-    return argv
 
 
 def _markdown(payload) -> str:
@@ -85,7 +81,7 @@ def _markdown(payload) -> str:
         f"Versions: {payload['versions']}  ",
         f"Date: {payload['date']}",
         "",
-        f"{payload['seeds']} seeds vmapped per run; batch 256; env options {list(ENV_OPTIONS)}.",
+        f"{payload['seeds']} seeds vmapped per run; batch 256; env options {ENV_OPTIONS}.",
         "",
         _common.markdown_table(
             ["run", "episodes / gradient steps per cycle", "target update every (steps)",
@@ -99,49 +95,35 @@ def _markdown(payload) -> str:
     ])  # fmt: skip
 
 
-def _plot(payload, path):
-    try:
-        import matplotlib
-    except ImportError:
-        return
-    import numpy as np
+def _plan(args, overrides):
+    from jaxher import presets
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    fig, ax = plt.subplots(figsize=(6, 3.6))
-    for r in payload["runs"]:
-        per_seed = np.array([c["test_success_per_seed"] for c in r["curve"]])
-        x = [c["env_steps_per_seed"] for c in r["curve"]]
-        (line,) = ax.plot(x, np.median(per_seed, axis=1), label=r["variant"])
-        ax.fill_between(x, per_seed.min(1), per_seed.max(1), alpha=0.2, color=line.get_color())
-    ax.set_xlabel("env steps per seed")
-    ax.set_ylabel("test success (median, min-max)")
-    ax.grid(alpha=0.3)
-    ax.legend(loc="upper left")
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
+    sizes = {**FIXED, "train.epochs": args.epochs, **overrides}
+    return presets.resolve(
+        "PointPush", preset="cpu", seeds=args.seeds, overrides=sizes, env_options=ENV_OPTIONS
+    )
 
 
 def main(argv=None) -> int:
-    import jax
-
-    from benchmarks import train
-
     args = _args(argv)
-    backend = jax.default_backend()
+    plans = [(variant, _plan(args, overrides)) for variant, overrides in VARIANTS]
     runs = []
-    for variant, overrides in VARIANTS:
-        record = train._run_one(train._args(_train_argv(args, overrides)), backend, "her")
-        runs.append({"variant": variant, **record})
-        print(f"{variant}: final median {record['curve'][-1]['test_success_median']:.2f}")
-    payload = _common.metadata(
-        benchmark="target_pace", seeds=args.seeds, env_options=list(ENV_OPTIONS), runs=runs
-    )
-    payload["versions"].update(_common.versions(("mujoco-mjx",)))
-    md = _markdown(payload)
-    json_path, _ = _common.write_results(args.out, "target-pace-pointpush", payload, md)
-    _plot(payload, Path(args.out) / f"target-pace-pointpush-{payload['device']['slug']}.png")
+    with tempfile.TemporaryDirectory(prefix="target-pace-") as tmp:
+        root = Path(args.runs or tmp)
+        for variant, plan in plans:
+            run_dir = root / re.sub(r"[^a-z0-9]+", "-", variant)
+            result = _common.train_run(plan, run_dir)
+            record = _common.run_record(plan, run_dir, summary=result.summary)
+            runs.append({"variant": variant, **record})
+            print(f"{variant}: final median {record['curve'][-1]['test_success_median']:.2f}")
+        payload = _common.metadata(
+            benchmark="target_pace", seeds=args.seeds, env_options=ENV_OPTIONS, runs=runs
+        )
+        payload["versions"].update(_common.versions(("mujoco-mjx",)))
+        md = _markdown(payload)
+        json_path, _ = _common.write_results(args.out, "target-pace-pointpush", payload, md)
+        png = json_path.with_suffix(".png")
+        _common.plot_runs(runs, png, [r["variant"] for r in runs], "PointPush, 0.8 x 0.8 arena")
     print(md)
     print(f"wrote {json_path}")
     return 0

@@ -4,8 +4,8 @@
         [--sizes 1536 16384] [--budget 2.0] [--check-worlds 4 --check-steps 10]
         [--push-steps 40] [--warp-box-box primitive ccd]
 
-MuJoCo Warp (``mjx.put_model(m, impl="warp")``, warp-lang installed) is the lever left for
-FetchPush's 150,000 env steps/s (``benchmarks/README.md``). The envs run on it with
+MuJoCo Warp (``mjx.put_model(m, impl="warp")``, warp-lang installed) runs MJX's physics as
+Warp kernels instead of MJX's JAX code. The envs run on it with
 ``impl="warp"`` (``envs/impl.py``; ``benchmarks/envs.py --impl`` times them); this measures
 the physics alone, and its agreement with C MuJoCo, for every task, physics preset and
 batch size N, in one process on ``jax.devices()[0]``:
@@ -28,8 +28,7 @@ batch size N, in one process on ``jax.devices()[0]``:
     marked, not silently timed with contacts dropped;
   - compile times of both batched loops.
 Writes ``<out>/warp-physics-<device>.json`` / ``.md`` with the device name, jax / mujoco
-versions and the command. The GPU image lacks warp-lang, whose wheel is over a device call's
-64 MiB: ``benchmarks/split_wheel.sh`` and the campaign's ``parts`` stage carry it in parts.
+versions and the command. Needs warp-lang (``pip install -e ".[warp]"``).
 """
 
 from __future__ import annotations
@@ -148,8 +147,8 @@ def pushing_states(
     towards a goal 0.12 m / 0.06 m off the block) and the rest hold still (zero actions). It
     is stepped by the JAX env itself (``step``: its action-to-mocap rule, gripper and
     observation), so that the controller sees what it sees in training. The controller has
-    the block at its goal after ~20 steps and then taps it (in a world measured on
-    2026-12-17, touching it one env step in five): a fixed step count may leave a world's
+    the block at its goal after ~20 steps and then taps it (touching it about one env step
+    in five): a fixed step count may leave a world's
     fingers off the block. So with
     ``touching`` (a predicate on one world's :data:`STATE_FIELDS`, e.g.
     :func:`object_touches_robot`) each of the first worlds keeps the state of the *last* of
@@ -299,8 +298,8 @@ def bench_case(
     pushing = None
     if pushed is not None:
         start = {f: v[:n] for f, v in pushed.items()}
-        # One env step: pushing is contact-chaotic, and over 10 (2026-12-16, CPU) float32
-        # rounding grew to 5-8e-2 rad in JAX and Warp alike, which tells them apart no more.
+        # One env step: pushing is contact-chaotic, and over 10 env steps (CPU) float32
+        # rounding grows to 5-8e-2 rad in JAX and Warp alike, which tells them apart no more.
         after = c_reference(m, start, args.check_worlds, 1, substeps)
         pushing = {"start": start, "ref": after}
         for key in ("max_ncon", "max_nefc"):
@@ -401,7 +400,7 @@ def render(payload: dict) -> str:
               "pushing: object pos vs C (m)", "compile", "flags"]  # fmt: skip
     first = payload["results"][0] if payload["results"] else {}
     moved = ", ".join(f"{v:.3f}" for v in first.get("pushing_block_moved_m", [])) or "-"
-    picked = first.get("pushing_from_step")  # absent from the results of 2026-12-16
+    picked = first.get("pushing_from_step")  # absent from older results files
     touch = first.get("pushing_touch_substeps")
     if picked is None:
         start = f"after {first.get('push_steps', '?')} env steps"
@@ -466,8 +465,8 @@ def run(argv=None) -> tuple[dict, pathlib.Path]:
                     for impl, x in r["impl"].items()
                 )
                 print(f"{name} [{physics}] N={n}: {line}", flush=True)
-                # Rewritten after every case: a device call cut off by its time limit keeps
-                # the cases it finished.
+                # Rewritten after every case: a run cut off by a time limit keeps the cases
+                # it finished.
                 payload, json_path, md = _write(args, results)
     print(md)
     return payload, json_path

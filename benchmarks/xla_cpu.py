@@ -13,9 +13,9 @@ repeat, one process measures, from scratch (no persistent compilation cache):
   - per task in ``--tasks``: lower + XLA compile time of ``jit(env.reset)`` and of
     ``jit(env.step)`` (one env, unbatched: what ``lax.map`` batching steps on a CPU), and the
     median time of one step;
-  - the epoch program of ``jaxher train --env <epoch-env>`` at its CPU defaults
-    (``jaxher.cli.backend_defaults``): lower + compile and one epoch's run time; and the same
-    for PointReach (no MJX: the learner's own share);
+  - the epoch program of ``jaxher train --env <epoch-env>`` on a CPU (the ``cpu`` preset of
+    ``jaxher.presets``): lower + compile and one epoch's run time; and the same for
+    PointReach (no MJX: the learner's own share);
   - the learner as the test suite compiles it most: ``jit(vmap(train))`` over 2 seeds of
     PointReach at the learning tests' sizes (:data:`LEARNER_TRAIN`, three reference epochs),
     lower + compile and the whole run.
@@ -42,8 +42,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from benchmarks import _common
 
-# jaxher.cli imports no jax: the children set XLA_FLAGS first
-from jaxher.cli import CPU_COMPILER_OPTIONS, FUSION_EMITTERS, xla_flags_with
+# jaxher.xla imports no jax: the children set XLA_FLAGS first
+from jaxher.xla import CPU_COMPILER_OPTIONS, FUSION_EMITTERS, xla_flags_with
 
 # Name -> XLA flags. "no-fusion-emitters": XLA's older loop-fusion code generator, in place
 # of the MLIR fusion emitters that are the CPU default in jaxlib 0.10 / 0.11.
@@ -122,12 +122,11 @@ def _epoch_case(name: str) -> dict:
     import jax
 
     import envs
-    from jaxher.cli import backend_defaults
-    from jaxher.config import Config, with_overrides
+    from jaxher import presets
     from jaxher.train import make_train
 
-    cfg = with_overrides(Config(), {**backend_defaults("cpu", name), "train.env": name})
-    trainer = make_train(cfg, envs.make(name))
+    plan = presets.resolve(name, preset="cpu", backend="cpu")
+    trainer = make_train(plan.config, envs.make(name, **plan.env_options))
     state = jax.jit(trainer.init)(jax.random.key(0))
     epoch, times = _common.timed_compile(trainer.run_epoch, state, jax.random.key(1))
     t0 = time.perf_counter()

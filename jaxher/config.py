@@ -239,7 +239,7 @@ class TrainConfig:
         traced switch between the exploration and the deterministic policy; the cycles keep
         their first ``num_envs`` episodes and the tests score their first
         ``n_test_episodes``. One copy of the env step instead of two cuts the epoch
-        program's compile (FetchReach on a CPU: 104 s to 63 s, ``benchmarks/compile.py``)
+        program's compile markedly (``benchmarks/compile.py``; ``docs/results.md``)
         at the price of stepping the extra envs; the results are the same. ``"auto"``
         (default): ``"shared"`` when ``n_test_episodes <= num_envs`` (nothing is stepped in
         vain but the test phase's surplus envs), else ``"separate"``.
@@ -253,7 +253,7 @@ class TrainConfig:
         latency-bound k-DPP calls into one batched call. Only for samplers whose ``update``
         ignores its batches (:func:`jaxher.samplers.can_sample_ahead`: not ``per``,
         ``hgr``). ``"auto"`` (default): 1 on a CPU (DTGSH cost the same batched there,
-        ``benchmarks/results/samplers-cpu.md``) and for samplers without it, elsewhere
+        ``docs/results.md``) and for samplers without it, elsewhere
         the largest divisor of ``grad_steps_per_cycle`` up to :data:`AUTO_SAMPLE_AHEAD`.
       shards: data-parallel shards S (:mod:`jaxher.train`): each shard runs
         ``num_envs / S`` envs, keeps ``1 / S`` of the buffer and samples ``batch_size / S``

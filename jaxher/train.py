@@ -60,8 +60,8 @@ the devices (``Trainer.shardings``). ``S = 1`` on one device is the plain, unwra
 Several hosts: call ``jax.distributed.initialize()`` on every host, then
 ``make_train(cfg, devices=jax.devices())`` (all hosts' devices, ``S`` divisible by their
 number) and run the same program on every host with the same keys; the state arrays are
-then global arrays spanning the hosts (orbax checkpoints them collectively). The CLI's
-``--devices`` counts the local devices of one host.
+then global arrays spanning the hosts (orbax checkpoints them collectively). ``jaxher train
+--coordinator HOST:PORT --num-processes N --process-id I`` does this (``docs/cli.md``).
 """
 
 from __future__ import annotations
@@ -179,6 +179,7 @@ class _Parts(NamedTuple):
     sampler: samplers.Sampler
     shards: int = 1  # S: the global sizes are S times the shard's
     axes: tuple[str, ...] | None = None  # collective axes over the shards; None: unsharded
+    run_derived: Derived | None = None  # the whole run's derived values (derived: the shard's)
 
 
 def _psum(p: _Parts, x: Any) -> Any:
@@ -232,12 +233,12 @@ def _build(cfg: Config, env: Any, axes: tuple[str, ...] | None = None) -> _Parts
     for name in ("reset", "step", "compute_reward"):
         if not callable(getattr(env, name, None)):
             raise ValueError(f"env {env!r} has no method {name!r}; expected an envs.GoalEnv")
-    d = derive(cfg, env)
+    run_derived = d = derive(cfg, env)
     shards = cfg.train.shards
     if shards > 1:
         axes = axes or (SHARD_AXIS,)
         cfg = _shard_config(cfg, d.episode_length)
-        d = derive(cfg, env)
+        d = derive(cfg, env)  # the shard's sizes
     else:
         axes = None
     normalizer = make_input_normalizer(
@@ -274,7 +275,7 @@ def _build(cfg: Config, env: Any, axes: tuple[str, ...] | None = None) -> _Parts
     ddpg = make_ddpg(
         networks, normalizer, cfg.ddpg, gamma=d.gamma, clip_return=d.clip_return, axis_name=axes
     )
-    return _Parts(cfg, d, env, normalizer, ddpg, buffer, sampler, shards, axes)
+    return _Parts(cfg, d, env, normalizer, ddpg, buffer, sampler, shards, axes, run_derived)
 
 
 def _check_sampler(sampler: samplers.Sampler, buffer: Any, batch_size: int) -> None:
@@ -695,8 +696,8 @@ def _rollout(
 def make_cycle_pieces(cfg: Config, env: Any) -> CyclePieces:
     """The cycle's rollout, gradient steps and evaluation of ``make_train(cfg, env)``, apart.
 
-    ``benchmarks/train.py`` times them alone to show what composing them in one jitted
-    epoch costs. Single-shard configs only (``train.shards == 1``).
+    Timed alone (``benchmarks/train.py``), they show what composing them in one jitted epoch
+    costs. Single-shard configs only (``train.shards == 1``).
 
     Raises:
       ValueError: as :func:`make_train`, or for ``train.shards > 1``.
@@ -791,7 +792,7 @@ def make_train(
         train=functools.partial(_epoch_loop, init, run_epoch, cfg.train.epochs),
         policy=functools.partial(_policy, p),
         config=cfg,
-        derived=derive(cfg, env),
+        derived=p.run_derived,
         env=env,
         shardings=shardings,
     )

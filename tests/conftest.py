@@ -3,11 +3,12 @@
 CPU compiles (of MJX programs and of the learner) are most of the suite's time. Two settings
 cut them:
 
-- ``jaxher train``'s own CPU compiler options (``jaxher.cli.CPU_COMPILER_OPTIONS``): XLA's
+- ``jaxher train``'s own CPU compiler options (``jaxher.xla.CPU_COMPILER_OPTIONS``): XLA's
   older loop-fusion code generator (``--xla_cpu_use_fusion_emitters=false``) and LLVM -O1
   (``--xla_backend_optimization_level=1``), measured in ``benchmarks/results/xla-cpu-cpu.md``
-  (README, "Tests"). Compiler settings, not code paths: the programs are the ones users run,
-  their float32 rounding may differ, and every tolerance in the suite holds either way.
+  (``docs/reproducibility.md``). Compiler settings, not code paths: the programs are the
+  ones users run, their float32 rounding may differ, and every tolerance in the suite
+  holds either way.
   Appended to ``XLA_FLAGS`` before JAX starts its backend, each unless ``XLA_FLAGS`` already
   names it (``XLA_FLAGS="--xla_cpu_use_fusion_emitters=true
   --xla_backend_optimization_level=3"`` runs the suite on XLA's defaults); the tests'
@@ -15,8 +16,7 @@ cut them:
 - One compilation cache for the whole session, shared by the pytest-xdist workers (they
   inherit this process's environment): tests that build the same program (the CLI tests
   train identical tiny configs in fresh trainers) load it instead of compiling it again,
-  whichever worker compiled it first. (A measured run with one cache per worker had no
-  program in common between the two, so today the hits are within a worker.) It lives in a
+  whichever worker compiled it first. It lives in a
   temporary directory that the process that made it removes at the end, so nothing leaks
   between CI runs.
 """
@@ -27,10 +27,10 @@ import os
 import shutil
 import tempfile
 
-from jaxher.cli import xla_compiler_options, xla_flags_with  # imports no jax
+from jaxher.xla import compiler_options, xla_flags_with  # imports no jax
 
 # The CLI's own rule on a CPU: each option unless XLA_FLAGS already names it.
-if _options := xla_compiler_options("cpu", os.environ.get("XLA_FLAGS", "")):
+if _options := compiler_options("cpu", os.environ.get("XLA_FLAGS", "")):
     os.environ["XLA_FLAGS"] = xla_flags_with(_options, os.environ.get("XLA_FLAGS", ""))
 
 import jax  # after XLA_FLAGS is set

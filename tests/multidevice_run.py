@@ -107,7 +107,11 @@ def _api_runs(out: pathlib.Path, result: dict) -> None:
     store.save(1, state)
     resumed = {}
     for d in (4, 2):
-        template = cli._template(trainers[d], k_init)
+        template = jax.tree.map(
+            lambda x, s: jax.ShapeDtypeStruct(x.shape, x.dtype, sharding=s),
+            jax.eval_shape(trainers[d].init, k_init),
+            trainers[d].shardings,
+        )
         restored = store.restore(template)
         counter, run_epoch = epoch_fns[d]
         state, m = run_epoch(restored, jax.random.fold_in(k_run, 1))

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import json
-import shlex
 
 import pytest
 
@@ -160,520 +159,165 @@ TRAIN_TINY = [
 ]
 
 
-def test_train_benchmark_resumed_over_two_invocations_is_the_uninterrupted_run(
-    tmp_path, monkeypatch, capsys
-):
-    import jax
-    import numpy as np
+CURVE_KEYS = {"epoch", "env_steps_per_seed", "wall_s", "epoch_s", "test_success_median",
+              "test_success_per_seed", "critic_loss_median"}  # fmt: skip
 
+
+def test_train_benchmark_writes_the_curve_and_a_rerun_continues_the_runs(tmp_path, capsys):
+    from benchmarks import curves
     from benchmarks import train as train_bench
-    from envs import reference
 
-    straight, _ = train_bench.run([*TRAIN_TINY, "--epochs", "3", "--out", str(tmp_path / "a")])
-    # Each call's gymnasium evaluation must survive the resume; PointReach has no
-    # gymnasium-robotics env, so the evaluation is a stand-in that records its epoch.
-    monkeypatch.setattr(reference, "check", lambda env, physics: None)
+    timed = [a for a in TRAIN_TINY if a != "--no-pieces"]
+    where = lambda name: ["--runs", str(tmp_path / name / "runs"), "--out", str(tmp_path / name)]
+    straight, path = train_bench.run([*timed, "--epochs", "3", "--no-plot", *where("a")])
+    (ref,) = straight["runs"]
+    assert [c["epoch"] for c in ref["curve"]] == [1, 2, 3]
+    assert all(CURVE_KEYS <= set(c) for c in ref["curve"])
+    assert path.name == "train-pointreach-her-cpu.json" and not path.with_suffix(".png").exists()
+    assert ref["complete"] and ref["status"] == "done" and ref["episode_length"] == 25
+    assert ref["config"]["train"]["num_envs"] == 4 and ref["preset"] == "cpu"
+    assert ref["compile_s"] > 0 and ref["warp_first_launch_s"] is None
+    assert ref["reached_target"] is None and ref["gymnasium_evals"] == []
+    # the pieces of a cycle alone, 2 seeds in one program: the loop's overhead
+    assert set(ref["pieces"]) == {"rollout", "grad_steps", "evaluate"}
+    tp = ref["throughput"]
+    assert tp["sum_of_pieces_s"] > 0 and "loop_overhead" in tp
+    assert tp["env_steps_per_s_rollout_alone"] > 0 and tp["grad_steps_per_s_alone"] > 0
+    assert "| her | done, 1 call(s) |" in path.with_suffix(".md").read_text()
 
-    def stand_in(args, trainer, state, n):  # a fingerprint of the state it scored
-        total = sum(float(np.asarray(x, float).sum()) for x in jax.tree.leaves(state))
-        return {"episodes": 1, "gym_id": "stand-in", "physics": {}, "state_sum": total}
-
-    monkeypatch.setattr(train_bench, "_gymnasium_eval", stand_in)
-    resume = ["--resume", str(tmp_path / "saved"), "--out", str(tmp_path / "b")]
-    resume += ["--gymnasium-eval", "1"]
-    first, _ = train_bench.run([*TRAIN_TINY, "--epochs", "3", "--time-budget", "1e-9", *resume])
-    assert len(first["runs"][0]["curve"]) == 1  # the budget stops it after one epoch
-    second, path = train_bench.run([*TRAIN_TINY, "--epochs", "3", *resume, "--beside", "x-run"])
-    run, ref = second["runs"][0], straight["runs"][0]
+    # 2 epochs, then a rerun with 3: the runs continue, to the uninterrupted run's curve
+    train_bench.run([*TRAIN_TINY, "--epochs", "2", "--no-plot", *where("b")])
+    again, path = train_bench.run([*TRAIN_TINY, "--epochs", "3", *where("b")])
+    (run,) = again["runs"]
     assert [c["epoch"] for c in run["curve"]] == [1, 2, 3]
     for key in ("test_success_per_seed", "critic_loss_median", "env_steps_per_seed"):
         assert [c[key] for c in run["curve"]] == [c[key] for c in ref["curve"]], key
-    assert [i["start_epoch"] for i in run["invocations"]] == [0, 1]
-    assert [g["epoch"] for g in run["gymnasium_evals"]] == [1, 3]
-    assert [i["beside"] for i in run["invocations"]] == [None, "x-run"]
-    md = path.with_suffix(".md").read_text()
-    assert "from epoch 0" in md and "the device alone" in md and "beside x-run" in md
-    assert run["warp_first_launch_s"] is None and "Warp first launch" not in md
-    # 2 seeds x replay.capacity=2000 transitions, each at least an observation's float32s
-    assert run["state_bytes"] > 2 * 2000 * 4 and "Memory: her: state 0.00" in md
+    assert [(c["start_epoch"], c["end_epoch"]) for c in run["invocations"]] == [(0, 2), (2, 3)]
     walls = [c["wall_s"] for c in run["curve"]]
-    assert walls == sorted(walls)  # training seconds add up over the invocations
-    # --time-budget 0 scores the saved run again and trains nothing: the same state as the
-    # last call's evaluation, no epoch, no invocation, no compile.
+    assert walls == sorted(walls)  # training seconds add up over the calls
+    assert run["pieces"] is None and path.with_suffix(".png").stat().st_size > 0
+    assert "| her | done, 2 call(s) |" in path.with_suffix(".md").read_text()
+    # the file reads as a training benchmark's
+    env, runs = curves.load([str(path)])
+    assert env == "PointReach" and runs[0]["curve"] == run["curve"]
+    # a finished run trains nothing more; another config in its directory is refused
     capsys.readouterr()
-    monkeypatch.setattr(train_bench, "_pieces", lambda *a: pytest.fail("a scoring call timed"))
-    timed = [a for a in TRAIN_TINY if a != "--no-pieces"]  # pieces asked for: still none
-    scored, _ = train_bench.run([*timed, "--epochs", "3", *resume, "--time-budget", "0"])
-    again = scored["runs"][0]
-    assert again["curve"] == run["curve"] and again["invocations"] == run["invocations"]
-    evals = again["gymnasium_evals"]
-    assert [g["epoch"] for g in evals] == [1, 3, 3]
-    assert evals[2]["state_sum"] == evals[1]["state_sum"] != evals[0]["state_sum"]
-    said = capsys.readouterr().out
-    assert "resumed at epoch 3" in said and "seed(s), compile" not in said
-    for bad, says in [
-        (["--time-budget", "0", "--gymnasium-eval", "1"], "--resume None"),
-        (["--time-budget", "0", "--resume", str(tmp_path / "saved")], "--gymnasium-eval 0"),
-        (["--time-budget", "-1"], "must be >= 0 seconds, got -1.0"),
-    ]:
-        with pytest.raises(SystemExit):
-            train_bench._args([*TRAIN_TINY, *bad])
-        assert says in capsys.readouterr().err
-    with pytest.raises(SystemExit, match="holds no saved her run to score"):
-        train_bench.run([*TRAIN_TINY, "--resume", str(tmp_path / "none"), "--time-budget", "0",
-                         "--gymnasium-eval", "1", "--out", str(tmp_path / "c")])  # fmt: skip
-    with pytest.raises(SystemExit, match="another config"):
-        train_bench.run([*TRAIN_TINY, "--epochs", "4", "--set", "train.batch_size=8", *resume])
-    # A disk too full for a second checkpoint: the old one goes before the new one is written,
-    # and the run still resumes.
-    import os
-    import shutil
-
-    from jaxher.checkpoint import CheckpointStore
-
-    beside, save = [], CheckpointStore.save
-
-    def spy(store, step, state):
-        beside.append(sorted(os.listdir(store.directory)))
-        save(store, step, state)
-
-    monkeypatch.setattr(CheckpointStore, "save", spy)
-    monkeypatch.setattr(shutil, "disk_usage", lambda path: shutil._ntuple_diskusage(1, 1, 0))
-    third, _ = train_bench.run([*TRAIN_TINY, "--epochs", "4", *resume])
-    assert [c["epoch"] for c in third["runs"][0]["curve"]] == [1, 2, 3, 4]
-    assert beside == [[]]  # epoch 3's checkpoint was gone when epoch 4's was written
-    assert sorted(p.name for p in (tmp_path / "saved" / "her" / "state").iterdir()) == ["4"]
+    done, _ = train_bench.run([*TRAIN_TINY, "--epochs", "3", "--no-plot", *where("b")])
+    assert done["runs"][0]["curve"] == run["curve"] and "nothing to do" in capsys.readouterr().out
+    with pytest.raises(SystemExit, match="holds another run"):
+        train_bench.run([*TRAIN_TINY, "--epochs", "3", "--set", "train.batch_size=8", *where("b")])
 
 
-def test_train_benchmark_times_warps_first_launch_apart_from_compile_and_epochs(
+def test_train_benchmark_puts_samplers_side_by_side_with_the_runners_gymnasium_scores(
     tmp_path, monkeypatch
 ):
-    # MuJoCo Warp builds its kernels at their first launch, which the epoch's ahead-of-time
-    # compile does not reach: an env on Warp gets that launch timed before the compile and
-    # reported beside it. A PointReach that says it is on Warp stands in for one.
-    import envs
+    # PointReach has no gymnasium-robotics original: a stand-in scores the runs' policies,
+    # in the runner's own format, to check that what it returns reaches the results file.
     from benchmarks import train as train_bench
+    from envs import reference
+    from jaxher import runner
 
-    launched, first_launch = [], train_bench._warp_first_launch
+    monkeypatch.setattr(reference, "check", lambda env, physics: None)
+    monkeypatch.setattr(reference, "require", lambda: None)
 
-    def spy(env, worlds):
-        launched.append((env.backend, worlds))
-        return first_launch(env, worlds)
+    def score(trainer, state, plan, episodes, **kw):
+        rates = [0.5 + 0.25 * i for i in range(len(plan.seeds))]
+        return {"episodes": episodes, "reference_id": "Stand-in-v0", "epoch": 1,
+                "physics": {"reference": {"success_per_seed": rates, "median": 0.625}}}  # fmt: skip
 
-    monkeypatch.setattr(train_bench, "_warp_first_launch", spy)
-    monkeypatch.setattr(type(envs.make("PointReach")), "backend", property(lambda _: "warp"))
-    payload, path = train_bench.run([*TRAIN_TINY, "--epochs", "1", "--out", str(tmp_path)])
-    run = payload["runs"][0]
-    assert launched == [("warp", 4)]  # once, over one seed's worlds (train.num_envs=4)
-    assert run["warp_first_launch_s"] > 0
-    assert run["invocations"][0]["warp_first_launch_s"] == run["warp_first_launch_s"]
-    md = path.with_suffix(".md").read_text()
-    assert f"{run['compile_s']:.1f} s + {run['warp_first_launch_s']:.1f} s Warp first launch" in md
-
-
-def test_train_benchmark_resume_frees_the_fresh_state_before_restoring_the_saved_one(tmp_path):
-    # Two 3-seed Hand runs sharing an H100 (45 % of its memory each) cannot hold a fresh and a
-    # restored state at once: the fresh one must be gone when the saved one arrives.
-    import jax.numpy as jnp
-
-    from benchmarks import train as train_bench
-
-    record = {"sampler": "her", "config": {"train": {}}, "env_options": {}, "curve": [],
-              "state_bytes": 64, "gymnasium_evals": []}  # fmt: skip
-    saved = {"q": jnp.arange(8.0), "n": jnp.ones((2, 3), jnp.int32)}
-    train_bench._save(tmp_path / "her", saved, record)
-    fresh = {"q": jnp.zeros(8), "n": jnp.zeros((2, 3), jnp.int32)}
-    state, _ = train_bench._restore(tmp_path / "her", fresh, record, seeds=3)
-    assert all(x.is_deleted() for x in (fresh["q"], fresh["n"]))
-    assert (state["q"] == saved["q"]).all() and (state["n"] == saved["n"]).all()
-    # No saved run: the fresh state is the state, untouched.
-    fresh = {"q": jnp.zeros(8)}
-    state, _ = train_bench._restore(tmp_path / "none", fresh, record, seeds=3)
-    assert state is fresh and not fresh["q"].is_deleted()
-
-
-def test_train_benchmark_gymnasium_eval_scores_each_seed_and_checks_its_options_first():
-    from typing import NamedTuple
-
-    import jax.numpy as jnp
-
-    from benchmarks import train as train_bench
-
-    with pytest.raises(SystemExit):  # PointReach ports no gymnasium-robotics env
-        train_bench._args(["--env", "PointReach", "--gymnasium-eval", "2"])
-    with pytest.raises(SystemExit):
-        train_bench._args(["--env", "FetchReach", "--gymnasium-eval", "2",
-                           "--gymnasium-physics", "reference,warp"])  # fmt: skip
-    args = train_bench._args(["--env", "FetchReach", "--gymnasium-eval", "3"])
-    assert args.gymnasium_physics == ("reference", "fast")
-
-    class State(NamedTuple):  # what _gymnasium_eval reads of a vmapped TrainState
-        buffer: object
-        sampler: object
-        gain: jnp.ndarray  # (seeds,): a P-controller of the gripper per "seed"
-
-    class Trainer(NamedTuple):
-        policy: object
-
-    def policy(state, obs, goal):  # (1, obs), (1, goal) -> (1, 4)
-        move = jnp.clip(state.gain * (goal - obs[:, :3]), -1, 1)
-        return jnp.concatenate([move, jnp.zeros((1, 1))], axis=1)
-
-    state = State(jnp.zeros(2), jnp.zeros(2), jnp.array([10.0, 0.0]))
-    out = train_bench._gymnasium_eval(args, Trainer(policy), state, 2)
-    assert out["gym_id"] == "FetchReach-v4" and out["episodes"] == 3
-    assert list(out["physics"]) == ["reference", "fast"]
-    for physics in ("reference", "fast"):
-        solved, still = out["physics"][physics]["success_per_seed"]
-        assert solved == 1.0 and still < solved
-    record = {"sampler": "her", "curve": [{"test_success_median": 0.5}],
-              "gymnasium_evals": [{"epoch": 1, **out}]}  # fmt: skip
-    lines = "\n".join(train_bench._gymnasium_lines([record]))
-    assert "FetchReach-v4" in lines and "| her | 1 | 0.500 | fast | 3 |" in lines
-
-
-def test_train_benchmark_draws_its_plot_later_from_the_results_file(tmp_path):
-    from benchmarks import train as train_bench
-
+    monkeypatch.setattr(runner, "score_gymnasium", score)
+    argv = [*TRAIN_TINY, "--sampler", "her,dtgsh", "--epochs", "1", "--gymnasium-eval", "2"]
+    argv += ["--set", "train.batch_size=64"]  # dtgsh draws one k-DPP of 64 per 64 transitions
     payload, path = train_bench.run(
-        [*TRAIN_TINY, "--epochs", "1", "--out", str(tmp_path), "--no-plot"]
+        [*argv, "--runs", str(tmp_path / "runs"), "--out", str(tmp_path)]
     )
-    assert path.exists() and not path.with_suffix(".png").exists()
-    again, same = train_bench.run(["--plot-only", str(path)])
-    assert same == path and again == json.loads(path.read_text())
-    assert payload["runs"][0]["curve"] and path.with_suffix(".png").stat().st_size > 0
-    (tmp_path / "e.json").write_text(json.dumps({"benchmark": "envs"}))
-    with pytest.raises(SystemExit, match=r"not a train\.py results file"):
-        train_bench.run(["--plot-only", str(tmp_path / "e.json")])
+    assert path.name == "train-pointreach-her-dtgsh-cpu.json"
+    assert [r["sampler"] for r in payload["runs"]] == ["her", "dtgsh"]
+    assert sorted(p.name for p in (tmp_path / "runs").iterdir()) == [
+        "PointReach-dtgsh", "PointReach-her"
+    ]  # fmt: skip
+    for r in payload["runs"]:
+        assert r["seeds"] == [0, 1] and len(r["curve"]) == 1
+        (scored,) = r["gymnasium_evals"]
+        assert scored["physics"]["reference"]["success_per_seed"] == [0.5, 0.75]
+    md = path.with_suffix(".md").read_text()
+    assert "| her | done, 1 call(s) |" in md and "| dtgsh | done, 1 call(s) |" in md
+    assert md.count("| reference 0.625 |") == 2
+    assert path.with_suffix(".png").stat().st_size > 0
+    with pytest.raises(SystemExit):
+        train_bench._args(["--sampler", "her,her"])
+    # a later sampler that its config does not fit fails before the first one trains
+    bad = [*TRAIN_TINY, "--sampler", "her,dtgsh", "--set", "train.batch_size=16"]
+    with pytest.raises(SystemExit, match="dtgsh batch_size must be a multiple of k = 64"):
+        train_bench.run([*bad, "--runs", str(tmp_path / "bad"), "--out", str(tmp_path / "bad")])
+    assert not (tmp_path / "bad").exists()
 
 
-def test_campaign_stages_check_their_input_and_both_runs_two_resumable_stages(tmp_path):
-    import os
-    import subprocess
-    from pathlib import Path
+def test_train_benchmark_refuses_a_gymnasium_eval_before_anything_compiles(tmp_path, monkeypatch):
+    from benchmarks import train as train_bench
+    from jaxher import runner
 
-    script = str(Path(__file__).parents[1] / "benchmarks" / "campaign.sh")
-
-    def campaign(*argv, **env):
-        return subprocess.run(["bash", script, *argv], capture_output=True, text=True,
-                              env={**os.environ, **env}, timeout=60)  # fmt: skip
-
-    bad = campaign("hand", str(tmp_path))
-    assert bad.returncode == 2 and "unknown stage 'hand'" in bad.stderr
-    assert "hand-both" in bad.stderr
-    bad = campaign("hand-her", str(tmp_path), BUDGET="5m")
-    assert bad.returncode == 2 and "BUDGET" in bad.stderr and "'5m'" in bad.stderr
-    idle = campaign("hand-her", str(tmp_path), BUDGET="0")
-    assert idle.returncode == 2 and "give GYM_EVAL=N" in idle.stderr
-    scores = campaign("pnp-her-warp", str(tmp_path), DRY_RUN="1", BUDGET="0", GYM_EVAL="20")
-    assert scores.returncode == 0 and "--time-budget 0 " in scores.stdout, scores.stderr
-    assert "--gymnasium-eval 20" in scores.stdout
-    dry = campaign("hand-both", str(tmp_path), DRY_RUN="1", BUDGET="60", GYM_EVAL="4")
-    assert dry.returncode == 0, dry.stderr
-    assert not list(tmp_path.iterdir()), "a dry run writes nothing"
-    children = dry.stdout.split("== hand-")[1:]
-    assert [c.split(" ", 1)[0] for c in children] == ["her", "dtgsh"]
-    for (mine, other), log in zip((("her", "dtgsh"), ("dtgsh", "her")), children, strict=True):
-        log = log.split("\n", 1)[1]
-        assert log.startswith("XLA_PYTHON_CLIENT_MEM_FRACTION=0.45 python3 benchmarks/train.py")
-        assert f"--sampler {mine} " in log and f"--resume runs/campaign/hand-{mine} " in log
-        assert "--time-budget 60 " in log and "--gymnasium-eval 4 " in log
-        assert f"--beside hand-{other}" in log and "--no-plot" in log
-    assert "benchmarks/curves.py" in dry.stdout  # the two curves together at the end
-    assert "train-handmanipulateblockrotatexyz-" in dry.stdout
-    from benchmarks import determinism as det
-
-    for stage in ("determinism", "determinism-point"):  # the commands parse and validate
-        dry = campaign(stage, str(tmp_path), DRY_RUN="1")
-        assert dry.returncode == 0 and "benchmarks/determinism.py" in dry.stdout, dry.stderr
-        args = det._args(shlex.split(dry.stdout.split("benchmarks/determinism.py", 1)[1]))
-        assert args.settings == ["default", "deterministic-ops"] and args.seeds == 3
-        if args.env == "PointReach":  # the Warp stage's options need warp-lang to check
-            det._check(args)
-        else:  # the overrides do not: the later --set of a key wins over the n512 sizes
-            from jaxher.cli import parse_pairs
-            from jaxher.config import Config, with_overrides
-
-            t = with_overrides(Config(), parse_pairs(args.overrides, "--set")).train
-            assert (t.num_envs, t.cycles_per_epoch, t.grad_steps_per_cycle) == (512, 2, 539)
-            replay = with_overrides(Config(), parse_pairs(args.overrides, "--set")).replay
-            # the replay holds the epochs' 50-step episodes exactly: none of it hashed empty
-            assert replay.capacity == args.epochs * t.cycles_per_epoch * t.num_envs * 50
-    dry = campaign("warp-physics", str(tmp_path), DRY_RUN="1")
-    assert dry.returncode == 0 and "benchmarks/warp_physics.py" in dry.stdout
-    assert "--warp-box-box primitive ccd" in dry.stdout
-    dry = campaign("envs-warp", str(tmp_path), DRY_RUN="1")
-    assert dry.returncode == 0 and "benchmarks/envs.py" in dry.stdout
-    assert "--impl warp jax" in dry.stdout and "--append" in dry.stdout
-    dry = campaign("envs-hand-warp", str(tmp_path), DRY_RUN="1")
-    assert dry.returncode == 0 and "--tasks HandManipulateBlockRotateXYZ" in dry.stdout
-    assert "--impl warp jax" in dry.stdout and "--sizes 16384" in dry.stdout
-    dry = campaign("push-warp", str(tmp_path), DRY_RUN="1")
-    assert dry.returncode == 0 and "--env FetchPush" in dry.stdout
-    assert "--env-option impl=warp" in dry.stdout and "--tag n512-warp" in dry.stdout
-    assert "side_by_side" not in dry.stdout
-    for stage, env, sampler in (
-        ("hand-dtgsh-warp", "HandManipulateBlockRotateXYZ", "dtgsh"),
-        ("pnp-her-warp", "FetchPickAndPlace", "her"),
-    ):
-        dry = campaign(stage, str(tmp_path), DRY_RUN="1")
-        assert dry.returncode == 0 and f"--env {env} " in dry.stdout
-        assert f"--sampler {sampler} " in dry.stdout and "--env-option impl=warp" in dry.stdout
-        assert f"--resume runs/campaign/{stage} " in dry.stdout  # not the JAX run's
-    dry = campaign("short", str(tmp_path), DRY_RUN="1")
-    samplers_line, envs_line = dry.stdout.splitlines()
-    assert samplers_line.startswith("timeout 150 python3 benchmarks/samplers.py")
-    assert "dtgsh-lowrank" in samplers_line and "--sizes 16384" in envs_line
-    assert "--physics reference " in envs_line
-    dry = campaign("envs-solver", str(tmp_path), DRY_RUN="1")
-    line_search, newton = dry.stdout.splitlines()
-    assert "--ls-iterations 10 4 --contacts all touched" in line_search
-    assert "--iterations 6 --ls-iterations 4 --contacts all touched" in newton
-    assert all("--append" in line for line in (line_search, newton))
+    monkeypatch.setattr(runner, "_program", lambda *a, **k: pytest.fail("jitted a program"))
+    argv = ["--env", "PointReach", "--gymnasium-eval", "1", "--runs", str(tmp_path / "runs")]
+    with pytest.raises(SystemExit, match="'PointReach' ports no gymnasium-robotics env"):
+        train_bench.run([*argv, "--out", str(tmp_path)])
+    assert not list(tmp_path.iterdir())  # no run directory, no results file
+    with pytest.raises(SystemExit, match="unknown preset 'quick'"):
+        train_bench.run(["--preset", "quick", "--out", str(tmp_path)])
 
 
-def _checkout(root, *scripts):
-    """A fake checkout at ``root`` holding ``benchmarks/<scripts>`` (they work on the checkout
-    they sit in) and ``.git/info``, as the device machine's copy of the tree would."""
-    import shutil
-    from pathlib import Path
+def test_train_benchmark_table_shows_warps_first_launch_and_partial_runs():
+    from benchmarks import train as train_bench
 
-    (root / "benchmarks").mkdir()
-    for name in scripts:
-        shutil.copy(Path(__file__).parents[1] / "benchmarks" / name, root / "benchmarks" / name)
-    (root / ".git" / "info").mkdir(parents=True)
-
-
-def _carry(root, parts, i):
-    """The tree of the call carrying part ``i``: only that part's folder under ``.wq``."""
-    import shutil
-
-    shutil.rmtree(root / ".wq", ignore_errors=True)
-    shutil.copytree(parts / str(i), root / ".wq" / str(i))
+    curve = [{"epoch": 1, "wall_s": 3.0, "env_steps_per_seed": 100.0,
+              "test_success_median": 0.5}]  # fmt: skip
+    record = {"sampler": "her", "complete": False, "status": "running", "invocations": [{}],
+              "compile_s": 12.0, "warp_first_launch_s": 40.5, "curve": curve,
+              "reached_target": {"epoch": 1, "wall_s": 3.0, "env_steps_per_seed": 100.0},
+              "throughput": {"epoch_s_median": 3.0, "env_steps_per_s_in_training": 33.3,
+                             "grad_steps_per_s_in_training": 1.0},
+              "gymnasium_evals": []}  # fmt: skip
+    row = train_bench._row(record, 0.5)
+    assert row[:5] == ["her (partial)", "running, 1 call(s)", "12.0 s + 40.5 s Warp first launch",
+                       "0.500 (epoch 1)", "3.0 s / epoch 1"]  # fmt: skip
+    assert row[5:] == ["3 s", "33.3", "-", "1.0", "-", "-", "-"]
+    assert train_bench._row({**record, "reached_target": None}, 0.9)[4] == "not reached"
 
 
-def test_a_wheel_too_large_for_one_call_travels_in_parts_and_is_joined_checked(tmp_path):
-    import os
-    import shutil
-    import subprocess
+def test_target_pace_resolves_the_committed_runs_configs():
+    import dataclasses
 
-    _checkout(tmp_path, "campaign.sh", "split_wheel.sh")
-    wheel = tmp_path / "big-1.0-py3-none-any.whl"
-    wheel.write_bytes(os.urandom(2_500_000))
+    from benchmarks import target_pace
 
-    def sh(*argv):
-        return subprocess.run(["bash", *argv], capture_output=True, text=True, cwd=tmp_path,
-                              timeout=60)  # fmt: skip
-
-    bad = sh("benchmarks/split_wheel.sh", str(wheel), "61")
-    assert bad.returncode == 2 and "'61'" in bad.stderr
-    done = sh("benchmarks/split_wheel.sh", str(wheel), "1")
-    assert done.returncode == 0 and "3 parts" in done.stdout, done.stderr
-    assert "/.wq/" in (tmp_path / ".git" / "info" / "exclude").read_text()
-    parts = tmp_path / "parts"
-    shutil.move(tmp_path / ".wq", parts)
-    for i in (1, 2, 3):  # one call each
-        _carry(tmp_path, parts, i)
-        if i == 3:  # a part damaged on the way: refused, nothing joined
-            damaged = next((tmp_path / ".wq" / "3").glob("part-*"))
-            good = damaged.read_bytes()
-            damaged.write_bytes(good[:-1] + bytes([good[-1] ^ 1]))
-            out = sh("benchmarks/campaign.sh", "parts")
-            assert out.returncode == 1 and "wrong SHA-256" in out.stderr
-            assert not (tmp_path / "runs" / "wq" / wheel.name).exists()
-            damaged.write_bytes(good)
-        out = sh("benchmarks/campaign.sh", "parts")
-        assert out.returncode == 0, out.stderr
-        assert (f"{i} of 3 parts" in out.stdout) if i < 3 else ("joined from 3 parts" in out.stdout)
-    assert (tmp_path / "runs" / "wq" / wheel.name).read_bytes() == wheel.read_bytes()
-    shutil.rmtree(tmp_path / ".wq")
-    out = sh("benchmarks/campaign.sh", "parts")
-    assert out.returncode == 2 and "no .wq/N/MANIFEST" in out.stderr
-    dry = subprocess.run(["bash", "benchmarks/campaign.sh", "parts"], capture_output=True,
-                         text=True, cwd=tmp_path, env={**os.environ, "DRY_RUN": "1"})  # fmt: skip
-    assert dry.returncode == 0 and dry.stdout.startswith("keep .wq/*/part-* in runs/wq")
+    committed = json.loads((_common_results() / "target-pace-pointpush-cpu.json").read_text())
+    args = target_pace._args(["--seeds", "3"])
+    for (variant, overrides), run in zip(target_pace.VARIANTS, committed["runs"], strict=True):
+        plan = target_pace._plan(args, overrides)
+        assert variant == run["variant"] and plan.seeds == (0, 1, 2)
+        assert dict(plan.env_options) == run["env_options"]
+        config = json.loads(json.dumps(dataclasses.asdict(plan.config)))
+        for key in ("test_rollout", "sample_ahead"):  # options added after that run
+            config["train"].pop(key)
+        assert config == run["config"], variant
 
 
-def _fake_wheel(path, name, files):
-    import zipfile
+def test_scaling_plans_scale_the_sizes_per_device_in_weak_mode_only():
+    from benchmarks import scaling
 
-    info = f"{name}-1.0.dist-info"
-    meta = {
-        f"{info}/METADATA": f"Metadata-Version: 2.1\nName: {name}\nVersion: 1.0\n",
-        f"{info}/WHEEL": "Wheel-Version: 1.0\nRoot-Is-Purelib: true\nTag: py3-none-any\n",
-    }
-    members = {**files, **meta}
-    record = "".join(f"{m},,\n" for m in members) + f"{info}/RECORD,,\n"
-    with zipfile.ZipFile(path, "w", zipfile.ZIP_DEFLATED) as z:
-        for member, data in {**members, f"{info}/RECORD": record}.items():
-            z.writestr(member, data)
-    return path
+    argv = ["--env", "PointReach", "--set", "train.num_envs=4", "--epochs", "2"]
+    base = scaling._plan(scaling._args(argv), "PointReach", 1).config
+    weak = scaling._plan(scaling._args(argv), "PointReach", 2).config
+    assert (base.train.shards, weak.train.shards) == (1, 2) and weak.train.epochs == 2
+    assert (weak.train.num_envs, weak.train.batch_size) == (8, 2 * base.train.batch_size)
+    assert weak.replay.capacity == 2 * base.replay.capacity
+    strong = scaling._plan(scaling._args([*argv, "--mode", "strong"]), "PointReach", 2).config
+    assert strong.train.num_envs == 4 and strong.train.batch_size == base.train.batch_size
 
 
-def test_wheels_packed_for_the_device_lose_only_the_dropped_members_and_install(tmp_path):
-    import csv
-    import os
-    import shutil
-    import subprocess
-    import sys
-    import zipfile
+def _common_results():
+    from benchmarks import _common
 
-    _checkout(tmp_path, "campaign.sh", "split_wheel.sh", "pack_wheels.py")
-    blob = os.urandom(1_500_000)  # incompressible: two parts of 1 MiB
-    kept = {
-        "gymnasium_robotics/__init__.py": "",
-        "gymnasium_robotics/envs/assets/fetch/push.xml": "<mujoco/>",
-        "gymnasium_robotics/envs/assets/blob.bin": blob,
-    }
-    dropped = {"gymnasium_robotics/envs/assets/adroit_hand/hand.xml": "<x/>"}
-    gym = tmp_path / "gymnasium_robotics-1.0-py3-none-any.whl"
-    _fake_wheel(gym, "gymnasium_robotics", {**kept, **dropped})
-    other = _fake_wheel(tmp_path / "other-1.0-py3-none-any.whl", "other", {"other.py": "X = 1\n"})
-
-    def sh(*argv, **kw):
-        return subprocess.run(argv, capture_output=True, text=True, cwd=tmp_path, timeout=120, **kw)
-
-    pack = [sys.executable, "benchmarks/pack_wheels.py"]
-    bad = sh(*pack, str(gym), str(gym), "--partial")
-    assert bad.returncode == 2 and "more than one wheel of gymnasium_robotics" in bad.stderr
-    assert sh(*pack, str(gym), "--part-mb", "61", "--partial").returncode == 2
-    short = sh(*pack, str(gym), str(other))
-    assert short.returncode == 2 and "also import brax, jaxopt, mujoco," in short.stderr
-    assert "gymnasium_robotics" not in short.stderr.split("also import")[1]
-    assert "farama_notifications, glfw, gymnasium, pettingzoo," in short.stderr  # GYM_EVAL's
-    assert not (tmp_path / ".wq").exists()
-    done = sh(*pack, str(gym), str(other), "--part-mb", "1", "--partial")
-    assert done.returncode == 0 and "2 parts" in done.stdout, done.stderr
-    assert "1 dropped" in done.stdout
-    parts = tmp_path / "parts"
-    shutil.move(tmp_path / ".wq", parts)
-    for i in (1, 2):  # one call each
-        _carry(tmp_path, parts, i)
-        out = sh("bash", "benchmarks/campaign.sh", "parts")
-        assert out.returncode == 0, out.stderr
-    assert "unpacked into runs/wq" in out.stdout
-    shipped = sorted(p.name for p in (tmp_path / "runs" / "wq").iterdir() if p.name != "MANIFEST")
-    assert shipped == sorted([gym.name, other.name])
-    slim = tmp_path / "runs" / "wq" / gym.name
-    with zipfile.ZipFile(slim) as z:
-        assert {i.compress_type for i in z.infolist()} == {zipfile.ZIP_LZMA}
-        record = z.read("gymnasium_robotics-1.0.dist-info/RECORD").decode()
-    assert "adroit_hand" not in record and "fetch/push.xml" in record
-    site = tmp_path / "site"
-    wheels = [str(slim), str(tmp_path / "runs" / "wq" / other.name)]
-    pip = sh(sys.executable, "-m", "pip", "install", "-q", "--no-index", "--no-deps",
-             "--target", str(site), *wheels)  # fmt: skip
-    assert pip.returncode == 0, pip.stderr
-    for member, data in kept.items():
-        got = (site / member).read_bytes()
-        assert got == (data if isinstance(data, bytes) else data.encode())
-    assert not (site / "gymnasium_robotics/envs/assets/adroit_hand").exists()
-    assert (site / "other.py").read_text() == "X = 1\n"
-    rows = list(csv.reader((site / "gymnasium_robotics-1.0.dist-info" / "RECORD").open()))
-    assert not any("adroit_hand" in r[0] for r in rows)
-
-
-_ON_THE_GPU_IMAGE_ONLY = """
-import importlib.metadata as md, pathlib
-
-from benchmarks.pack_wheels import WARP_STAGES_NEED, normalise
-from jaxher.testing import refuse_imports
-
-lines = pathlib.Path("benchmarks/gpu_image_packages.txt").read_text().splitlines()
-allowed = {normalise(n) for n in lines if n and not n.startswith("#")} | set(WARP_STAGES_NEED)
-refused = {
-    top
-    for top, dists in md.packages_distributions().items()
-    if not {normalise(d) for d in dists} & allowed and top not in ("benchmarks", "envs", "jaxher")
-}
-refuse_imports(refused, "not on the GPU image")
-import benchmarks.envs, benchmarks.warp_physics, envs, envs.impl
-from envs.fetch import scripted
-
-envs.make("FetchPush", physics="fast")
-envs.make("HandManipulateBlockRotateXYZ", physics="fast")
-try:
-    import gymnasium  # installed here (gymnasium-robotics needs it), not on the image
-except ModuleNotFoundError:
-    print("gymnasium refused")
-"""
-
-
-_GYMNASIUM_EVAL_ON_THE_GPU_IMAGE = """
-import importlib.metadata as md, pathlib, sys
-
-from benchmarks.pack_wheels import GYMNASIUM_EVAL_NEEDS, WARP_STAGES_NEED, normalise
-from jaxher.testing import refuse_imports
-
-lines = pathlib.Path("benchmarks/gpu_image_packages.txt").read_text().splitlines()
-allowed = {normalise(n) for n in lines if n and not n.startswith("#")} | set(WARP_STAGES_NEED)
-if sys.argv[1] == "shipped":
-    allowed |= set(GYMNASIUM_EVAL_NEEDS)
-refused = {
-    top
-    for top, dists in md.packages_distributions().items()
-    if not {normalise(d) for d in dists} & allowed and top not in ("benchmarks", "envs", "jaxher")
-}
-refuse_imports(refused, "not on the GPU image")
-from benchmarks import train
-
-try:
-    train._args(["--env", "HandManipulateBlockRotateXYZ", "--gymnasium-eval", "1"])
-except SystemExit as stop:
-    sys.exit(stop.code)
-from envs import reference
-
-reference.make_reference("HandManipulateBlockRotateXYZ", "fast").close()
-print("built")
-"""
-
-
-@pytest.mark.parametrize("wheels", ["shipped", "without GYMNASIUM_EVAL_NEEDS"])
-def test_a_training_stages_gymnasium_eval_needs_only_the_gpu_image_and_the_shipped_wheels(wheels):
-    """train.py --gymnasium-eval (campaign.sh GYM_EVAL) builds gymnasium-robotics' env on the
-    device from the GPU image and the wheels pack_wheels ships; without GYMNASIUM_EVAL_NEEDS
-    it stops at its arguments, naming the missing module, before anything is trained."""
-    import os
-    import subprocess
-    import sys
-    from pathlib import Path
-
-    out = subprocess.run(
-        [sys.executable, "-c", _GYMNASIUM_EVAL_ON_THE_GPU_IMAGE, wheels],
-        capture_output=True,
-        text=True,
-        timeout=300,
-        cwd=Path(__file__).parents[1],
-        env={**os.environ, "JAX_PLATFORMS": "cpu"},
-    )
-    if wheels == "shipped":
-        assert out.returncode == 0, out.stderr[-3000:]
-        assert out.stdout.splitlines()[-1] == "built"
-    else:
-        assert out.returncode == 2, out.stderr[-3000:]
-        assert "--gymnasium-eval 1 needs gymnasium-robotics' envs" in out.stderr
-        assert "No module named 'gymnasium' (not on the GPU image)" in out.stderr
-
-
-def test_the_warp_stages_import_nothing_but_the_gpu_image_and_what_pack_wheels_ships():
-    """The Warp stages run on the GPU image from the wheels of pack_wheels.WARP_STAGES_NEED
-    alone: imported here with every other installed distribution refused, they build the
-    Fetch and Hand envs (a missing name, e.g. brax, under which ``envs`` is built, fails)."""
-    import os
-    import subprocess
-    import sys
-    from pathlib import Path
-
-    out = subprocess.run(
-        [sys.executable, "-c", _ON_THE_GPU_IMAGE_ONLY],
-        capture_output=True,
-        text=True,
-        timeout=300,
-        cwd=Path(__file__).parents[1],
-        env={**os.environ, "JAX_PLATFORMS": "cpu"},
-    )
-    assert out.returncode == 0, out.stderr[-3000:]
-    assert out.stdout.splitlines()[-1] == "gymnasium refused"  # the refusal is in force
+    return _common.REPO_ROOT / "benchmarks" / "results"
 
 
 def _train_file(path, env, sampler, device, successes, steps_per_epoch=1000, beside=()):
@@ -740,6 +384,11 @@ def test_curves_compare_runs_at_the_env_steps_all_reached_and_refuse_mixed_input
     (tmp_path / "e.json").write_text(json.dumps({"benchmark": "envs"}))
     with pytest.raises(SystemExit, match="benchmark is 'envs', expected 'train'"):
         curves.load([her, str(tmp_path / "e.json")])
+    # a file of an earlier train.py (its own resume, one call's compile in each invocation)
+    committed = _common_results() / "train-fetchpickandplace-dtgsh-fast-n512-nvidia-h200.json"
+    (row,) = curves.summarise(*curves.load([str(committed)]))["runs"]
+    assert (row["sampler"], row["device"], row["impl"]) == ("dtgsh", "NVIDIA H200", "jax")
+    assert row["epochs"] == 10 and row["published"] == {"mean": 0.94, "std": 0.01}
 
 
 def test_envs_append_keeps_each_rows_own_command_and_date(tmp_path):

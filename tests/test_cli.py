@@ -35,7 +35,7 @@ TINY = [
     "replay.capacity=2000",
     "--no-progress",
 ]
-TIMING = {"epoch_s", "wall_s", "compile_s"}
+TIMING = {"epoch_s", "train_s"}
 
 
 def _rows(run_dir):
@@ -52,11 +52,11 @@ def test_train_writes_run_directory_and_resume_matches_uninterrupted(tmp_path):
     assert cli.main(["train", *TINY, "--epochs", "3", "--run-dir", str(straight)]) == 0
     record = json.loads((straight / "config.json").read_text())
     assert record["config"]["train"]["env"] == "PointReach"
-    assert record["seed"] == 0 and record["backend"] == "cpu"
+    assert record["seeds"] == [0] and record["backend"] == "cpu" and record["preset"] == "cpu"
     assert record["xla_options"] == {}  # conftest's XLA_FLAGS names the options: they win
     assert "jax" in record["versions"]
     assert len(_rows(straight)) == 3
-    assert os.listdir(straight / "tb"), "no TensorBoard events written"
+    assert os.listdir(straight / "tb" / "seed-0"), "no TensorBoard events written"
     assert "3" in os.listdir(straight / "checkpoints")
 
     split = tmp_path / "split"
@@ -68,7 +68,7 @@ def test_train_writes_run_directory_and_resume_matches_uninterrupted(tmp_path):
     assert cli.main(["eval", str(straight), "--episodes", "8"]) == 0
     result = json.loads((straight / "eval.json").read_text())
     assert result["epoch"] == 3 and result["episodes"] == 8
-    assert 0.0 <= result["success_rate"] <= 1.0
+    assert 0.0 <= result["success_rate"] <= 1.0 and len(result["success_per_seed"]) == 1
 
     # PointReach is ours: no gymnasium-robotics env to evaluate in (rejected before restoring).
     with pytest.raises(SystemExit, match="ports no gymnasium-robotics env; ported envs: Fetch"):
@@ -84,58 +84,6 @@ def test_same_seed_same_metrics(tmp_path):
     assert _untimed(_rows(a)) == _untimed(_rows(b))
 
 
-def test_xla_compiler_options_per_backend_leave_what_xla_flags_names():
-    both = {"xla_cpu_use_fusion_emitters": False, "xla_backend_optimization_level": 1}
-    assert cli.xla_compiler_options("cpu", "") == both
-    assert cli.xla_compiler_options("cpu", "--xla_force_host_platform_device_count=2") == both
-    assert cli.xla_compiler_options("cpu", "--xla_cpu_use_fusion_emitters=true") == {
-        "xla_backend_optimization_level": 1
-    }
-    assert cli.xla_compiler_options("cpu", "--xla_backend_optimization_level=3") == {
-        "xla_cpu_use_fusion_emitters": False
-    }
-    named = "--xla_backend_optimization_level=3 --xla_cpu_use_fusion_emitters=true"
-    assert cli.xla_compiler_options("cpu", named) == {}
-    assert cli.xla_compiler_options("gpu", "") == {"xla_gpu_deterministic_ops": True}
-    assert cli.xla_compiler_options("gpu", "--xla_gpu_deterministic_ops=false") == {}
-    assert cli.xla_compiler_options("gpu", "--xla_cpu_use_fusion_emitters=true") == {
-        "xla_gpu_deterministic_ops": True
-    }
-    assert cli.xla_compiler_options("tpu", "") == {}
-
-
-def test_the_gpu_option_is_one_this_jaxlib_knows():
-    import jax
-    import jax.numpy as jnp
-
-    # A name XLA no longer had would fail every GPU compile of jaxher train ("No such compile
-    # option"); the option set parses on any backend, so a CPU compile checks the name.
-    f = jax.jit(lambda x: x @ x, compiler_options=cli.GPU_COMPILER_OPTIONS)
-    assert float(f(jnp.ones((2, 2))).sum()) == 8.0
-    with pytest.raises(Exception, match="No such compile option"):
-        jax.jit(lambda x: x + 1, compiler_options={"xla_gpu_no_such_option": True})(1.0)
-
-
-def test_every_option_of_every_backend_is_described_in_the_run_header():
-    # the header names each option jaxher compiles with, and how to turn it off
-    for backend, off in (("cpu", "--xla_backend_optimization_level=3"),
-                         ("gpu", "--xla_gpu_deterministic_ops=false")):  # fmt: skip
-        said = cli._describe(cli.xla_compiler_options(backend, ""))
-        assert off in said, said
-    assert "deterministic ops (one result per seed" in cli._describe(cli.GPU_COMPILER_OPTIONS)
-    assert cli._describe({}) == ""
-    assert set(cli._OPTION_WORDS) >= {*cli.CPU_COMPILER_OPTIONS, *cli.GPU_COMPILER_OPTIONS}
-
-
-def test_xla_flags_with_writes_the_options_as_xla_reads_them():
-    both = cli.xla_compiler_options("cpu", "")
-    assert cli.xla_flags_with(both, "") == (
-        "--xla_cpu_use_fusion_emitters=false --xla_backend_optimization_level=1"
-    )
-    assert cli.xla_flags_with(both, " --a=1 ").startswith("--a=1 --xla_cpu_use_fusion")
-    assert cli.xla_flags_with({}, "--a=1") == "--a=1"
-
-
 def test_train_and_eval_compile_with_the_cpu_options_when_xla_flags_leave_them(
     tmp_path, monkeypatch, capsys
 ):
@@ -143,8 +91,8 @@ def test_train_and_eval_compile_with_the_cpu_options_when_xla_flags_leave_them(
 
     seen, jit = [], jax.jit
 
-    def spy(fun, **kwargs):  # the CLI's own jits: init, the epoch, evaluate
-        if sys._getframe(1).f_globals.get("__name__") == "jaxher.cli":
+    def spy(fun, **kwargs):  # jaxher's own jits: init, the epoch (runner), evaluate (cli)
+        if sys._getframe(1).f_globals.get("__name__") in ("jaxher.cli", "jaxher.runner"):
             seen.append(kwargs.get("compiler_options"))
         return jit(fun, **kwargs)
 
@@ -154,7 +102,7 @@ def test_train_and_eval_compile_with_the_cpu_options_when_xla_flags_leave_them(
     assert cli.main(["train", *TINY, "--epochs", "1", "--run-dir", str(run)]) == 0
     assert cli.main(["eval", str(run), "--episodes", "4"]) == 0
     both = {"xla_cpu_use_fusion_emitters": False, "xla_backend_optimization_level": 1}
-    assert seen == [both, both, both]
+    assert len(seen) >= 3 and all(options == both for options in seen), seen
     assert json.loads((run / "config.json").read_text())["xla_options"] == both
     assert "XLA: fusion emitters off, LLVM -O1 (faster compiles" in capsys.readouterr().out
     assert len(_rows(run)) == 1
@@ -169,13 +117,18 @@ def test_train_and_eval_compile_with_the_cpu_options_when_xla_flags_leave_them(
         (["train", "--set", "train.batch_size=-3"], "-3"),
         (["train", "--env-option", "bogus=1"], "bogus"),
         (["train", "--set", "oops"], "KEY=VALUE"),
-        (["train", "--checkpoint-every", "0"], "--checkpoint-every"),
+        (["train", "--preset", "turbo"], "unknown preset 'turbo'; allowed: auto, cpu, fast"),
+        (["train", "--seeds", "0"], "--seeds"),
+        (["train", "--target", "1.5"], "--target"),
+        (["train", "--time-budget", "-1"], "--time-budget"),
+        (["train", "--gymnasium-eval", "2"], "ports no gymnasium-robotics env"),
+        (["train", "--num-processes", "2"], "need --coordinator"),
         (["train", "--devices", "two"], "--devices must be 'all' or a positive int"),
         (["train", "--devices", "1", "--set", "train.shards=3"], "train.shards = 3"),
         (["train", "--env", "FetchPush", "--env-option", "impl=cuda"], "impl must be one of"),
         (
             ["train", "--env", "FetchPush", "--env-option", "impl=warp", "--set", "train.shards=2"],
-            "impl=warp runs on one device; got train.shards = 2",
+            "impl='warp' runs on one device; got train.shards = 2",
         ),
         (["eval", "/no/such/run"], "not a jaxher run directory"),
         (["train", "--resume", "/no/such/run"], "not a jaxher run directory"),
@@ -184,25 +137,34 @@ def test_train_and_eval_compile_with_the_cpu_options_when_xla_flags_leave_them(
         (["train", "--set", "ddpg.hidden_sizes=(64,64)"], "is not valid JSON"),
     ],
 )
-def test_bad_input_is_rejected_with_a_clear_message(tmp_path, argv, needle):
+def test_bad_input_is_rejected_with_a_clear_message(tmp_path, argv, needle, capsys):
     with pytest.raises(SystemExit) as err:
         cli.main([*argv, *(["--run-dir", str(tmp_path / "r")] if argv[0] == "train" else [])])
-    assert needle in str(err.value)
+    assert needle in str(err.value) + capsys.readouterr().err
     assert not (tmp_path / "r").exists(), "nothing may be written for a rejected command"
 
 
 @pytest.mark.parametrize(("num_envs", "n_test", "worlds"), [(8, 4, 8), (4, 12, 12)])
-def test_warp_contact_pool_covers_the_largest_env_batch(num_envs, n_test, worlds):
+def test_warp_contact_pool_covers_the_largest_env_batch(num_envs, n_test, worlds, monkeypatch):
     """naconmax is filled for whichever is more, the cycles' envs or the test episodes."""
+    import envs
     from envs.fetch import base as fetch_base
 
-    argv = ["train", "--env", "FetchPush", "--env-option", "impl=warp", "--num-envs"]
-    args = cli._parser().parse_args(
-        [*argv, str(num_envs), "--set", f"train.n_test_episodes={n_test}"]
-    )
-    cfg, _, options = cli._resolve_new(args, "cpu")
-    assert (cfg.train.num_envs, cfg.train.n_test_episodes) == (num_envs, n_test)
-    assert options["naconmax"] == worlds * fetch_base.WARP_CONTACTS_PER_WORLD
+    monkeypatch.setattr(envs, "make_config", lambda *a, **k: None)  # warp-lang need not be here
+
+    from jaxher import presets
+
+    for seeds in (1, 3):  # one batched Warp call steps every seed's envs
+        plan = presets.resolve(
+            "FetchPush",
+            seeds=seeds,
+            overrides={"train.num_envs": num_envs, "train.n_test_episodes": n_test},
+            env_options={"impl": "warp"},
+            backend="cpu",
+        )
+        t = plan.config.train
+        assert (t.num_envs, t.n_test_episodes) == (num_envs, n_test)
+        assert plan.env_options["naconmax"] == seeds * worlds * fetch_base.WARP_CONTACTS_PER_WORLD
 
 
 def test_a_seed_out_of_range_is_an_argument_error(capsys):
@@ -216,34 +178,35 @@ def test_a_seed_out_of_range_is_an_argument_error(capsys):
 def test_a_run_dir_that_is_a_file_or_holds_other_files_is_refused(tmp_path):
     afile = tmp_path / "afile"
     afile.write_text("mine")
-    with pytest.raises(SystemExit, match=r"--run-dir .*afile is a file, not a directory"):
+    with pytest.raises(SystemExit, match=r"run directory .*afile is a file, not a directory"):
         cli.main(["train", *TINY, "--run-dir", str(afile)])
     other = tmp_path / "other"
     other.mkdir()
     (other / "metrics.csv").write_text("mine")
     with pytest.raises(SystemExit, match=r"is not empty and holds no jaxher run"):
         cli.main(["train", *TINY, "--run-dir", str(other)])
+    with pytest.raises(SystemExit, match=r"cannot be made: .*afile is a file"):
+        cli.main(["train", *TINY, "--run-dir", str(afile / "run")])
     assert afile.read_text() == "mine" and os.listdir(other) == ["metrics.csv"]
     assert (other / "metrics.csv").read_text() == "mine"
 
 
-def test_a_run_without_a_checkpoint_is_named_so_before_any_env_is_built(tmp_path, monkeypatch):
-    """A run directory whose first epoch never saved (config.json only, as an older version
-    or a killed process left it): resume, eval and a new run there each say what it is."""
-    import envs
-    from jaxher.config import Config
-    from jaxher.rundir import RunDir
-
+def test_a_run_killed_before_its_first_checkpoint_starts_again_on_resume(tmp_path):
+    """config.json and metrics of epochs never saved (a kill before the first checkpoint):
+    resume trains from the seeds' fresh state, eval says there is nothing to evaluate."""
     run = tmp_path / "run"
-    RunDir(run).write_config(Config(), seed=0, env_options={}, backend="cpu")
-    monkeypatch.setattr(envs, "make", lambda *a, **k: pytest.fail("an env was built"))
-    with pytest.raises(SystemExit, match=r"holds no checkpoint .*nothing to resume"):
-        cli.main(["train", "--resume", str(run)])
-    with pytest.raises(SystemExit, match=r"holds no checkpoint .*nothing to evaluate"):
+    straight = tmp_path / "straight"
+    assert cli.main(["train", *TINY, "--epochs", "2", "--run-dir", str(straight)]) == 0
+    assert cli.main(["train", *TINY, "--epochs", "2", "--run-dir", str(run)]) == 0
+    import shutil
+
+    shutil.rmtree(run / "checkpoints")
+    with pytest.raises(SystemExit, match=r"no checkpoint in .*checkpoints"):
         cli.main(["eval", str(run)])
-    with pytest.raises(SystemExit, match=r"holds a run that saved no checkpoint"):
+    with pytest.raises(SystemExit, match="already holds a run"):
         cli.main(["train", *TINY, "--run-dir", str(run)])
-    assert sorted(os.listdir(run)) == ["config.json"]
+    assert cli.main(["train", "--resume", str(run), "--no-progress"]) == 0
+    assert _untimed(_rows(run)) == _untimed(_rows(straight))
 
 
 def test_a_rejected_epoch_program_leaves_no_run_dir(tmp_path, monkeypatch):
@@ -276,6 +239,8 @@ def test_resume_refuses_config_changes_and_existing_run_dir_is_kept(tmp_path):
     before = (run / "config.json").read_text()
     with pytest.raises(SystemExit, match="--seed"):
         cli.main(["train", "--resume", str(run), "--seed", "3"])
+    with pytest.raises(SystemExit, match=r"may change, got --seeds, --preset$"):
+        cli.main(["train", "--resume", str(run), "--seeds", "2", "--preset", "fast"])
     with pytest.raises(SystemExit, match=r"may change, got --env-option$"):
         cli.main(["train", "--resume", str(run), "--env-option", "dense=true"])
     with pytest.raises(SystemExit, match=r"may change, got --run-dir$"):
@@ -285,7 +250,7 @@ def test_resume_refuses_config_changes_and_existing_run_dir_is_kept(tmp_path):
     assert (run / "config.json").read_text() == before
 
 
-def test_nonfinite_loss_stops_without_saving_the_bad_state(tmp_path, monkeypatch):
+def test_nonfinite_loss_stops_without_saving_the_bad_state(tmp_path, monkeypatch, capsys):
     """The loss turns NaN in epoch 3: exit code 3, checkpoints of epochs <= 2 only."""
     import jax.numpy as jnp
 
@@ -312,7 +277,39 @@ def test_nonfinite_loss_stops_without_saving_the_bad_state(tmp_path, monkeypatch
     run = tmp_path / "run"
     argv = ["train", *TINY, "--epochs", "5", "--checkpoint-every", "1", "--run-dir", str(run)]
     assert cli.main(argv) == cli.EXIT_NONFINITE
-    assert sorted(os.listdir(run / "checkpoints")) == ["1", "2"]
+    assert sorted(os.listdir(run / "checkpoints")) == ["1", "1.digest.json", "2", "2.digest.json"]
+    assert len(_rows(run)) == 2
+    assert json.loads((run / "summary.json").read_text())["status"] == "nonfinite"
+    assert "the last good checkpoint is epoch 2" in capsys.readouterr().err
+
+
+def test_a_nonfinite_loss_in_the_first_epoch_leaves_a_run_that_resumes(tmp_path, capsys):
+    """Nothing was saved: the message says so, and a resume starts again from epoch 0."""
+    import jax.numpy as jnp
+
+    import jaxher.train as train_mod
+
+    real = train_mod.make_train
+    run = tmp_path / "run"
+    argv = ["train", *TINY, "--epochs", "2", "--checkpoint-every", "1", "--run-dir", str(run)]
+
+    def poisoned(cfg, env=None, **kwargs):
+        trainer = real(cfg, env, **kwargs)
+
+        def run_epoch(state, key):
+            state, metrics = trainer.run_epoch(state, key)
+            return state, {**metrics, "critic_loss": jnp.nan * metrics["critic_loss"]}
+
+        return trainer._replace(run_epoch=run_epoch)
+
+    train_mod.make_train = poisoned
+    try:
+        assert cli.main(argv) == cli.EXIT_NONFINITE
+    finally:
+        train_mod.make_train = real
+    err = capsys.readouterr().err
+    assert "non-finite loss in epoch 1" in err and "no checkpoint was saved yet" in err
+    assert cli.main(["train", "--resume", str(run), "--no-progress"]) == 0
     assert len(_rows(run)) == 2
 
 
@@ -345,6 +342,7 @@ def test_ctrl_c_saves_a_checkpoint_and_the_run_resumes(tmp_path):
     out = "".join(head) + rest
     assert proc.returncode == cli.EXIT_INTERRUPTED, out
     assert f"compile cache {tmp_path / 'xla'}" in out
+    assert f"continue with: jaxher train --resume {run}" in out
     assert os.listdir(tmp_path / "xla")  # the compiled programs were cached there
     saved = [int(s) for s in os.listdir(run / "checkpoints") if s.isdigit()]
     assert len(saved) == 1 and 1 <= saved[0] < 400
@@ -354,27 +352,6 @@ def test_ctrl_c_saves_a_checkpoint_and_the_run_resumes(tmp_path):
         == 0
     )
     assert len(_rows(run)) == saved[0] + 1
-
-
-def test_train_runs_end_to_end_on_the_mjx_fetch_reach(tmp_path):
-    """The real MJX env through the CLI at its CPU smoke size (one compile, ~2 min on CI)."""
-    run = tmp_path / "fetch"
-    assert cli.main(["train", "--env", "FetchReach", "--no-progress", "--run-dir", str(run)]) == 0
-    (row,) = _rows(run)
-    assert int(row["episodes"]) == 4 and float(row["env_steps"]) == 200.0
-    assert int(row["grad_steps"]) == 8 and int(row["nonfinite_resets"]) == 0
-    assert math.isfinite(float(row["critic_loss"]))
-    assert "1" in os.listdir(run / "checkpoints")
-
-    # The same policy in gymnasium-robotics' FetchReach-v4, with its own and the fast physics.
-    with pytest.raises(SystemExit, match=r"physics must be one of 'fast', 'reference'.*'warp'"):
-        cli.main(["eval", str(run), "--gymnasium", "--physics", "warp"])
-    for physics in ("reference", "fast"):
-        assert cli.main(["eval", str(run), "--gymnasium", "--episodes", "2",
-                         "--physics", physics]) == 0  # fmt: skip
-        result = json.loads((run / f"eval-gymnasium-{physics}.json").read_text())
-        assert result["reference"] == "FetchReach-v4" and result["physics"] == physics
-        assert result["epoch"] == 1 and len(result["successes"]) == 2
 
 
 @pytest.mark.parametrize("sampler", ["her", "dtgsh", "hebp", "per", "hgr", "cher"])
@@ -398,15 +375,6 @@ def test_an_uncertified_low_rank_dpp_is_logged_and_warned_about_once(tmp_path, c
     assert "at rank 1" in err and "num_candidates = 16" in err and "kernel 'exact'" in err
 
 
-def test_compile_cache_dir_resolution():
-    default = os.path.join(os.path.expanduser("~"), ".cache", "jaxher", "xla")
-    assert cli.compile_cache_dir(None, {}) == default
-    assert cli.compile_cache_dir(None, {"JAXHER_COMPILE_CACHE": "/x"}) == "/x"
-    assert cli.compile_cache_dir("/y", {"JAXHER_COMPILE_CACHE": "/x"}) == "/y"
-    assert cli.compile_cache_dir("none", {"JAXHER_COMPILE_CACHE": "/x"}) is None
-    assert cli.compile_cache_dir(None, {"JAXHER_COMPILE_CACHE": "None"}) is None
-
-
 def test_an_unusable_compile_cache_is_rejected_before_anything_runs(tmp_path, monkeypatch):
     blocker = tmp_path / "a-file"
     blocker.write_text("")
@@ -420,8 +388,72 @@ def test_an_unusable_compile_cache_is_rejected_before_anything_runs(tmp_path, mo
     assert not (tmp_path / "run").exists()
 
 
-def test_a_warp_buffer_overflow_is_reported_with_the_option_to_raise():
-    assert cli._overflow_warning({"physics_overflow": 0}, 4, {"naconmax": 64}) is None
-    message = cli._overflow_warning({"physics_overflow": 3}, 4, {"naconmax": 64})
-    assert "in 3 training episodes of epoch 5" in message
-    assert "naconmax (now 64) or njmax" in message
+def test_sigterm_saves_like_ctrl_c_with_its_own_exit_code(tmp_path):
+    run = tmp_path / "run"
+    argv = [sys.executable, "-m", "jaxher.cli", "train", *TINY, "--epochs", "400",
+            "--checkpoint-every", "1000", "--run-dir", str(run)]  # fmt: skip
+    proc = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    for line in proc.stdout:
+        if line.startswith("epoch"):
+            break
+    proc.send_signal(signal.SIGTERM)
+    out, _ = proc.communicate(timeout=120)
+    assert proc.returncode == cli.EXIT_TERMINATED, out
+    assert "SIGTERM received" in out
+    saved = [int(s) for s in os.listdir(run / "checkpoints") if s.isdigit()]
+    assert len(saved) == 1 and len(_rows(run)) == saved[0]
+    assert json.loads((run / "summary.json").read_text())["status"] == "terminated"
+
+
+def test_seeds_train_together_and_each_is_its_own_run(tmp_path):
+    """--seeds 2 --seed 5: seeds 5 and 6 in one program; each seed's rows are those of the
+    seed alone (on a CPU, PointReach's vmapped program rounds as the plain one)."""
+    both, alone = tmp_path / "both", tmp_path / "alone"
+    assert cli.main(["train", *TINY, "--epochs", "2", "--seeds", "2", "--seed", "5",
+                     "--run-dir", str(both)]) == 0  # fmt: skip
+    assert cli.main(["train", *TINY, "--epochs", "2", "--seed", "6", "--run-dir", str(alone)]) == 0
+    rows = _untimed(_rows(both))
+    assert [r["seed"] for r in rows] == ["5", "6", "5", "6"]
+    six = [{**r, "seed": "6"} for r in _untimed(_rows(alone))]
+    got = [r for r in rows if r["seed"] == "6"]
+    for a, b in zip(got, six, strict=True):
+        for k in a:
+            assert math.isclose(float(a[k]), float(b[k]), rel_tol=1e-5, abs_tol=1e-6), k
+    lines = [json.loads(x) for x in (both / "metrics.jsonl").read_text().splitlines()]
+    assert [line["seeds"] for line in lines] == [[5, 6], [5, 6]]
+    assert lines[-1]["median"]["test_success_rate"] == pytest.approx(
+        sorted(lines[-1]["per_seed"]["test_success_rate"])[0] / 2
+        + sorted(lines[-1]["per_seed"]["test_success_rate"])[1] / 2
+    )
+    assert sorted(os.listdir(both / "tb")) == ["median", "seed-5", "seed-6"]
+
+
+def test_target_and_time_budget_stop_and_save(tmp_path):
+    hit = tmp_path / "hit"
+    assert cli.main(["train", *TINY, "--epochs", "50", "--target", "0", "--run-dir",
+                     str(hit)]) == 0  # fmt: skip
+    summary = json.loads((hit / "summary.json").read_text())
+    assert summary["status"] == "target" and summary["epochs_done"] == 1
+    assert summary["reached_target"]["epoch"] == 1
+    assert sorted(os.listdir(hit / "checkpoints")) == ["1", "1.digest.json"]
+    spent = tmp_path / "spent"
+    assert cli.main(["train", *TINY, "--epochs", "50", "--time-budget", "0.001",
+                     "--run-dir", str(spent)]) == 0  # fmt: skip
+    summary = json.loads((spent / "summary.json").read_text())
+    assert summary["status"] == "budget" and summary["epochs_done"] == 1
+    assert summary["invocations"][0]["compile_s"] > 0
+
+
+def test_plot_and_list(tmp_path, capsys):
+    run = tmp_path / "run"
+    assert cli.main(["train", *TINY, "--epochs", "2", "--seeds", "2", "--run-dir", str(run)]) == 0
+    out = tmp_path / "curves.png"
+    assert cli.main(["plot", str(run), "--out", str(out)]) == 0
+    assert out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    with pytest.raises(SystemExit, match="not a jaxher run directory"):
+        cli.main(["plot", str(tmp_path / "nothing")])
+    capsys.readouterr()
+    assert cli.main(["list"]) == 0
+    listed = capsys.readouterr().out
+    for word in ("FetchPush", "dtgsh", "reference", "dtgsh-table1"):
+        assert word in listed

@@ -122,7 +122,7 @@ def test_cli_devices_flag_trains_resumes_on_other_devices_and_evaluates(runs):
     def rows(run_dir):
         with open(os.path.join(run_dir, "metrics.csv"), newline="") as f:
             return [
-                {k: float(v) for k, v in r.items() if k not in ("epoch_s", "wall_s", "compile_s")}
+                {k: float(v) for k, v in r.items() if k not in ("epoch_s", "train_s", "seed")}
                 for r in csv.DictReader(f)
             ]
 
@@ -212,8 +212,10 @@ def test_cli_devices_beyond_the_local_ones_are_refused(tmp_path):
     assert not (tmp_path / "r").exists()
 
 
-def test_backend_defaults_round_up_to_the_shards():
-    d = cli.backend_defaults("gpu", "FetchPush", shards=4)
-    assert d["train.num_envs"] == 40 and d["train.n_test_episodes"] == 192
-    assert d["train.batch_size"] == 4864
-    assert cli.backend_defaults("gpu", "FetchPush") == cli.backend_defaults("gpu", "FetchPush", 1)
+def test_preset_sizes_round_up_to_the_shards():
+    from jaxher import presets
+
+    t = presets.resolve("FetchPush", preset="reference", backend="gpu", devices=4).config.train
+    assert (t.num_envs, t.n_test_episodes, t.batch_size, t.shards) == (40, 192, 4864, 4)
+    one = presets.resolve("FetchPush", preset="reference", backend="gpu").config.train
+    assert (one.num_envs, one.n_test_episodes, one.shards) == (38, 190, 1)

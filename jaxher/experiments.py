@@ -1,0 +1,193 @@
+"""Published experiments as named grids of (task x method), for ``jaxher reproduce``.
+
+    exp = jaxher.experiments.get("dtgsh-table1")
+    exp.tasks, [m.name for m in exp.methods], exp.paper["FetchPush"]["dtgsh"]
+
+Each :class:`Experiment` names its tasks, its methods (a sampler and config overrides), the
+published figures, and its budget: the env steps one seed collects in the paper's run,
+``epochs x cycles x episodes_per_cycle x workers x T``. :mod:`jaxher.reproduce` trains every
+cell at that budget on a preset's sizes.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Mapping
+from typing import Any
+
+__all__ = ["EXPERIMENTS", "Experiment", "Method", "get", "registered"]
+
+
+@dataclasses.dataclass(frozen=True)
+class Method:
+    """One row of an experiment: a replay sampler and config overrides.
+
+    Attributes:
+      name: short name (the cell's directory), e.g. ``"dtgsh"``.
+      label: as the paper writes it, e.g. ``"DDPG+DTGSH"``.
+      sampler: :func:`jaxher.samplers.make` name.
+      overrides: dotted config keys (:func:`jaxher.config.with_overrides`).
+    """
+
+    name: str
+    label: str
+    sampler: str
+    overrides: Mapping[str, Any] = dataclasses.field(default_factory=dict)
+
+
+@dataclasses.dataclass(frozen=True)
+class Experiment:
+    """A published table: tasks x methods, the paper's figures and budget.
+
+    Attributes:
+      name: registry name, e.g. ``"dtgsh-table1"``.
+      title: what the table shows, with its source.
+      tasks: registered env names (the table's columns).
+      methods: the rows.
+      paper: ``{task: {method: (mean, std)}}`` of the final success rate (may be empty).
+      workers, epochs, cycles, episodes_per_cycle: the paper's run (MPI workers, epochs,
+        cycles an epoch, episodes a worker collects a cycle), which fix the budget.
+      test_success: what the paper's figure is (shown beside the table).
+    """
+
+    name: str
+    title: str
+    tasks: tuple[str, ...]
+    methods: tuple[Method, ...]
+    paper: Mapping[str, Mapping[str, tuple[float, float]]]
+    workers: int
+    epochs: int = 50
+    cycles: int = 50
+    episodes_per_cycle: int = 2
+    test_success: str = "final test success rate"
+
+    def env_steps_per_seed(self, episode_length: int) -> int:
+        """The env steps of one seed's run in the paper, for episodes of ``episode_length``."""
+        return self.epochs * self.cycles * self.episodes_per_cycle * self.workers * episode_length
+
+    def method(self, name: str) -> Method:
+        for m in self.methods:
+            if m.name == name:
+                return m
+        raise ValueError(
+            f"unknown method {name!r} for experiment {self.name!r}; allowed: "
+            f"{', '.join(m.name for m in self.methods)}"
+        )
+
+    def select(
+        self, tasks: list[str] | None = None, methods: list[str] | None = None
+    ) -> tuple[tuple[str, ...], tuple[Method, ...]]:
+        """The cells asked for (all by default), in the table's order.
+
+        Raises:
+          ValueError: for a task or method the experiment does not have, naming its own.
+        """
+        for t in tasks or ():
+            if t not in self.tasks:
+                raise ValueError(
+                    f"unknown task {t!r} for experiment {self.name!r}; allowed: "
+                    f"{', '.join(self.tasks)}"
+                )
+        for m in methods or ():
+            self.method(m)
+        chosen_tasks = tuple(t for t in self.tasks if not tasks or t in tasks)
+        chosen = tuple(m for m in self.methods if not methods or m.name in methods)
+        return chosen_tasks, chosen
+
+
+_DDPG = Method("ddpg", "DDPG", "her", {"replay.strategy": "none"})
+_HER = Method("her", "DDPG+HER", "her")
+
+EXPERIMENTS: dict[str, Experiment] = {
+    "dtgsh-table1": Experiment(
+        name="dtgsh-table1",
+        title=(
+            "Final mean success rate after 50 epochs of 16 CPU workers (Dai et al., "
+            "Diversity-based Trajectory and Goal Selection with Hindsight Experience Replay, "
+            "PRICAI 2021, Table 1)"
+        ),
+        tasks=(
+            "FetchPush",
+            "FetchPickAndPlace",
+            "HandManipulateEggFull",
+            "HandManipulateBlockRotateXYZ",
+            "HandManipulatePenRotate",
+        ),
+        methods=(
+            _DDPG,
+            _HER,
+            Method("hebp", "DDPG+HEBP", "hebp"),
+            Method("cher", "DDPG+CHER", "cher"),
+            Method("dtgsh", "DDPG+DTGSH", "dtgsh"),
+        ),
+        paper={
+            "FetchPush": {
+                "ddpg": (0.09, 0.01),
+                "her": (1.00, 0.00),
+                "hebp": (1.00, 0.00),
+                "cher": (1.00, 0.00),
+                "dtgsh": (1.00, 0.00),
+            },
+            "FetchPickAndPlace": {
+                "ddpg": (0.04, 0.00),
+                "her": (0.89, 0.03),
+                "hebp": (0.91, 0.03),
+                "cher": (0.91, 0.04),
+                "dtgsh": (0.94, 0.01),
+            },
+            "HandManipulateEggFull": {
+                "ddpg": (0.00, 0.00),
+                "her": (0.11, 0.01),
+                "hebp": (0.14, 0.02),
+                "cher": (0.15, 0.01),
+                "dtgsh": (0.17, 0.03),
+            },
+            "HandManipulateBlockRotateXYZ": {
+                "ddpg": (0.01, 0.00),
+                "her": (0.55, 0.04),
+                "hebp": (0.59, 0.02),
+                "cher": (0.54, 0.04),
+                "dtgsh": (0.62, 0.02),
+            },
+            "HandManipulatePenRotate": {
+                "ddpg": (0.00, 0.00),
+                "her": (0.15, 0.02),
+                "hebp": (0.20, 0.03),
+                "cher": (0.17, 0.03),
+                "dtgsh": (0.21, 0.02),
+            },
+        },
+        workers=16,
+    ),
+    "point-her": Experiment(
+        name="point-her",
+        title=(
+            "HER's claim on the pure-JAX toy tasks: DDPG alone rarely reaches sparse-reward goals, "
+            "DDPG+HER does (Andrychowicz et al., 2017); a CPU demonstration, no published figures"
+        ),
+        tasks=("PointReach", "PointPush"),
+        methods=(_DDPG, _HER),
+        paper={},
+        workers=1,
+        epochs=15,
+        cycles=10,
+        episodes_per_cycle=16,
+    ),
+}
+"""The registered experiments."""
+
+
+def registered() -> tuple[str, ...]:
+    """Names accepted by :func:`get`."""
+    return tuple(EXPERIMENTS)
+
+
+def get(name: str) -> Experiment:
+    """The experiment registered as ``name``.
+
+    Raises:
+      ValueError: for an unknown name, naming the registered ones.
+    """
+    if name not in EXPERIMENTS:
+        raise ValueError(f"unknown experiment {name!r}; allowed: {', '.join(EXPERIMENTS)}")
+    return EXPERIMENTS[name]

@@ -1,0 +1,385 @@
+"""``jaxher reproduce``: a published experiment as a resumable grid of run directories.
+
+    jaxher.reproduce.reproduce("dtgsh-table1", root="runs/reproduce/dtgsh-table1", seeds=3)
+
+Every cell (task x method, :mod:`jaxher.experiments`) is one run of :mod:`jaxher.runner` in
+``<root>/<task>/<method>``, all seeds vmapped, trained for the paper's env steps a seed on
+a preset's sizes (``"auto"``: the ``fast`` preset on a GPU). A rerun skips finished cells and
+resumes unfinished ones from their newest checkpoint; a cell whose directory does not hold
+this cell's run (another configuration, or a damaged ``config.json``) is reported and left
+alone. After each cell ``<root>/table.md``, ``table.json`` and ``table.png`` are rewritten
+from every cell under the root.
+"""
+
+from __future__ import annotations
+
+import functools
+import json
+import os
+from collections.abc import Callable, Sequence
+from typing import Any
+
+import numpy as np
+
+from jaxher import experiments, presets, runner
+from jaxher.rundir import RunDir
+
+__all__ = ["cell_plan", "read_table", "reproduce", "write_table"]
+
+ROOT_FILE = "experiment.json"
+
+
+@functools.cache
+def _episode_length(task: str) -> int:
+    import envs
+
+    return envs.make(task).episode_length
+
+
+def cell_plan(
+    exp: experiments.Experiment,
+    task: str,
+    method: experiments.Method,
+    *,
+    seeds: int,
+    preset: str,
+    smoke: bool,
+    backend: str | None = None,
+) -> presets.Plan:
+    """The plan of one cell: the preset's sizes, the method, epochs for the paper's budget
+    (one epoch of the ``smoke`` preset with ``smoke``)."""
+    plan = presets.resolve(
+        task,
+        preset="smoke" if smoke else preset,
+        sampler=method.sampler,
+        seeds=seeds,
+        overrides=dict(method.overrides),
+        backend=backend,
+    )
+    if smoke:
+        return plan
+    T = _episode_length(task)
+    return plan.with_epochs(presets.epochs_for(plan, exp.env_steps_per_seed(T), T))
+
+
+def _check_root(root: str, exp: experiments.Experiment, smoke: bool) -> None:
+    path = os.path.join(root, ROOT_FILE)
+    if os.path.isfile(path):
+        try:
+            with open(path) as f:
+                held = json.load(f)
+        except (OSError, json.JSONDecodeError) as err:
+            raise ValueError(f"{path} is not readable ({err}); give another --root") from None
+        if held.get("experiment") != exp.name or bool(held.get("smoke")) != smoke:
+            what = f"{held.get('experiment')!r}" + (" (smoke)" if held.get("smoke") else "")
+            raise ValueError(
+                f"--root {root} holds experiment {what}, not {exp.name!r}"
+                + (" (smoke)" if smoke else "")
+                + "; give another --root"
+            )
+    elif os.path.isdir(root) and os.listdir(root):
+        raise ValueError(f"--root {root} is not empty and holds no jaxher experiment")
+
+
+def _cell_state(run: RunDir, plan: presets.Plan) -> str:
+    """``"new"``, ``"done"``, ``"resume"`` or a reason to leave the cell alone."""
+    if not os.path.exists(run.path):
+        return "new"
+    if not run.exists():
+        if os.path.isdir(run.path) and not os.listdir(run.path):
+            return "new"
+        return f"{run.path} holds files but no jaxher run"
+    try:
+        held = runner.read_plan(run.path)
+    except (ValueError, FileNotFoundError) as err:
+        return str(err)
+    if not held.same_run(plan):
+        return f"{run.path} holds a run of another configuration"
+    summary = run.read_summary() or {}
+    if (
+        summary.get("status") == "done"
+        and summary.get("epochs_done", 0) >= plan.config.train.epochs
+    ):
+        return "done"
+    return "resume"
+
+
+def reproduce(
+    name: str,
+    *,
+    root: str | None = None,
+    tasks: Sequence[str] | None = None,
+    methods: Sequence[str] | None = None,
+    seeds: int = 3,
+    preset: str = "auto",
+    smoke: bool = False,
+    gymnasium_eval: int = 20,
+    time_budget: float | None = None,
+    checkpoint_every: int = 5,
+    log: Callable[[str], None] | None = print,
+) -> dict[str, Any]:
+    """Runs (or continues) the cells of experiment ``name``; returns the table (``table.json``).
+
+    Args:
+      name: a registered experiment (:func:`jaxher.experiments.registered`).
+      root: the experiment's directory (default ``runs/reproduce/<name>``, with ``-smoke``).
+      tasks, methods: the cells to run (default all); the table shows every cell under root.
+      seeds: seeds a cell, vmapped.
+      preset: sizes of the cells (:data:`jaxher.presets.PRESETS`).
+      smoke: every cell for one epoch of the ``smoke`` preset (toy sizes, e.g. on a CPU).
+      gymnasium_eval: episodes a seed in gymnasium-robotics' own env for each finished cell
+        whose task has one (0: off; never with ``smoke``).
+      time_budget: training seconds a cell may take in this call (then it is saved and the
+        next cell starts; a rerun continues it).
+      checkpoint_every: epochs between a cell's checkpoints.
+
+    Raises:
+      ValueError: for an unknown experiment, task, method or preset, or a root that holds
+        another experiment, before anything is built.
+    """
+    exp = experiments.get(name)
+    chosen_tasks, chosen_methods = exp.select(
+        list(tasks) if tasks else None, list(methods) if methods else None
+    )
+    presets.resolve_preset(preset, "cpu")  # an unknown preset fails here, before any build
+    if seeds < 1:
+        raise ValueError(f"seeds must be >= 1, got {seeds}")
+    root = root or os.path.join("runs", "reproduce", name + ("-smoke" if smoke else ""))
+    _check_root(root, exp, smoke)
+    plans = _check_cells(exp, chosen_tasks, chosen_methods, seeds, preset, smoke)
+    os.makedirs(root, exist_ok=True)
+    with open(os.path.join(root, ROOT_FILE), "w") as f:
+        json.dump({"experiment": exp.name, "smoke": smoke}, f, indent=2)
+    say = log or (lambda _: None)
+    from envs import reference
+
+    skipped, stopped = [], None
+    for task in chosen_tasks:
+        if stopped:
+            break
+        episodes = 0 if smoke else gymnasium_eval
+        if episodes:
+            try:
+                reference.check(task)
+            except ValueError:
+                episodes = 0  # a task of our own: nothing to score in gymnasium-robotics
+        for method in chosen_methods:
+            plan = plans[task, method.name]
+            run = RunDir(os.path.join(root, task, method.name))
+            state = _cell_state(run, plan)
+            say(f"== {exp.name}: {task} / {method.label} ({state})")
+            if state == "done":
+                continue
+            if state not in ("new", "resume"):
+                say(f"jaxher: skipped: {state}; remove it to run this cell")
+                skipped.append(run.path)
+                continue
+            common = dict(
+                time_budget=time_budget,
+                checkpoint_every=checkpoint_every,
+                gymnasium_eval=episodes,
+                log=log,
+            )
+            if state == "new":
+                result = runner.start(plan, run.path, **common)
+            else:
+                result = runner.resume(run.path, epochs=plan.config.train.epochs, **common)
+            write_table(root)
+            if result.status in ("interrupted", "terminated"):  # the whole grid stops
+                stopped = result.status
+                break
+    table = write_table(root)
+    return {**table, "root": root, "skipped": skipped, "stopped": stopped}
+
+
+def _check_cells(exp, tasks, methods, seeds, preset, smoke) -> dict:
+    """Every chosen cell's plan, each built against its env (nothing compiled): a cell that
+    cannot run fails here, before the first cell trains."""
+    import envs
+    from jaxher.train import make_train
+
+    plans = {}
+    for task in tasks:
+        built: dict[str, Any] = {}
+        for method in methods:
+            plan = cell_plan(exp, task, method, seeds=seeds, preset=preset, smoke=smoke)
+            key = json.dumps(dict(plan.env_options), sort_keys=True)
+            if key not in built:
+                built[key] = envs.make(task, **plan.env_options)
+            try:
+                make_train(plan.config, built[key])
+            except ValueError as err:
+                raise ValueError(f"{task} / {method.name}: {err}") from None
+            plans[task, method.name] = plan
+    return plans
+
+
+def _cells(root: str, exp: experiments.Experiment):
+    for task in exp.tasks:
+        for method in exp.methods:
+            yield task, method, RunDir(os.path.join(root, task, method.name))
+
+
+def read_table(root: str) -> dict[str, Any]:
+    """The table of every cell under ``root`` (the shape of ``table.json``)."""
+    with open(os.path.join(root, ROOT_FILE)) as f:
+        exp = experiments.get(json.load(f)["experiment"])
+    cells: dict[str, dict[str, Any]] = {}
+    device, versions = None, None
+    for task, method, run in _cells(root, exp):
+        paper = exp.paper.get(task, {}).get(method.name)
+        cell: dict[str, Any] = {
+            "seeds": [],
+            "median": None,
+            "min": None,
+            "max": None,
+            "paper_mean": paper[0] if paper else None,
+            "paper_std": paper[1] if paper else None,
+            "env_steps_per_seed": None,
+            "train_s": None,
+            "epochs": None,
+            "gymnasium_success": None,
+            "device": None,
+            "done": False,
+        }
+        summary = run.read_summary() if run.exists() else None
+        if summary and summary.get("final"):
+            fin = summary["final"]
+            rates = [float(x) for x in fin["test_success_rate"]]
+            gym = (summary.get("gymnasium") or {}).get("physics", {}).get("reference")
+            cell.update(
+                seeds=rates,
+                median=float(np.median(rates)),
+                min=min(rates),
+                max=max(rates),
+                env_steps_per_seed=fin["env_steps_per_seed"],
+                train_s=summary.get("train_s"),
+                epochs=summary.get("epochs_done"),
+                gymnasium_success=gym["success_per_seed"] if gym else None,
+                device=summary.get("device", {}).get("kind"),
+                done=summary.get("status") == "done"
+                and summary.get("epochs_done", 0) >= summary.get("epochs", 0),
+            )
+            device = device or cell["device"]
+            if versions is None and run.exists():
+                versions = run.read_config().get("versions")
+        cells.setdefault(task, {})[method.name] = cell
+    return {
+        "experiment": exp.name,
+        "title": exp.title,
+        "device": device,
+        "versions": versions,
+        "cells": cells,
+    }
+
+
+def _fmt(x: float | None) -> str:
+    return "-" if x is None else f"{x:.2f}"
+
+
+def _markdown(table: dict[str, Any], exp: experiments.Experiment) -> str:
+    tasks = list(table["cells"])
+    head = ["method", *tasks]
+    rows = []
+    for method in exp.methods:
+        row = [method.label]
+        for task in tasks:
+            c = table["cells"][task][method.name]
+            ours = (
+                "not run"
+                if c["median"] is None
+                else (
+                    f"{_fmt(c['median'])} [{_fmt(c['min'])}-{_fmt(c['max'])}]"
+                    + ("" if c["done"] else " (running)")
+                )
+            )
+            if c["gymnasium_success"]:
+                ours += f", gym {_fmt(float(np.median(c['gymnasium_success'])))}"
+            paper = (
+                ""
+                if c["paper_mean"] is None
+                else f" / {c['paper_mean']:.2f} ± {c['paper_std']:.2f}"
+            )
+            row.append(ours + paper)
+        rows.append(row)
+    details = []
+    for task in tasks:
+        for method in exp.methods:
+            c = table["cells"][task][method.name]
+            if c["median"] is None:
+                continue
+            details.append(
+                [
+                    task,
+                    method.label,
+                    ", ".join(f"{v:.2f}" for v in c["seeds"]),
+                    f"{c['env_steps_per_seed']:,.0f}",
+                    f"{c['epochs']}",
+                    f"{c['train_s']:.0f}",
+                    c["device"] or "-",
+                    "yes" if c["done"] else "no",
+                ]
+            )
+    lines = [
+        f"# {exp.name}",
+        "",
+        exp.title + ".",
+        "",
+        "Each cell: our median of the seeds' final test success [min-max], the median "
+        "gymnasium-robotics score of the final policies (gym), and the paper's mean ± std.",
+        "",
+        _md_table(head, rows),
+        "",
+        _md_table(
+            [
+                "task",
+                "method",
+                "seeds' final success",
+                "env steps a seed",
+                "epochs",
+                "training s",
+                "device",
+                "done",
+            ],
+            details,
+        ),
+        "",
+        f"Versions: {table['versions']}",
+    ]
+    return "\n".join(lines) + "\n"
+
+
+def _md_table(head: list[str], rows: list[list[str]]) -> str:
+    out = ["| " + " | ".join(head) + " |", "|" + " --- |" * len(head)]
+    out += ["| " + " | ".join(map(str, r)) + " |" for r in rows]
+    return "\n".join(out)
+
+
+def write_table(root: str) -> dict[str, Any]:
+    """Rewrites ``table.json``, ``table.md`` and ``table.png`` (curves of each task's methods)
+    from the cells under ``root``; returns the table."""
+    table = read_table(root)
+    exp = experiments.get(table["experiment"])
+    for name, text in (
+        ("table.json", json.dumps(table, indent=2)),  # the paper's order of tasks and methods
+        ("table.md", _markdown(table, exp)),
+    ):
+        tmp = os.path.join(root, name + ".tmp")
+        with open(tmp, "w") as f:
+            f.write(text)
+        os.replace(tmp, os.path.join(root, name))
+    from jaxher import plot
+
+    runs = {
+        task: [(method.label, run.path) for t, method, run in _cells(root, exp)
+               if t == task and run.exists() and run.read_epochs()]
+        for task in exp.tasks
+    }  # fmt: skip
+    runs = {t: r for t, r in runs.items() if r}
+    if runs:
+        paper = {
+            task: {m.label: exp.paper.get(task, {}).get(m.name) for m in exp.methods}
+            for task in runs
+        }
+        plot.plot_grid(runs, os.path.join(root, "table.png"), paper=paper, title=exp.name)
+    return table

@@ -1,0 +1,178 @@
+"""jaxher reproduce: experiments as resumable grids of runs, their tables, bad input."""
+
+from __future__ import annotations
+
+import json
+import os
+import pathlib
+import signal
+import subprocess
+import sys
+import time
+
+import pytest
+
+from jaxher import cli, experiments, presets, reproduce
+
+ROOT = pathlib.Path(__file__).resolve().parents[1]
+
+
+def _smoke_env() -> dict:
+    return {**os.environ, "PYTHONPATH": str(ROOT)}
+
+
+def test_the_dtgsh_table_has_the_papers_cells_and_budget():
+    exp = experiments.get("dtgsh-table1")
+    assert len(exp.tasks) == 5 and [m.name for m in exp.methods] == [
+        "ddpg", "her", "hebp", "cher", "dtgsh",
+    ]  # fmt: skip
+    assert all(set(exp.paper[t]) == {m.name for m in exp.methods} for t in exp.tasks)
+    assert exp.paper["HandManipulateBlockRotateXYZ"]["dtgsh"] == (0.62, 0.02)
+    # 50 epochs x 50 cycles x 2 episodes x 16 workers x T
+    assert exp.env_steps_per_seed(50) == 4_000_000 and exp.env_steps_per_seed(100) == 8_000_000
+    assert exp.method("ddpg").overrides == {"replay.strategy": "none"}
+
+
+def test_a_cell_trains_the_papers_env_steps_on_the_fast_preset(monkeypatch):
+    monkeypatch.setattr(presets, "warp_installed", lambda: True)
+    import envs
+
+    monkeypatch.setattr(envs, "make_config", lambda *a, **k: None)  # no warp-lang needed here
+    monkeypatch.setattr(reproduce, "_episode_length", lambda task: 50)  # nor a model
+    exp = experiments.get("dtgsh-table1")
+    plan = reproduce.cell_plan(
+        exp, "FetchPush", exp.method("dtgsh"), seeds=3, preset="auto", smoke=False, backend="gpu"
+    )
+    t = plan.config.train
+    assert plan.preset == "fast" and t.sampler == "dtgsh" and plan.seeds == (0, 1, 2)
+    assert (t.num_envs, t.cycles_per_epoch, t.grad_steps_per_cycle) == (512, 4, 539)
+    assert t.epochs == 40  # ceil(4M / (4 x 512 x 50))
+    assert plan.env_options["impl"] == "warp" and plan.env_options["physics"] == "fast"
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "needle"),
+    [
+        ({"name": "table9"}, "unknown experiment 'table9'; allowed: dtgsh-table1"),
+        ({"tasks": ["FetchSlide"]}, "unknown task 'FetchSlide' for experiment 'dtgsh-table1'"),
+        ({"methods": ["sac"]}, "unknown method 'sac' for experiment 'dtgsh-table1'"),
+        ({"preset": "turbo"}, "unknown preset 'turbo'"),
+    ],
+)
+def test_bad_names_are_refused_before_anything_is_built(tmp_path, kwargs, needle, monkeypatch):
+    import envs
+
+    monkeypatch.setattr(envs, "make", lambda *a, **k: pytest.fail("an env was built"))
+    kwargs = {"name": "dtgsh-table1", "root": str(tmp_path / "root"), **kwargs}
+    with pytest.raises(ValueError, match=needle):
+        reproduce.reproduce(kwargs.pop("name"), **kwargs, log=None)
+    assert not (tmp_path / "root").exists()
+
+
+def test_a_root_of_another_experiment_is_refused(tmp_path):
+    root = tmp_path / "root"
+    root.mkdir()
+    (root / "experiment.json").write_text(json.dumps({"experiment": "point-her", "smoke": False}))
+    with pytest.raises(SystemExit, match="holds experiment 'point-her', not 'dtgsh-table1'"):
+        cli.main(["reproduce", "dtgsh-table1", "--root", str(root)])
+    (tmp_path / "other").mkdir()
+    (tmp_path / "other" / "mine.txt").write_text("x")
+    with pytest.raises(SystemExit, match="is not empty and holds no jaxher experiment"):
+        cli.main(["reproduce", "point-her", "--root", str(tmp_path / "other")])
+
+
+def _cells_done(root: pathlib.Path) -> int:
+    done = 0
+    for summary in root.glob("*/*/summary.json"):
+        try:
+            s = json.loads(summary.read_text())
+        except json.JSONDecodeError:
+            continue
+        done += s.get("status") == "done"
+    return done
+
+
+def test_the_point_experiment_runs_its_grid_writes_its_table_and_continues_after_a_kill(
+    tmp_path,
+):
+    """HER against DDPG on the toy tasks through `jaxher reproduce`; the process is killed
+    (SIGKILL) after its first cell, and a rerun skips that cell and runs the others."""
+    root = tmp_path / "point"
+    argv = [sys.executable, "-m", "jaxher.cli", "reproduce", "point-her", "--root", str(root),
+            "--seeds", "2"]  # fmt: skip
+    proc = subprocess.Popen(argv, env=_smoke_env(), stdout=subprocess.PIPE,
+                            stderr=subprocess.STDOUT, text=True)  # fmt: skip
+    deadline = time.time() + 300
+    while _cells_done(root) < 1 and proc.poll() is None and time.time() < deadline:
+        time.sleep(0.2)
+    proc.send_signal(signal.SIGKILL)
+    proc.wait()
+    first = sorted(p.parent.name + "/" + p.name for p in root.glob("*/*") if p.is_dir())
+    assert _cells_done(root) >= 1 and "PointReach/ddpg" in first
+    before = (root / "PointReach" / "ddpg" / "summary.json").read_text()
+
+    out = subprocess.run(argv, env=_smoke_env(), capture_output=True, text=True, timeout=600)
+    assert out.returncode == 0, out.stdout[-3000:] + out.stderr[-3000:]
+    assert "PointReach / DDPG (done)" in out.stdout
+    assert (root / "PointReach" / "ddpg" / "summary.json").read_text() == before, "redone"
+    table = json.loads((root / "table.json").read_text())
+    assert table["experiment"] == "point-her" and set(table["cells"]) == {"PointReach", "PointPush"}
+    for task, row in table["cells"].items():
+        for method, cell in row.items():
+            assert cell["done"] and len(cell["seeds"]) == 2, (task, method)
+            assert cell["median"] == pytest.approx(sum(cell["seeds"]) / 2)
+            assert cell["env_steps_per_seed"] > 0 and cell["train_s"] > 0
+            assert cell["paper_mean"] is None and cell["gymnasium_success"] is None
+    # HER's claim on the toy reach task: hindsight goals make the sparse reward learnable
+    reach = table["cells"]["PointReach"]
+    assert reach["her"]["median"] > reach["ddpg"]["median"] + 0.3, reach
+    assert (root / "table.png").read_bytes()[:4] == b"\x89PNG"
+    assert "| DDPG+HER |" in (root / "table.md").read_text()
+
+    # a cell that holds another configuration is reported and left alone, never overwritten
+    config = root / "PointPush" / "her" / "config.json"
+    record = json.loads(config.read_text())
+    record["config"]["ddpg"]["lr_actor"] = 0.5
+    config.write_text(json.dumps(record))
+    kept = config.read_text()
+    code = cli.main(["reproduce", "point-her", "--root", str(root), "--seeds", "2"])
+    assert code == cli.EXIT_CELLS_SKIPPED
+    assert config.read_text() == kept
+
+
+def _smoke_column(tmp_path, task: str) -> dict:
+    """One task's five cells of the paper's table at toy sizes, through the CLI. -O0 for
+    LLVM: the same programs, compiled in about two thirds of -O1's time on two cores."""
+    root = tmp_path / "smoke"
+    env = {**_smoke_env(), "XLA_FLAGS": "--xla_cpu_use_fusion_emitters=false "
+           "--xla_backend_optimization_level=0"}  # fmt: skip
+    argv = [sys.executable, "-m", "jaxher.cli", "reproduce", "dtgsh-table1", "--smoke",
+            "--tasks", task, "--seeds", "1", "--root", str(root)]  # fmt: skip
+    out = subprocess.run(argv, env=env, capture_output=True, text=True, timeout=1800)
+    assert out.returncode == 0, out.stdout[-4000:] + out.stderr[-4000:]
+    table = json.loads((root / "table.json").read_text())
+    assert set(table) >= {"experiment", "device", "versions", "cells"}
+    row = table["cells"][task]
+    assert list(row) == ["ddpg", "her", "hebp", "cher", "dtgsh"]
+    for cell in row.values():
+        assert cell["done"] and len(cell["seeds"]) == 1 and cell["env_steps_per_seed"] > 0
+        assert cell["paper_mean"] is not None and cell["paper_std"] is not None
+        keys = {"seeds", "median", "paper_mean", "paper_std", "env_steps_per_seed", "train_s",
+                "gymnasium_success", "done"}  # fmt: skip
+        assert keys <= set(cell)
+    untouched = [t for t in table["cells"] if t != task]
+    assert all(not c["done"] for t in untouched for c in table["cells"][t].values())
+    return table, root
+
+
+@pytest.mark.slow
+def test_all_25_cells_of_the_dtgsh_table_run_at_toy_sizes(tmp_path):
+    root = tmp_path / "all"
+    env = {**_smoke_env(), "XLA_FLAGS": "--xla_cpu_use_fusion_emitters=false "
+           "--xla_backend_optimization_level=0"}  # fmt: skip
+    argv = [sys.executable, "-m", "jaxher.cli", "reproduce", "dtgsh-table1", "--smoke",
+            "--seeds", "1", "--root", str(root)]  # fmt: skip
+    out = subprocess.run(argv, env=env, capture_output=True, text=True, timeout=14400)
+    assert out.returncode == 0, out.stdout[-4000:] + out.stderr[-4000:]
+    table = json.loads((root / "table.json").read_text())
+    assert all(c["done"] for row in table["cells"].values() for c in row.values())
