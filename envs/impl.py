@@ -5,7 +5,7 @@ MuJoCo Warp (``mjx.put_model(m, impl="warp")``; needs ``warp-lang``, ``pip insta
 ".[warp]"``) instead of MJX's JAX implementation. Why: on the ported Fetch model Warp with
 C MuJoCo's primitive box-box collider follows C MuJoCo (float64) to 7e-6 rad over 10 env
 steps where MJX's JAX code is 1e-3 away (``benchmarks/results/warp-physics-cpu.md``), and
-on a GPU it is the lever left for the envs' throughput targets (``benchmarks/README.md``).
+on a GPU it steps the ported models several times faster (measured: docs/results.md).
 
 Warp's buffers are sized up front (MuJoCo's names):
 

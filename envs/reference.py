@@ -7,7 +7,7 @@ were obtained: ``jaxher eval RUN --gymnasium`` (the CLI) or :func:`evaluate_poli
 A physics preset of the port (``"fast"``, ...) can be applied to the reference model itself
 (:func:`set_physics`): the same policy's success under the reference physics and under the
 preset, both in C MuJoCo on gymnasium-robotics' model, is a task-level check of the preset
-(the kind that separated the Fetch presets, ``benchmarks/README.md``).
+(the kind of check that separated the Fetch presets; see docs/envs.md).
 """
 
 from __future__ import annotations

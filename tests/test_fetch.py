@@ -187,7 +187,7 @@ def test_touched_contacts_follow_all_contacts_bit_for_bit_where_the_arm_presses_
 def test_touched_contacts_step_like_all_contacts_on_mjx():
     """MJX's JAX code (two compiles): 12 "fast" FetchPush steps, every third pressing down so
     the fingers meet the table, agree to float32 rounding with and without the left-out
-    pairs (1.7e-5 on a 2-core CPU, 2026-12-17)."""
+    pairs (about 1.7e-5 apart on a CPU)."""
     observations = []
     for contacts in ("all", "touched"):
         env = envs.make("FetchPush", physics="fast", contacts=contacts)

@@ -493,12 +493,12 @@ def test_observation_matches_reference(model):
 
 
 # MJX vs the reference (C, original model) over TRAJ_STEPS random actions from the same state.
-# Measured on this CPU (max over the 7 steps): block object 9.0e-4 m, joints 1.7e-3 rad; pen
+# Measured on a CPU (max over the 7 steps): block object 9.0e-4 m, joints 1.7e-3 rad; pen
 # 5.3e-4 m / 4.8e-4 rad; egg (inscribed hull) 2.6e-3 m / 1.3e-2 rad; reach tips 5.7e-7 m,
 # joints 2.2e-5 rad. The hand's contact dynamics amplify small differences (MJX generates
-# other contact points than C: ENVS.md measured 6.5e-4 m on the block over 50 steps); at the
-# 8th step from this block state a thumb contact resolves differently and two thumb joints
-# differ by 0.046 rad (the object stays within 0.9 mm).
+# other contact points than C: on the same ported model the block stays within 6.5e-4 m of
+# C's over 50 steps); at the 8th step from this block state a thumb contact resolves
+# differently and two thumb joints differ by 0.046 rad (the object stays within 0.9 mm).
 TRAJ_STEPS = 7
 TRAJ_ATOL = {  # (object or fingertip position m, joint angles rad)
     "block": (3e-3, 1e-2),

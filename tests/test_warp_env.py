@@ -119,7 +119,7 @@ def test_warp_follows_gymnasium_robotics_at_least_as_closely_as_mjx_jax(name):
             obj = max(obj, np.abs(got[3:6] - want[3:6]).max())
             assert not bool(state.info.get("physics_overflow", False))
         err[impl] = grip, obj
-    # 2026-12-16, CPU, fast preset: PickAndPlace grip 3.7e-5 m (Warp) vs 1.5e-3 (JAX); Push
+    # Measured on a CPU, fast preset: PickAndPlace grip 3.7e-5 m (Warp) vs 1.5e-3 (JAX); Push
     # 1.6e-3 vs 1.8e-3, where the pinned fingers (a port edit) dominate both.
     (w_grip, w_obj), (j_grip, _) = err["warp"], err["jax"]
     assert w_grip <= j_grip * 1.05 and w_obj < 1e-6, err
@@ -225,7 +225,7 @@ def test_training_on_warp_vmapped_over_seeds_runs_and_counts_no_overflow(name):
 # --- the Hand tasks on Warp --------------------------------------------------------------
 
 HAND_TASKS = {  # name: (its gymnasium-robotics id, object m / joints rad after 7 steps)
-    # 2026-12-16, CPU, fast preset, 7 random actions from a reference reset, max over the
+    # Measured on a CPU, fast preset, 7 random actions from a reference reset, max over the
     # steps, against the port in C MuJoCo (float64) under the same preset: block 1.5e-3 m /
     # 1.5e-2 rad on Warp (MJX JAX 1.6e-3 / 1.5e-2), pen 1.8e-3 / 1.6e-3 (5.5e-4 / 4.6e-4),
     # egg 9.9e-4 / 1.1e-2 (5.9e-3 / 3.8e-2). Bounds: 2-3x the larger of the two.

@@ -138,9 +138,9 @@ def test_warp_with_the_primitive_box_collider_follows_c_mujoco(tmp_path):
     (case,) = payload["results"]
     warp, jax = case["impl"]["warp-primitive"], case["impl"]["jax"]
     assert warp["overflow"] == 0 and warp["finite"] and jax["finite"]
-    # 2026-12-16, CPU, 16 worlds x 10 env steps: Warp 7.3e-6, JAX 1.4e-3, Warp by CCD 1.1e-2
+    # Measured on a CPU, 16 worlds x 10 env steps: Warp 7.3e-6, JAX 1.4e-3, Warp by CCD 1.1e-2
     # (float32 against float64; the figure depends on the states, 2e-5 on these)
     assert warp["max_abs_qpos_vs_c"] < 1e-4 and jax["max_abs_qpos_vs_c"] < 1e-2
     # pushing, one env step from states with a finger on the block: Warp 1.3e-2, JAX 6.5e-2
-    # on the 16 worlds above (2026-12-17)
+    # on the 16 worlds above
     assert warp["pushing_max_abs_qpos_vs_c"] < 5e-2 and min(case["pushing_block_moved_m"]) > 0.02

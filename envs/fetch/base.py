@@ -173,15 +173,14 @@ PHYSICS = {
     "reference": _REFERENCE_PHYSICS,
     # Object tasks: the reference's timestep, 10 Newton / 10 line-search iterations (the
     # XML's 100 / 50 are upper bounds the solver's tolerance rarely stops before on GPU).
-    # Chosen by the scripted-controller parity test (100 FetchPush episodes, same seeds):
-    # reference 0.68, port with the reference physics 0.66; when chosen (2026-12-14) this
-    # preset scored 0.59 and cheaper settings lost contact fidelity: 4 / 8 iterations 0.49,
-    # 10 x 0.004 s with 10 / 10 iterations 0.51, with 4 / 8 iterations 0.39, although all of
-    # them kept the free gripper within 3 mm of the reference (the trajectory test). On
-    # today's port (benchmarks/presets.py, results presets-fetchpush-cpu) it scores 0.64,
-    # and 10 / 4, 10 / 2 and 6 / 4 iterations 0.67, 0.65 and 0.65: under vmap MJX runs
-    # every line-search iteration of every Newton iteration (a scan), so these may be
-    # cheaper on a GPU; kept at 10 / 10 until that is measured (benchmarks/envs.py).
+    # Chosen by the scripted-controller parity test (envs.fetch.parity: 100 FetchPush
+    # episodes, same seeds, port against gymnasium-robotics): cheaper settings (4 / 8
+    # iterations; 10 x 0.004 s) kept the free gripper within 3 mm of the reference (the
+    # trajectory test) but lost contact fidelity, which this one keeps (measured:
+    # docs/envs.md, benchmarks/results/presets-fetchpush-cpu.md). Fewer iterations (10 / 4,
+    # 6 / 4) pass the same test too and are cheaper under vmap, where MJX runs every
+    # line-search iteration of every Newton iteration (a scan); they are options on top of
+    # the preset, e.g. ``physics="fast", ls_iterations=4``, not the preset itself.
     "fast": {**_REFERENCE_PHYSICS, "iterations": 10, "ls_iterations": 10},
 }
 """Physics presets of the object tasks: ``envs.make("FetchPush", physics="fast")``."""
@@ -268,7 +267,7 @@ def build_model(task: FetchTask, config: FetchConfig, settled: Settled) -> mujoc
        (MJX has no cylinder-box / cylinder-mesh collider).
     7. Integrator implicitfast and the configured solver settings. The reference integrates
        with Euler plus implicit joint damping ("eulerdamp"), which MJX lacks; MJX Euler
-       without it hit BADQACC at t = 0.004 s on this arm (ENVS.md). implicitfast also treats
+       without it hit BADQACC at t = 0.004 s on this arm. implicitfast also treats
        the damping implicitly: in C on the ported model it tracks Euler+eulerdamp to 1e-9 m.
     """
     spec = assets.load_spec(task.xml)

@@ -57,7 +57,7 @@ TARGET_POSITIONS = ("ignore", "random")
 TARGET_ROTATIONS = ("z", "parallel", "xyz")
 # The only tendons with slack small enough to act: they couple each finger's J0 to its J1
 # (range +-0.001). The other 40 (joint-limit tendons of the real hand's wiring) keep >= 0.053
-# rad of slack in every reachable configuration (ENVS.md), so their limit rows never activate.
+# rad of slack in every reachable configuration, so their limit rows never activate.
 KEPT_TENDONS = ("robot0:T_FFJ1c", "robot0:T_MFJ1c", "robot0:T_RFJ1c", "robot0:T_LFJ1c")
 # Collision geoms the port deletes. V_thbase / V_thhub: 1 mm boxes (margin 0.0005) that can
 # touch only the forearm. C_forearm: the forearm mesh, below the wrist, which the object never
@@ -193,17 +193,16 @@ PHYSICS = {
     # resets x {random, zero} actions): block within 1.2e-3 m after 7 steps and 4.3e-3 m after
     # 25 (the reference physics in MJX: 9e-4 m after 7), pen 2.3e-3 / 8.5e-3 m, the object on
     # the palm throughout. In MJX over 7 random actions: block 2.8e-3 m, pen 1.1e-3 m (the
-    # reference physics: 9e-4 / 5e-4 m). 2 iterations / 4 line-search steps (ENVS.md's
-    # fastest) is not faithful: in C the block drifts 1 cm in 7 steps and the pen falls off.
+    # reference physics: 9e-4 / 5e-4 m). 2 iterations / 4 line-search steps is not
+    # faithful: in C the block drifts 1 cm in 7 steps and the pen falls off.
     # Over 2 s of random actions (C, 100 resets) the block's final pose distribution matches
-    # the reference's by KS tests (min p 0.82) while 2 / 4 iterations is rejected (1.7e-9).
-    # The same holds closed loop, under random linear feedback on the block's pose (min p
-    # 0.99; 2 / 4 rejected at 3.2e-5). Task level (on Fetch, checks without a task had passed
-    # settings that a scripted controller then rejected): policies trained in MJX under this
-    # preset score the same in gymnasium-robotics' BlockRotateXYZ-v1 under its own physics as
-    # under this preset applied to its model (her, epoch 22: 0.50 vs 0.55, 3 seeds x 20
-    # episodes; dtgsh, epoch 10: 0.20 vs 0.15), and as in MJX (0.48, 0.15); H200, 2026-12-16,
-    # benchmarks/results/train-handmanipulateblockrotatexyz-*-fast-n512-nvidia-h200.json.
+    # the reference's by KS tests, open loop and under random linear feedback on the block's
+    # pose, while 2 / 4 iterations is rejected (tests/test_hand.py). Task level (on Fetch,
+    # checks without a task had passed settings that a scripted controller then rejected):
+    # policies trained in MJX under this preset score alike in gymnasium-robotics'
+    # HandManipulateBlockRotateXYZ-v1 under its own physics and under this preset applied to
+    # its model (measured: docs/envs.md). No other task has a task-level check: the pen
+    # passed the trajectory checks above, the egg and HandReach have no check of their own.
     "fast": {
         "timestep": 0.004,
         "n_substeps": 10,
@@ -256,7 +255,7 @@ def build_model(task: HandTask, config: HandConfig) -> mujoco.MjModel:
     7. All margins 0 (only the deleted boxes had one) and integrator implicitfast with the
        configured solver settings: the reference's Euler relies on implicit joint damping
        ("eulerdamp"), which MJX lacks; MJX Euler without it hit BADQACC on the pen at
-       t = 0.02 s (ENVS.md). implicitfast also treats damping implicitly.
+       t = 0.02 s. implicitfast also treats damping implicitly.
     """
     spec = assets.load_spec(task.xml)
     compiled = spec.compile()
@@ -539,8 +538,8 @@ class HandManipulateEnv(HandEnv):
     def reset(self, rng: jax.Array) -> State:
         """Randomised object pose, 10 settle steps, retried while the object is off the palm.
 
-        The reference loops until an attempt leaves the object centre above z = 0.04 (0
-        retries in 300 reference resets, ENVS.md). Here a ``lax.while_loop`` runs at most
+        The reference loops until an attempt leaves the object centre above z = 0.04 (none
+        of 300 reference resets needed a retry). Here a ``lax.while_loop`` runs at most
         ``reset_attempts`` attempts (attempt ``i`` draws from ``fold_in(key, i)``) and stops
         at the first accepted one; under ``vmap`` a batch pays for its slowest member, which
         is one attempt unless some object falls. If every attempt fails, the last one is kept

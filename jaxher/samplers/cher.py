@@ -1,7 +1,7 @@
 """CHER: curriculum-guided hindsight experience replay (Fang et al., NeurIPS 2019).
 
-"Curriculum-guided Hindsight Experience Replay", reference code mengf1/CHER
-(``REFERENCE.md``, CHER section). Per group of ``k`` transitions of a batch:
+"Curriculum-guided Hindsight Experience Replay", the authors' code mengf1/CHER ("the
+reference" below). Per group of ``k`` transitions of a batch:
 
 1. ``num_candidates`` (m = 128) transitions are drawn as by the ``her`` sampler (uniform
    episode and t, goal relabelled with probability ``1 - 1 / (1 + replay_k)``, 0.8);

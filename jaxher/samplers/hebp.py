@@ -1,8 +1,8 @@
 """HEBP: energy-based hindsight experience prioritisation (Zhao & Tresp, CoRL 2018).
 
-"Energy-Based Hindsight Experience Prioritization", reference code
-ruizhaogit/EnergyBasedPrioritization (``REFERENCE.md``, HEBP section). At insertion each
-episode gets its trajectory energy:
+"Energy-Based Hindsight Experience Prioritization", the authors' code
+ruizhaogit/EnergyBasedPrioritization ("the reference" below). At insertion each episode gets
+its trajectory energy:
 
 - per step (dt = 0.04, g = 9.81, m = 1): potential ``PE_t = g (z_t - z_0)`` with z the
   height coordinate of the achieved goal, kinetic ``KE_t = 0.5 |(p_t - p_{t-1}) / dt|^2``

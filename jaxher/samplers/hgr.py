@@ -1,7 +1,7 @@
 """HGR: hindsight goal ranking (Luu & Yoo, 2021), prioritised (state, future goal) pairs.
 
 "Hindsight Goal Ranking on Replay Buffer for Sparse Reward Environments" (IEEE Access
-2021), reference code thanhkaist/hindsight_goal_ranking (``REFERENCE.md``, HGR section):
+2021), the authors' code thanhkaist/hindsight_goal_ranking ("the reference" below):
 
 - within an episode every pair (state i in 0..T-1, future goal j in i+1..T) has a
   priority ``p_ij = |delta_ij|``; it is drawn with probability proportional to
