@@ -2,13 +2,15 @@
 
 Both expose the gymnasium-robotics goal-env interface: ``Dict`` observation spaces with keys
 ``observation``, ``achieved_goal``, ``desired_goal``; ``compute_reward(achieved_goal,
-desired_goal, info)`` (NumPy in, NumPy out, vectorised); ``info["is_success"]``; episodes
-truncated after ``env.episode_length`` steps and never terminated.
+desired_goal, info)`` (NumPy in, NumPy out, vectorised); ``info["is_success"]`` (a float32
+0.0 / 1.0, as gymnasium-robotics' own envs report it); episodes truncated after
+``env.episode_length`` steps and never terminated.
 
 The vector adapter runs ``jit(vmap(reset))`` and ``jit(vmap(step))`` on the default device and
-autoresets in the same step (gymnasium's ``AutoresetMode.SAME_STEP``): a truncated env's
-returned observation is already the next episode's first one, and the last observation of the
-finished episode is in ``infos["final_obs"]`` (masked by ``infos["_final_obs"]``). Building
+autoresets in the same step (gymnasium's ``AutoresetMode.SAME_STEP``), with the ``infos`` of
+gymnasium's ``SyncVectorEnv`` in that mode (see :class:`GymVectorGoalEnv`): a truncated env's
+returned observation is already the next episode's first one, and the finished episode's last
+observation and info are in ``infos["final_obs"]`` and ``infos["final_info"]``. Building
 either adapter compiles nothing; the first ``reset`` / ``step`` does.
 """
 
@@ -51,8 +53,30 @@ def _to_numpy(tree: Any) -> Any:
     return jax.tree.map(np.asarray, tree)
 
 
+def _success(info: dict) -> np.ndarray:
+    # float32 whatever the env computes it in: gymnasium-robotics reports np.float32.
+    return np.asarray(info["is_success"], dtype=np.float32)
+
+
 class GymVectorGoalEnv(gymnasium.vector.VectorEnv):
     """``num_envs`` copies of a jaxher ``GoalEnv`` as one gymnasium ``VectorEnv``.
+
+    ``reset`` and ``step`` return the ``infos`` that gymnasium's
+    ``SyncVectorEnv(..., autoreset_mode=AutoresetMode.SAME_STEP)`` builds from N
+    :class:`GymGoalEnv` (``VectorEnv._add_info``: each per-env key ``key`` batched into an
+    (N,) array with a bool mask ``_key`` of the envs that reported it):
+
+    - ``is_success``: (N,) float32, with ``_is_success`` all True. On a step where env i
+      is truncated it is the *new* episode's initial value (the reset's info replaces the
+      step's, as in ``SyncVectorEnv``); the finished episode's is in ``final_info``.
+    - only on a step where some env is truncated: ``final_obs``, an (N,) object array
+      holding the finished episodes' last observations (single-env ``Dict`` observations:
+      a dict of (observation_size,) / (goal_size,) float32 arrays) and None elsewhere;
+      ``final_info``, a dict of the finished episodes' last-step infos batched the same
+      way (``{"is_success": (N,) float32, 0 where not finished, "_is_success": mask}``);
+      ``_final_obs`` and ``_final_info``, (N,) bool, True exactly where ``truncated`` is.
+
+    Rewards are float32 and ``terminated`` is always False.
 
     Args:
       env: the goal env (e.g. ``envs.make("FetchPush")``).
@@ -95,8 +119,11 @@ class GymVectorGoalEnv(gymnasium.vector.VectorEnv):
             self._key = jax.random.key(seed)
         self._key, sub = jax.random.split(self._key)
         self._state = self._reset(jax.random.split(sub, self.num_envs))
-        info = {"is_success": np.asarray(self._state.info["is_success"])}
-        return _to_numpy(self._state.obs), info
+        infos = {
+            "is_success": _success(self._state.info),
+            "_is_success": np.ones(self.num_envs, dtype=bool),
+        }
+        return _to_numpy(self._state.obs), infos
 
     def step(self, actions):
         """Steps every env; truncated ones restart in the same call (SAME_STEP autoreset)."""
@@ -111,10 +138,20 @@ class GymVectorGoalEnv(gymnasium.vector.VectorEnv):
         keys = jax.random.split(sub, self.num_envs)
         self._state, stepped, truncated = self._step(self._state, jnp.asarray(actions), keys)
         truncated = np.asarray(truncated)
-        infos = {"is_success": np.asarray(stepped.info["is_success"])}
+        # After the autoreset: the new episodes' values where truncated, as SyncVectorEnv.
+        infos = {
+            "is_success": _success(self._state.info),
+            "_is_success": np.ones(self.num_envs, dtype=bool),
+        }
         if truncated.any():
-            infos["final_obs"] = _to_numpy(stepped.obs)
-            infos["_final_obs"] = truncated
+            last_obs = _to_numpy(stepped.obs)
+            final_obs = np.full(self.num_envs, None, dtype=object)
+            for i in np.flatnonzero(truncated):
+                final_obs[i] = {name: value[i] for name, value in last_obs.items()}
+            final_success = np.where(truncated, _success(stepped.info), np.float32(0.0))
+            infos["final_obs"], infos["_final_obs"] = final_obs, truncated.copy()
+            infos["final_info"] = {"is_success": final_success, "_is_success": truncated.copy()}
+            infos["_final_info"] = truncated.copy()
         return (
             _to_numpy(self._state.obs),
             np.asarray(stepped.reward),
@@ -149,7 +186,7 @@ class GymGoalEnv(gymnasium.Env):
         # Keys come from gymnasium's seeded generator, so reset(seed=s) is reproducible.
         key = jax.random.key(int(self.np_random.integers(2**31)))
         self._state = self._reset(key)
-        return _to_numpy(self._state.obs), {"is_success": float(self._state.info["is_success"])}
+        return _to_numpy(self._state.obs), {"is_success": _success(self._state.info)[()]}
 
     def step(self, action):
         if self._state is None:
@@ -161,7 +198,7 @@ class GymGoalEnv(gymnasium.Env):
             )
         self._state = self._step(self._state, jnp.asarray(action))
         truncated = int(self._state.info["steps"]) >= self.env.episode_length
-        info = {"is_success": float(self._state.info["is_success"])}
+        info = {"is_success": _success(self._state.info)[()]}
         return _to_numpy(self._state.obs), float(self._state.reward), False, truncated, info
 
     def compute_reward(self, achieved_goal, desired_goal, info=None) -> np.ndarray:

@@ -47,6 +47,15 @@ duplicated items are allowed, never NaN, never a repeated index). The floor's de
 ``100 * finfo(dtype).eps`` (1.19e-5 in float32), sits about 40x above the backward error
 of a float32 ``eigh`` on such kernels (measured 2e-7 to 4e-7 of ``lambda_max``), so the
 eigenvalues it replaces are numerical noise. ``kdpp_log_prob`` evaluates the same ``L'``.
+
+Non-finite input: whether an array holds a NaN or an infinity depends on its values, so it
+cannot raise under ``jax.jit``. The functions that return item indices (:func:`sample_kdpp`,
+:func:`sample_kdpp_dual`, :func:`sample_kdpp_lowrank`, :func:`greedy_map_dpp`) return
+all -1 (same shape and dtype) for a kernel or feature matrix with any non-finite entry,
+and :func:`trajectory_diversity` returns NaN for a trajectory with any non-finite goal
+coordinate, so that callers can detect it (``idx < 0``, ``jnp.isnan``); under ``jax.vmap``
+only the offending examples are flagged. A mask cannot carry the flag: :func:`sample_dpp`
+returns the empty mask there.
 """
 
 from __future__ import annotations
@@ -89,9 +98,8 @@ DEFAULT_RTOL_EPS = 100
 _RESIDUAL_EPS = 100
 
 # Unroll factor of the sequential scans (ESP table, eigenvector walk, chain rule, greedy)
-# off CPU. Measured for 4 x k-DPP(64 of 100): on an H100, unroll 8 took 1.49 ms against
-# 3.91 ms unrolled once (loop iterations dominate there); on CPU, unrolling by 4 / 8 / 16
-# was 15% / 95% / 130% slower, so CPU scans are not unrolled.
+# off CPU. On a GPU the loop iterations dominate a k-DPP(64 of 100) draw and unrolling by 8
+# more than halves it; on CPU unrolling makes it slower, so CPU scans are not unrolled.
 _ACCELERATOR_UNROLL = 8
 
 # Tests set this to trace the accelerator formulations (log-depth ESP table and walk) on
@@ -161,6 +169,16 @@ def _as_kernel(L, name: str = "L") -> jax.Array:
         raise ValueError(f"{name} must have a floating dtype, got {L.dtype}")
     L = L.astype(_compute_dtype(L.dtype))
     return 0.5 * (L + L.T)
+
+
+def _all_finite(x: jax.Array) -> jax.Array:
+    """Scalar bool: no entry of the (single-example) array is NaN or infinite."""
+    return jnp.all(jnp.isfinite(x))
+
+
+def _flag_non_finite(indices: jax.Array, finite: jax.Array) -> jax.Array:
+    # -1 is no item's index, so a sample from a NaN/inf kernel cannot pass for a real one.
+    return jnp.where(finite, indices, -1)
 
 
 def _resolve_rtol(rtol, dtype) -> float:
@@ -302,12 +320,17 @@ def trajectory_diversity(
     Returns:
       (...,) diversities, differentiable in ``achieved_goals`` (finite gradients also for
       repeated or zero goals).
+
+    Non-finite input: a trajectory with any NaN or infinite coordinate gets diversity NaN
+    (whatever ``clip``), the others are unaffected; the masking that keeps zero goals
+    harmless would otherwise score a NaN goal as a zero one.
     """
     g = _as_float_array(achieved_goals, "achieved_goals", 2)
     horizon_plus_one = g.shape[-2]
     window = _check_int("window", window, 1, horizon_plus_one)
     if clip is not None:
         clip = _check_positive_real("clip", clip)
+    finite = jnp.all(jnp.isfinite(g), axis=(-2, -1))
     g, nonzero = _normalise(g)
     num_windows = horizon_plus_one + 1 - window
     if window == 1:
@@ -323,7 +346,7 @@ def trajectory_diversity(
     total = jnp.sum(jnp.maximum(det, 0.0), axis=-1)
     if clip is not None:
         total = jnp.minimum(total, clip)
-    return total
+    return jnp.where(finite, total, jnp.nan)
 
 
 # --------------------------------------------------------------------------------------
@@ -726,12 +749,15 @@ def sample_kdpp(key: jax.Array, L: jax.Array, k: int, *, rtol: float | None = No
       (k,) int32 distinct item indices in uniformly random order given the set: the
       chain rule's sequence of a projection DPP has probability det(K_x) / k!, symmetric
       in its order, and the complement path shuffles its k items.
+
+    Non-finite input: an L with any NaN or infinite entry gives k times -1, for every key.
     """
     L = _as_kernel(L)
     m = L.shape[0]
     k = _check_int("k", k, 1, m)
     rtol = _resolve_rtol(rtol, L.dtype)
-    return _sample_kdpp(key, L, k, rtol, through_complement=_through_complement(m, k))
+    out = _sample_kdpp(key, L, k, rtol, through_complement=_through_complement(m, k))
+    return _flag_non_finite(out, _all_finite(L))
 
 
 def _sample_kdpp(key, L, k: int, rtol: float, *, through_complement: bool) -> jax.Array:
@@ -769,8 +795,8 @@ def sample_kdpp_dual(
     the r x r ``eigh`` and an (m x k) QR are dense factorisations, against the m x m
     ``eigh`` of :func:`sample_kdpp`; the ESP scan and the eigenvector walk run over the
     r dual eigenvalues instead of m. The chain rule still takes k steps, and a batched QR
-    is not cheap on GPU (H100: 2.1 ms for 4 x (100 x 64) against 0.9 ms for the
-    4 x (100 x 100) ``eigh``), so the saving is largest on CPU and for r << k.
+    is not cheap on GPU (slower than the m x m ``eigh`` it replaces at DTGSH's sizes), so
+    the saving is largest on CPU and for r << k.
 
     The sample is drawn from exactly the same L' as ``sample_kdpp(key, B @ B.T, k)``
     (eigenvalues below floor = rtol * lambda_max raised to floor; module docs). L' has
@@ -799,6 +825,8 @@ def sample_kdpp_dual(
 
     Returns:
       (k,) int32 distinct item indices, in the order drawn.
+
+    Non-finite input: a B with any NaN or infinite entry gives k times -1, for every key.
     """
     B = jnp.asarray(B)
     if B.ndim != 2 or B.shape[0] == 0 or B.shape[1] == 0:
@@ -836,7 +864,7 @@ def sample_kdpp_dual(
     slots = jnp.arange(k)
     cols = jnp.where(slots < num_kept, kept, r + slots - num_kept)
     basis, _ = jnp.linalg.qr(jnp.concatenate([v_resolved, gauss], axis=1)[:, cols])
-    return _chain_rule(u[1 : k + 1, :m], basis)
+    return _flag_non_finite(_chain_rule(u[1 : k + 1, :m], basis), _all_finite(B))
 
 
 def sample_kdpp_lowrank(
@@ -880,6 +908,8 @@ def sample_kdpp_lowrank(
     Returns:
       (k,) int32 distinct item indices: the j-DPP part (ascending), then the uniform
       completion (in random order).
+
+    Non-finite input: an L with any NaN or infinite entry gives k times -1, for every key.
     """
     L = _as_kernel(L)
     m = L.shape[0]
@@ -914,7 +944,7 @@ def sample_kdpp_lowrank(
     # Uniform completion: T's items outrank every U(0, 1) priority, so top_k returns T and
     # k - j of the others, uniformly.
     priority = u[rank + 2, :m].at[picked].max(jnp.where(valid, 2.0, 0.0))
-    return lax.top_k(priority, k)[1].astype(jnp.int32)
+    return _flag_non_finite(lax.top_k(priority, k)[1].astype(jnp.int32), _all_finite(L))
 
 
 def sample_dpp(key: jax.Array, L: jax.Array) -> jax.Array:
@@ -931,6 +961,11 @@ def sample_dpp(key: jax.Array, L: jax.Array) -> jax.Array:
 
     Returns:
       (m,) bool mask of the sampled subset (possibly empty).
+
+    Non-finite input: an L with any NaN or infinite entry gives the empty mask for every
+    key. A bool mask has no value outside the sample space, so unlike the index samplers
+    this cannot be told from a genuine empty draw: check ``jnp.isfinite(L).all()`` where
+    it matters.
     """
     L = _as_kernel(L)
     m = L.shape[0]
@@ -939,7 +974,8 @@ def sample_dpp(key: jax.Array, L: jax.Array) -> jax.Array:
     u = _uniform(key, (m + 1, m), L.dtype)
     keep = u[0] * (1.0 + lam) < lam
     idx, valid = _chain_rule(u[1:], vecs * keep, jnp.sum(keep))
-    return jnp.zeros((m,), jnp.int32).at[idx].add(valid.astype(jnp.int32)) > 0
+    mask = jnp.zeros((m,), jnp.int32).at[idx].add(valid.astype(jnp.int32)) > 0
+    return mask & _all_finite(L)
 
 
 def kdpp_log_prob(L: jax.Array, subset: jax.Array, *, rtol: float | None = None) -> jax.Array:
@@ -1024,12 +1060,14 @@ def greedy_map_dpp(L: jax.Array, k: int, *, rtol: float | None = None) -> jax.Ar
 
     Returns:
       (k,) int32 distinct indices in greedy order.
+
+    Non-finite input: an L with any NaN or infinite entry gives k times -1.
     """
     L = _as_kernel(L)
     m = L.shape[0]
     k = _check_int("k", k, 1, m)
     rtol = _resolve_rtol(rtol, L.dtype)
-    return _pivoted_cholesky(L, k, _pivot_tol(L, rtol))[2]
+    return _flag_non_finite(_pivoted_cholesky(L, k, _pivot_tol(L, rtol))[2], _all_finite(L))
 
 
 def _pivot_tol(L: jax.Array, rtol: float) -> jax.Array:

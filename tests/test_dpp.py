@@ -736,6 +736,105 @@ def test_jit_no_retrace():
 
 
 # ------------------------------------------------------------------------------------
+# Non-finite input: flagged outputs (-1 indices, empty masks, NaN diversities).
+# ------------------------------------------------------------------------------------
+
+NON_FINITE = pytest.mark.parametrize("value", [np.nan, np.inf], ids=["nan", "inf"])
+
+
+def poisoned(x: np.ndarray, value: float, entry: tuple[int, ...]) -> jax.Array:
+    """float32 copy of x with one entry replaced by ``value``."""
+    x = np.array(x, np.float32)
+    x[entry] = value
+    return jnp.asarray(x)
+
+
+@NON_FINITE
+@pytest.mark.parametrize("entry", [(1, 4), (2, 2)], ids=["off_diagonal", "diagonal"])
+def test_index_samplers_return_minus_one_for_non_finite_kernels(value, entry):
+    # The shapes of the compiled functions above; every key gets the flag, not a subset.
+    L = poisoned(KDPP_CASES["random_psd_a"][0], value, entry)
+    B = poisoned(FEATURES["duplicates"], value, (entry[0], entry[1] % 2))
+    ks = keys(40)
+    outs = {
+        "sample_kdpp": (sample_kdpp_many(ks, L, 3), (NUM_SAMPLES, 3)),
+        "sample_kdpp through the complement": (sample_kdpp_many(ks, L, 5), (NUM_SAMPLES, 5)),
+        "sample_kdpp_dual": (sample_dual_many(ks, B, 3), (NUM_SAMPLES, 3)),
+        "sample_kdpp_lowrank": (sample_lowrank_many(ks, L, 3, 3), (NUM_SAMPLES, 3)),
+        "greedy_map_dpp": (greedy(L, 6), (6,)),
+    }
+    for name, (out, shape) in outs.items():
+        out = np.asarray(out)
+        assert out.dtype == np.int32 and out.shape == shape, name
+        np.testing.assert_array_equal(out, -1, err_msg=name)
+
+
+@NON_FINITE
+def test_sample_dpp_returns_the_empty_mask_for_non_finite_kernels(value):
+    L = poisoned(random_psd(7, 5, scale=1.2), value, (0, 3))
+    masks = np.asarray(sample_dpp_many(keys(41), L))
+    assert masks.shape == (NUM_SAMPLES, 5) and masks.dtype == np.bool_
+    assert not masks.any()
+
+
+BATCHED_SAMPLERS = {
+    "sample_kdpp": jax.jit(jax.vmap(lambda key, L: dpp.sample_kdpp(key, L, 3))),
+    "sample_kdpp_dual": jax.jit(jax.vmap(lambda key, L: dpp.sample_kdpp_dual(key, L[:, :2], 3))),
+    "sample_kdpp_lowrank": jax.jit(
+        jax.vmap(lambda key, L: dpp.sample_kdpp_lowrank(key, L, 3, rank=3))
+    ),
+    "greedy_map_dpp": jax.jit(jax.vmap(lambda key, L: dpp.greedy_map_dpp(L, 3))),
+    "sample_dpp": jax.jit(jax.vmap(dpp.sample_dpp)),
+}
+
+
+@pytest.mark.parametrize("name", list(BATCHED_SAMPLERS))
+def test_vmap_flags_only_the_non_finite_kernels(name):
+    sampler = BATCHED_SAMPLERS[name]
+    kernels = np.stack([random_psd(70 + i, 6) for i in range(4)]).astype(np.float32)
+    ks = keys(42, 4)
+    clean = np.asarray(sampler(ks, jnp.asarray(kernels)))
+    if name == "sample_dpp":
+        flag = False
+        assert clean.any(axis=1).all()  # no clean draw looks like the flag
+    else:
+        flag = -1
+        assert clean.min() >= 0
+    for value, bad in ((np.nan, 2), (np.inf, 0)):
+        batch = kernels.copy()
+        batch[bad, 3, 1] = value  # sample_kdpp_dual's features are the first 2 columns
+        out = np.asarray(sampler(ks, jnp.asarray(batch)))
+        assert out.shape == clean.shape and out.dtype == clean.dtype
+        np.testing.assert_array_equal(out[bad], flag)
+        others = np.arange(4) != bad
+        np.testing.assert_array_equal(out[others], clean[others])
+
+
+@NON_FINITE
+@pytest.mark.parametrize("window", [1, 2, 3])
+@pytest.mark.parametrize("clip", [None, 0.001])
+def test_trajectory_diversity_is_nan_for_non_finite_trajectories(value, window, clip):
+    # Windows 1 and 2 mask zero goals: without the flag a NaN goal scores as a zero one.
+    ag = trajectories()
+    bad = ag.copy()
+    bad[1, 5, 2] = value
+    bad[3, 0, 0] = value
+    got = np.asarray(diversity(jnp.asarray(bad, jnp.float32), window, clip))
+    assert got.shape == (4,)
+    assert np.isnan(got[[1, 3]]).all()
+    expected = diversity_np(ag, window, clip)
+    np.testing.assert_allclose(got[[0, 2]], expected[[0, 2]], rtol=1e-4, atol=1e-7)
+
+
+def test_trajectory_diversity_under_vmap_flags_only_the_non_finite_trajectory():
+    ag = trajectories()
+    ag[2, 7, 1] = np.inf
+    got = np.asarray(jax.jit(jax.vmap(dpp.trajectory_diversity))(jnp.asarray(ag, jnp.float32)))
+    assert np.isnan(got[2]) and np.isfinite(got[[0, 1, 3]]).all()
+    np.testing.assert_allclose(got[[0, 1, 3]], diversity_np(ag[[0, 1, 3]], 2), rtol=1e-4)
+
+
+# ------------------------------------------------------------------------------------
 # Trajectory diversity.
 # ------------------------------------------------------------------------------------
 

@@ -9,9 +9,12 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 from gymnasium.utils.env_checker import check_env
+from gymnasium.vector import AutoresetMode, SyncVectorEnv
 
+import envs
 from envs import GoalEnv, State, goal_obs
 from envs.gym import GymGoalEnv, GymVectorGoalEnv
+from envs.point import PointReach
 
 
 class _Point(GoalEnv):
@@ -79,7 +82,8 @@ def test_vector_env_spaces_autoreset_and_reward():
         assert truncs.all() == (t == 4)
     # Autoreset in the same step: a fresh episode (position 0, new goal), final obs kept.
     assert infos["_final_obs"].all()
-    np.testing.assert_allclose(infos["final_obs"]["observation"], 0.5, atol=1e-6)
+    final = np.stack([o["observation"] for o in infos["final_obs"]])
+    np.testing.assert_allclose(final, 0.5, atol=1e-6)
     np.testing.assert_array_equal(obs["observation"], 0.0)
     assert not np.array_equal(obs["desired_goal"], first_goal)
     # compute_reward: NumPy, broadcast over any batch shape.
@@ -117,10 +121,125 @@ def test_vector_env_bad_input_raises():
         vec.step(np.zeros((3, 2)))
 
 
+def sync_vector_env(env: GoalEnv, num_envs: int) -> SyncVectorEnv:
+    """gymnasium's own vector env over ``num_envs`` single-env adapters, SAME_STEP autoreset."""
+    return SyncVectorEnv(
+        [lambda: GymGoalEnv(env) for _ in range(num_envs)],
+        autoreset_mode=AutoresetMode.SAME_STEP,
+    )
+
+
+def assert_same_info_structure(ours: dict, theirs: dict) -> None:
+    """Same keys, equal ``_key`` masks, equal dtypes and shapes; ``final_obs`` entries None
+    in the same places and dicts with the same arrays' keys, dtypes and shapes elsewhere."""
+    assert sorted(ours) == sorted(theirs)
+    for key, want in theirs.items():
+        got = ours[key]
+        if isinstance(want, dict):
+            assert_same_info_structure(got, want)
+            continue
+        assert got.dtype == want.dtype and got.shape == want.shape, key
+        if key.startswith("_"):
+            np.testing.assert_array_equal(got, want, err_msg=key)
+        if key == "final_obs":
+            for g, w in zip(got, want, strict=True):
+                assert (g is None) == (w is None)
+                if w is not None:
+                    assert list(g) == list(w)
+                    assert all(g[n].dtype == w[n].dtype and g[n].shape == w[n].shape for n in w)
+
+
+def test_vector_env_infos_follow_sync_vector_env_on_point_reach():
+    # Both reset with different randomness (own key chain vs. per-env seeded generators),
+    # so the goals differ; a step of 2 drives each coordinate onto the wall its action
+    # points at, so every final position is determined by the actions alone.
+    env = envs.make("PointReach", episode_length=5, max_step=2.0)
+    ours, theirs = GymVectorGoalEnv(env, num_envs=3), sync_vector_env(env, 3)
+    (obs_o, info_o), (obs_t, info_t) = ours.reset(seed=0), theirs.reset(seed=0)
+    assert_same_info_structure(info_o, info_t)
+    assert info_o["is_success"].dtype == np.float32 and info_o["_is_success"].all()
+    actions = np.array([[1, 1], [-1, 1], [1, -1]], np.float32)
+    success = lambda o: np.linalg.norm(o["achieved_goal"] - o["desired_goal"], axis=-1) < 0.05
+    for t in range(7):
+        goal_o, goal_t = obs_o["desired_goal"], obs_t["desired_goal"]
+        obs_o, _, term_o, trunc_o, info_o = ours.step(actions)
+        obs_t, _, term_t, trunc_t, info_t = theirs.step(actions)
+        np.testing.assert_array_equal(trunc_o, trunc_t)
+        np.testing.assert_array_equal(term_o, term_t)
+        assert trunc_o.all() == (t == 4) and not term_o.any()
+        assert_same_info_structure(info_o, info_t)
+        for obs, info in ((obs_o, info_o), (obs_t, info_t)):
+            # Top level: the returned (after a truncation: the new episode's) state.
+            np.testing.assert_array_equal(info["is_success"], success(obs))
+        if t != 4:
+            assert "final_obs" not in info_o
+            np.testing.assert_array_equal(obs_o["observation"], actions)
+            np.testing.assert_array_equal(obs_t["observation"], actions)
+            continue
+        assert info_o["_final_obs"].all() and info_o["final_info"]["_is_success"].all()
+        for info, goal in ((info_o, goal_o), (info_t, goal_t)):
+            final = {n: np.stack([o[n] for o in info["final_obs"]]) for n in info["final_obs"][0]}
+            np.testing.assert_array_equal(final["observation"], actions)
+            np.testing.assert_array_equal(final["achieved_goal"], actions)
+            np.testing.assert_array_equal(final["desired_goal"], goal)  # the finished episode's
+            np.testing.assert_array_equal(info["final_info"]["is_success"], success(final))
+
+
+class _StopAtGoal(PointReach):
+    """PointReach from one fixed start (reset ignores its key, so both adapters see the same
+    episodes) that reaches its time limit as soon as it reaches the goal: envs steered at
+    different speeds finish on different steps."""
+
+    def reset(self, rng):
+        del rng
+        return super().reset(jax.random.key(1))  # start 0.87 from the goal
+
+    def step(self, state, action):
+        out = super().step(state, action)
+        steps = jnp.where(out.info["is_success"] > 0, self.episode_length, out.info["steps"])
+        return out.replace(info={**out.info, "steps": steps})
+
+
+def test_vector_env_infos_equal_sync_vector_env_when_some_envs_finish():
+    env = _StopAtGoal(PointReach.Config(episode_length=7))
+    ours, theirs = GymVectorGoalEnv(env, num_envs=3), sync_vector_env(env, 3)
+    (obs, info_o), (obs_t, info_t) = ours.reset(seed=0), theirs.reset(seed=0)
+    assert_same_info_structure(info_o, info_t)
+    # Full speed (at the goal in 2 steps), half speed (6), away from the goal (the limit, 7).
+    speed = np.array([1.0, 0.5, -1.0], np.float32)[:, None]
+    finished = []
+    for _ in range(16):
+        toward = np.clip((obs["desired_goal"] - obs["observation"]) / 0.3, -1.0, 1.0)
+        actions = (speed * toward).astype(np.float32)
+        obs, rew_o, _, trunc_o, info_o = ours.step(actions)
+        obs_t, rew_t, _, trunc_t, info_t = theirs.step(actions)
+        np.testing.assert_array_equal(trunc_o, trunc_t)
+        np.testing.assert_allclose(rew_o, rew_t)
+        for name in obs:
+            np.testing.assert_allclose(obs[name], obs_t[name], rtol=1e-6, atol=1e-7)
+        assert_same_info_structure(info_o, info_t)
+        np.testing.assert_array_equal(info_o["is_success"], info_t["is_success"])
+        if "final_obs" in info_t:
+            np.testing.assert_array_equal(info_o["_final_obs"], trunc_o)
+            np.testing.assert_array_equal(
+                info_o["final_info"]["is_success"], info_t["final_info"]["is_success"]
+            )
+            for got, want in zip(info_o["final_obs"], info_t["final_obs"], strict=True):
+                for name in want or {}:
+                    np.testing.assert_allclose(got[name], want[name], rtol=1e-6, atol=1e-7)
+        if trunc_o[0]:  # SAME_STEP: the finished episode succeeded, the new one starts away
+            assert info_o["final_info"]["is_success"][0] == 1.0 and info_o["is_success"][0] == 0.0
+        finished.append(trunc_o.copy())
+    finished = np.array(finished)
+    # Episodes ended at steps 2, 4, .. / 6, 12 / 7, 14: partial masks (two envs at once on
+    # steps 6, 12 and 14), and steps without final_obs in between.
+    np.testing.assert_array_equal(np.flatnonzero(finished[:, 0]) + 1, np.arange(2, 17, 2))
+    np.testing.assert_array_equal(np.flatnonzero(finished[:, 1]) + 1, [6, 12])
+    np.testing.assert_array_equal(np.flatnonzero(finished[:, 2]) + 1, [7, 14])
+
+
 def test_fetch_reach_through_the_single_env_adapter_passes_gymnasium_checker():
     """The MJX port behind the adapter: gymnasium's checker, goal-env spaces, reward API."""
-    import envs
-
     env = GymGoalEnv(envs.make("FetchReach"))
     check_env(env, skip_render_check=True)
     obs, info = env.reset(seed=0)
@@ -136,8 +255,6 @@ def test_fetch_reach_through_the_single_env_adapter_passes_gymnasium_checker():
 @pytest.mark.slow  # two more MJX compiles; the adapter's MJX path is FetchReach's test in CI
 def test_hand_reach_through_the_single_env_adapter_passes_gymnasium_checker():
     """A Shadow Hand port behind the adapter: 20-d actions, 63-d observation, 15-d goals."""
-    import envs
-
     env = GymGoalEnv(envs.make("HandReach"))
     check_env(env, skip_render_check=True)
     obs, info = env.reset(seed=0)

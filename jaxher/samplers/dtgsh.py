@@ -1,7 +1,7 @@
 """DTGSH: diversity-based trajectory and goal selection (Dai et al., PRICAI 2021).
 
-"Diversity-based Trajectory and Goal Selection with Hindsight Experience Replay",
-reference code TianhongDai/div-hindsight (see ``REFERENCE.md``, DTGSH section):
+"Diversity-based Trajectory and Goal Selection with Hindsight Experience Replay", the
+authors' code TianhongDai/div-hindsight ("the reference" below):
 
 1. at insertion (``on_add``) each episode gets its trajectory diversity [DTGSH, Eq. 3-5]
    (:func:`jaxher.dpp.trajectory_diversity`, windows of b = 2 goals, clipped);
@@ -292,6 +292,10 @@ def make_dtgsh_sampler(
         chosen = jax.vmap(lambda kk, g: select_goals(kk, g, cfg))(
             jax.random.split(k_dpp, groups), goals
         )  # (groups, k)
+        # a group whose goal kernel is not finite gets -1s from the k-DPP: fall back to its
+        # first k candidates (i.i.d. draws, so a uniform k-subset) rather than index with -1
+        bad = chosen[:, :1] < 0
+        chosen = jnp.where(bad, jnp.arange(cfg.k, dtype=chosen.dtype), chosen)
         flat = (chosen + m * jnp.arange(groups)[:, None]).reshape(-1)
         pick = lambda x: x[flat]
         return her.gather(
