@@ -14,7 +14,7 @@ process on ``jax.devices()[0]``:
     (:func:`time_env_and_raw`; each row's ``raw_from`` says where its raw loop started,
     :data:`RAW_FROM`);
     ``wrapper overhead`` = env step time / raw time - 1 (``--no-raw`` skips it and its
-    compile, for calls short of device time);
+    compile, for a shorter run);
   - on MuJoCo Warp, the worlds whose contact or constraint buffers overflowed in any step
     of the rollout (``physics_overflow_worlds``; such a world's physics dropped contacts);
   (``lax.map`` instead of ``vmap`` on a CPU: vmap with the model closed over sends XLA's
