@@ -78,6 +78,7 @@ class CheckpointStore:
 
         self._ocp = ocp
         self.directory = os.path.abspath(os.fspath(directory))
+        self.skipped: list[int] = []  # the steps the last restore_newest skipped, newest first
         self._manager = ocp.CheckpointManager(
             self.directory,
             options=ocp.CheckpointManagerOptions(max_to_keep=max_to_keep, create=True),
@@ -190,6 +191,7 @@ class CheckpointStore:
                 first = str(err).strip().splitlines()[0] if str(err).strip() else ""
                 why = f"it does not restore ({type(err).__name__}: {first[:160]})"
             if why is None:
+                self.skipped = [bad for bad, _ in skipped]
                 for bad, reason in skipped:
                     if on_skip:
                         on_skip(
@@ -197,7 +199,7 @@ class CheckpointStore:
                             f"({reason}); using epoch {step}"
                         )
                     if quarantine:
-                        self._quarantine(bad)
+                        self.quarantine(bad)
                 return step, state
             skipped.append((step, why))
         listing = "; ".join(f"epoch {s}: {w}" for s, w in skipped)
@@ -206,7 +208,9 @@ class CheckpointStore:
             "longer matches its checkpoints); nothing was changed"
         )
 
-    def _quarantine(self, step: int) -> None:
+    def quarantine(self, step: int) -> None:
+        """Renames checkpoint ``step`` to ``<step>.damaged`` (kept, out of orbax's sight), so
+        that a run going on from an older step can write that step number again."""
         import jax
 
         if jax.process_index() != 0:

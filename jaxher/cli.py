@@ -404,6 +404,10 @@ def _eval(args: argparse.Namespace) -> int:
 
             physics = args.physics or "reference"
             reference.check(plan.config.train.env, physics)  # before anything is restored
+            try:
+                reference.require()
+            except ImportError as err:
+                raise ValueError(f"--gymnasium needs gymnasium-robotics' envs ({err})") from None
         plan, trainer, state = runner.load(args.run_dir)
     except (ValueError, FileNotFoundError) as err:
         raise _fail(err) from None

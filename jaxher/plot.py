@@ -108,17 +108,19 @@ def plot_grid(
     ``paper``: ``{task: {label: (mean, std)}}``."""
     plt = _pyplot()
     tasks = list(runs)
+    labels = list(dict.fromkeys(label for task in tasks for label, _ in runs[task]))
     fig, axes = plt.subplots(1, len(tasks), figsize=(4.2 * len(tasks) + 1.6, 3.6), squeeze=False)
+    legend: dict[str, object] = {}
     for ax, task in zip(axes[0], tasks, strict=True):
-        for label, path in runs[task]:
-            color = _draw(ax, None, curve(path), label)
+        for label, path in runs[task]:  # one colour a label in every panel
+            color = _draw(ax, None, curve(path), label, color=f"C{labels.index(label) % 10}")
+            legend.setdefault(label, ax.get_lines()[-1])
             published = (paper or {}).get(task, {}).get(label)
             if published is not None:
                 ax.axhline(published[0], color=color, linestyle="--", linewidth=0.8)
         ax.set_title(task, fontsize="medium")
         _style(ax, "env steps per seed")
-    handles, names = axes[0][0].get_legend_handles_labels()
-    fig.legend(handles, names, loc="center right", fontsize="small")
+    fig.legend(list(legend.values()), list(legend), loc="center right", fontsize="small")
     if title:
         fig.suptitle(title + (" (dashed: published mean)" if paper else ""))
     fig.tight_layout(rect=(0, 0, 1 - 1.4 / fig.get_figwidth(), 1))

@@ -144,6 +144,8 @@ def reproduce(
     presets.resolve_preset(preset, "cpu")  # an unknown preset fails here, before any build
     if seeds < 1:
         raise ValueError(f"seeds must be >= 1, got {seeds}")
+    if time_budget is not None and time_budget <= 0:
+        raise ValueError(f"time_budget must be > 0 seconds a cell, got {time_budget}")
     root = root or os.path.join("runs", "reproduce", name + ("-smoke" if smoke else ""))
     _check_root(root, exp, smoke)
     plans = _check_cells(exp, chosen_tasks, chosen_methods, seeds, preset, smoke)
@@ -178,6 +180,7 @@ def reproduce(
                 time_budget=time_budget,
                 checkpoint_every=checkpoint_every,
                 gymnasium_eval=episodes,
+                score_unfinished=False,  # a cell's policies are scored once it is finished
                 log=log,
             )
             if state == "new":

@@ -394,6 +394,8 @@ def start(plan: Plan, run_dir: str | os.PathLike, **options: Any) -> RunResult:
     if os.path.isdir(run.path) and os.listdir(run.path):
         raise ValueError(f"run directory {run.path} is not empty and holds no jaxher run")
     run.check_writable()
+    if options.get("time_budget") == 0:
+        raise ValueError("time_budget 0 trains nothing; a new run must train (resume scores one)")
     return _drive(plan, run, fresh=True, **options)
 
 
@@ -426,6 +428,7 @@ def resume(
     progress: bool = False,
     log: Callable[[str], None] | None = print,
     handle_signals: bool = True,
+    score_unfinished: bool = True,
 ) -> RunResult:
     """Continues the run in ``run_dir`` from its newest checkpoint (or from the start, when
     it stopped before its first checkpoint): the same result as an uninterrupted run.
@@ -443,6 +446,8 @@ def resume(
       progress: a tqdm progress bar.
       log: where the run's lines go (None: silent); warnings go to stderr.
       handle_signals: catch SIGINT / SIGTERM to save and stop (main thread only).
+      score_unfinished: with ``gymnasium_eval``, also score a call that stopped early
+        (budget, callback, signal); False scores only a finished run (done or at target).
 
     Returns:
       A :class:`RunResult`.
@@ -464,6 +469,7 @@ def resume(
         progress=progress,
         log=log,
         handle_signals=handle_signals,
+        score_unfinished=score_unfinished,
     )
 
 
@@ -519,6 +525,7 @@ def _drive(
     progress: bool = False,
     log: Callable[[str], None] | None = print,
     handle_signals: bool = True,
+    score_unfinished: bool = True,
 ) -> RunResult:
     import jax
 
@@ -539,44 +546,51 @@ def _drive(
 
     say(f"jaxher train: {plan.describe(trainer.derived)}")
     say(f"  run directory {run.path}; XLA: {xla.describe(options)}")
-    store = None
+    store, skipped = None, []
     start_epoch, prior_epochs = 0, []
     if not fresh:
         store = CheckpointStore(run.checkpoint_dir)
         if store.latest_step() is not None:
             try:
-                _, state = store.restore_newest(program.template, on_skip=warn, quarantine=True)
+                _, state = store.restore_newest(program.template, on_skip=warn)
             except Exception:
                 store.close()
                 raise
+            skipped = store.skipped
             start_epoch = int(np.asarray(state.epoch).reshape(-1)[0])
             say(f"  resumed at epoch {start_epoch} from {store.directory} (digest verified)")
         else:  # stopped before its first checkpoint: epoch 0 is the seeds' fresh state
             state = program.init(k_init)
             say("  no checkpoint yet: starting again from epoch 0")
-        if main:
-            run.truncate_metrics(start_epoch)
-            prior_epochs = run.read_epochs()
-            run.write_config({**run.read_config(), **plan.to_dict()})  # e.g. extended epochs
+        # every process reads them (the stop decisions below must agree); only one writes
+        prior_epochs = [e for e in run.read_epochs() if int(e["epoch"]) <= start_epoch]
     else:
         state = program.init(k_init)
     summary = (run.read_summary() if not fresh else None) or {}
-    summary.update(
-        plan=plan.to_dict(), device=_device(), seeds=list(plan.seeds), epochs=cfg.train.epochs
-    )
+    summary.update(plan=plan.to_dict(), seeds=list(plan.seeds), epochs=cfg.train.epochs)
+    summary.setdefault("device", _device())  # where the run started; each call's is below
     summary.setdefault("invocations", [])
 
     reached = _reached(prior_epochs, target) if prior_epochs else None
     train_now = start_epoch < cfg.train.epochs and time_budget != 0 and reached is None
-    idle_status = "target" if reached else summary.get("status") or "done"
-    if start_epoch >= cfg.train.epochs and not reached:
+    if reached:
+        idle_status = "target"
+    elif start_epoch >= cfg.train.epochs:
         idle_status = "done"
+    else:
+        idle_status = "budget"  # a call that trains nothing (time_budget 0)
     if not train_now and not gymnasium_eval:
-        say(f"  nothing to do: {start_epoch} of {cfg.train.epochs} epochs done, none trained")
+        why = f"target {target} reached at epoch {reached['epoch']}" if reached else "none trained"
+        say(f"  nothing to do: {start_epoch} of {cfg.train.epochs} epochs done, {why}")
         if store is not None:
             store.close()
-        summary["status"] = idle_status
-        return RunResult(run.path, idle_status, start_epoch, summary, state, trainer)
+        return RunResult(run.path, idle_status, start_epoch, {**summary, "status": idle_status},
+                         state, trainer)  # fmt: skip
+    if train_now and main and not fresh:  # this call goes on from start_epoch: tidy up to it
+        for step in skipped:
+            store.quarantine(step)
+        run.truncate_metrics(start_epoch)
+        run.write_config({**run.read_config(), **plan.to_dict()})  # e.g. extended epochs
 
     first_launch_s = compile_s = None
     if train_now:
@@ -608,11 +622,12 @@ def _drive(
         "first_launch_s": first_launch_s,
         "train_s": 0.0,
         "status": None,
+        "device": _device(),
     }
     summary["invocations"].append(invocation)
     train_s = prior_epochs[-1]["train_s"] if prior_epochs else 0.0
     epochs_seen = list(prior_epochs)
-    writers = _open_writers(run, plan.seeds, prior_epochs) if main else {}
+    writers = _open_writers(run, plan.seeds, prior_epochs) if main and train_now else {}
     bar = None
     if progress and main:
         from tqdm import tqdm
@@ -689,7 +704,7 @@ def _drive(
             else:
                 say(_epoch_line(report))
             stop_now = None
-            if any(bool(cb(report)) for cb in callbacks):
+            if any([bool(cb(report)) for cb in callbacks]):  # every callback sees the epoch
                 stop_now = "callback"
             elif target is not None and median["test_success_rate"] >= target:
                 stop_now = "target"
@@ -697,6 +712,8 @@ def _drive(
                 stop_now = "budget"
             if stopper is not None and stopper.signal is not None:
                 stop_now = "interrupted" if stopper.signal == signal.SIGINT else "terminated"
+            if jax.process_count() > 1:  # every process saves and stops as process 0 does
+                stop_now = _agree(stop_now)
             last = done == cfg.train.epochs or stop_now is not None
             if done % checkpoint_every == 0 or last:
                 store.save(done, state)
@@ -718,9 +735,9 @@ def _drive(
     store.close()
     invocation["status"] = status
     summary.update(_summary_now(epochs_seen, done, target, train_s, status))
-    if status in ("interrupted", "terminated"):
+    if status in ("interrupted", "terminated") and train_now:
         warn(f"jaxher: stopped after epoch {done}; continue with: jaxher train --resume {run.path}")
-    if gymnasium_eval and state is not None and status != "nonfinite":
+    if gymnasium_eval and state is not None and (score_unfinished or status in ("done", "target")):
         scored = score_gymnasium(trainer, state, plan, gymnasium_eval, log=say)
         summary["gymnasium"] = scored  # the newest; every call's scores in gymnasium_evals
         summary.setdefault("gymnasium_evals", []).append(scored)
@@ -733,6 +750,15 @@ def _drive(
             f"({train_s:.1f} s of training); metrics in {run.metrics_path}"
         )
     return RunResult(run.path, status, done, summary, state, trainer)
+
+
+def _agree(stop: str | None) -> str | None:
+    """Process 0's stop decision, on every process (their clocks and signals may differ)."""
+    from jax.experimental import multihost_utils
+
+    code = STOPS.index(stop) if stop is not None else -1
+    code = int(multihost_utils.broadcast_one_to_all(np.int32(code)))
+    return None if code < 0 else STOPS[code]
 
 
 def _versions() -> dict[str, str]:
