@@ -67,13 +67,18 @@ PRESETS: dict[str, str] = {
 }
 """Preset names and what each is."""
 
-_CHECKED = ("FetchPush", "FetchPickAndPlace", "HandManipulateBlockRotateXYZ")
+_CHECKED = (
+    "FetchPush",
+    "FetchPickAndPlace",
+    "HandManipulateBlockRotateXYZ",
+    "HandManipulatePenRotate",
+)
 FAST_PHYSICS_VALIDATED: frozenset[str] = frozenset([*_CHECKED, *(f"{n}Dense" for n in _CHECKED)])
 """Envs whose ``physics="fast"`` preset passed a task-level check (FetchPush and
 FetchPickAndPlace: the scripted controllers succeed alike in gymnasium-robotics and in the
-port; FetchPickAndPlace and HandManipulateBlockRotateXYZ: trained policies score alike in
-gymnasium-robotics under its physics and under the preset; ``docs/envs.md``). The ``fast``
-training preset uses the reference physics on every other env."""
+port; FetchPickAndPlace, HandManipulateBlockRotateXYZ and HandManipulatePenRotate: trained
+policies score alike in gymnasium-robotics under its physics and under the preset;
+``docs/envs.md``). The ``fast`` training preset uses the reference physics on every other env."""
 
 WORKERS = 19
 """MPI workers of the published HER runs, whose sizes the ``reference`` and ``fast`` presets
@@ -169,17 +174,17 @@ def preset_sizes(preset: str, env: str) -> dict[str, Any]:
     }
 
 
-def _preset_env_options(preset: str, env: str) -> tuple[dict[str, Any], list[str]]:
-    """The env options of a resolved preset and notes on what it chose."""
+def _preset_env_options(preset: str, env: str) -> tuple[dict[str, Any], dict[str, str]]:
+    """The env options of a resolved preset and notes on what it chose, by option name."""
     if preset != "fast" or _is_toy(env):
-        return {}, []
-    cls, options, notes = _env_class(env), {}, []
+        return {}, {}
+    cls, options, notes = _env_class(env), {}, {}
     fields = {f.name for f in dataclasses.fields(cls.Config)}
     if "fast" in getattr(cls, "PHYSICS", {}):
         if env in FAST_PHYSICS_VALIDATED:
             options["physics"] = "fast"
         else:
-            notes.append(
+            notes["physics"] = (
                 f"{env}: reference physics (its 'fast' physics preset has not passed a "
                 "task-level check; see docs/envs.md)"
             )
@@ -187,7 +192,7 @@ def _preset_env_options(preset: str, env: str) -> tuple[dict[str, Any], list[str
         if warp_installed():
             options["impl"] = "warp"
         else:
-            notes.append(
+            notes["impl"] = (
                 "MJX's JAX code: MuJoCo Warp is several times faster on a GPU; install it with "
                 "pip install -e '.[warp]'"
             )
@@ -388,8 +393,10 @@ def resolve(
         seed_list = tuple(range(seed, seed + seeds))
     else:
         seed_list = tuple(seeds)
-    options, notes = _preset_env_options(name, env)
+    options, notes_by_option = _preset_env_options(name, env)
     options.update(env_options or {})
+    # a note on a choice the caller's env options replaced would describe another run
+    notes = [t for k, t in notes_by_option.items() if k not in (env_options or {})]
     if options.get("impl") == "warp" and cfg.train.shards > 1:
         raise ValueError(
             f"impl='warp' runs on one device; got train.shards = {cfg.train.shards} "

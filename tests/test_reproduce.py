@@ -50,6 +50,51 @@ def test_a_cell_trains_the_papers_env_steps_on_the_fast_preset(monkeypatch):
     assert plan.env_options["impl"] == "warp" and plan.env_options["physics"] == "fast"
 
 
+def _gpu_cell_plan(monkeypatch, task: str, method: str) -> presets.Plan:
+    monkeypatch.setattr(presets, "warp_installed", lambda: True)
+    import envs
+
+    monkeypatch.setattr(envs, "make_config", lambda *a, **k: None)  # no warp-lang needed here
+    length = lambda task: 50 if task.startswith("Fetch") else 100
+    monkeypatch.setattr(reproduce, "_episode_length", length)
+    exp = experiments.get("dtgsh-table1")
+    return reproduce.cell_plan(
+        exp, task, exp.method(method), seeds=3, preset="fast", smoke=False, backend="gpu"
+    )
+
+
+def test_a_preset_note_names_only_what_the_run_uses(monkeypatch):
+    egg = _gpu_cell_plan(monkeypatch, "HandManipulateEggFull", "her")
+    assert "physics" not in egg.env_options
+    assert any("HandManipulateEggFull: reference physics" in n for n in egg.notes)
+    # physics chosen by the caller: no note that the preset chose the reference physics
+    plan = presets.resolve(
+        "HandManipulateEggFull",
+        preset="fast",
+        sampler="her",
+        seeds=3,
+        env_options={"physics": "fast"},
+        backend="gpu",
+    )
+    assert plan.env_options["physics"] == "fast"
+    assert not any("reference physics" in n for n in plan.notes)
+
+
+RESULTS = ROOT / "benchmarks" / "results" / "dtgsh-table1"
+COMMITTED_CELLS = sorted(p.parent for p in RESULTS.glob("*/*/config.json"))
+
+
+@pytest.mark.parametrize("cell", COMMITTED_CELLS, ids=lambda p: f"{p.parent.name}-{p.name}")
+def test_every_committed_cell_is_the_run_the_command_trains(cell, monkeypatch):
+    """The table's cells are what ``jaxher reproduce dtgsh-table1`` would train and resume."""
+    from jaxher import runner
+
+    held = runner.read_plan(str(cell))
+    plan = _gpu_cell_plan(monkeypatch, cell.parent.name, cell.name)
+    assert held.same_run(plan), (held.to_dict(), plan.to_dict())
+    assert held.config.train.epochs == plan.config.train.epochs
+
+
 @pytest.mark.parametrize(
     ("kwargs", "needle"),
     [
