@@ -22,17 +22,35 @@ __all__ = ["EXPERIMENTS", "Experiment", "Method", "get", "registered"]
 class Method:
     """One row of an experiment: a replay sampler and config overrides.
 
+    A method with ``stitch`` trains nothing of its own task: it chains the policies of
+    other cells of the experiment (the ``her`` cells of ``skills``, seed by seed) with
+    :mod:`jaxher.skills` and scores the chain in its task's env.
+
     Attributes:
       name: short name (the cell's directory), e.g. ``"dtgsh"``.
       label: as the paper writes it, e.g. ``"DDPG+DTGSH"``.
       sampler: :func:`jaxher.samplers.make` name.
-      overrides: dotted config keys (:func:`jaxher.config.with_overrides`).
+      overrides: dotted config keys (:func:`jaxher.config.with_overrides`); for a
+        stitched method, of the transition policies' learner.
+      stitch: None (an ordinary cell), ``"naive"`` (skills one after the other) or
+        ``"transition"`` (a transition policy trained into each skill after the first;
+        Lee et al., 2019).
+      skills: for ``stitch``, the tasks whose ``her`` cells give the chain's skills, in
+        order.
+      chain: for ``stitch``, the :data:`jaxher.skills.CHAINS` entry that builds the
+        chain's skills from those policies.
+      stitch_options: for ``"transition"``, keyword options of
+        :func:`jaxher.skills.train_transition` (its schedule).
     """
 
     name: str
     label: str
     sampler: str
     overrides: Mapping[str, Any] = dataclasses.field(default_factory=dict)
+    stitch: str | None = None
+    skills: tuple[str, ...] = ()
+    chain: str | None = None
+    stitch_options: Mapping[str, Any] = dataclasses.field(default_factory=dict)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -52,6 +70,8 @@ class Experiment:
       task_epochs: tasks whose run had other than ``epochs`` epochs.
       seeds: seeds a cell of a task when ``jaxher reproduce`` is given none (default 3).
       overrides: config overrides of every cell (under the methods' own).
+      task_methods: tasks whose cells are only some of the methods (default: every
+        method on every task).
     """
 
     name: str
@@ -67,6 +87,11 @@ class Experiment:
     task_epochs: Mapping[str, int] = dataclasses.field(default_factory=dict)
     seeds: Mapping[str, int] = dataclasses.field(default_factory=dict)
     overrides: Mapping[str, Any] = dataclasses.field(default_factory=dict)
+    task_methods: Mapping[str, tuple[str, ...]] = dataclasses.field(default_factory=dict)
+
+    def has(self, task: str, method: str) -> bool:
+        """Whether the table has the cell (``task``, ``method``)."""
+        return method in self.task_methods.get(task, tuple(m.name for m in self.methods))
 
     def env_steps_per_seed(self, episode_length: int, task: str | None = None) -> int:
         """The env steps of one seed's run of ``task`` in the paper, for episodes of
@@ -229,6 +254,58 @@ EXPERIMENTS: dict[str, Experiment] = {
         seeds={"FetchReach": 5, "FetchPush": 3},
         overrides={"train.n_test_episodes": 1000},
         test_success="final success over 1,000 tasks of the task's own distribution",
+    ),
+    "jaco-stitching": Experiment(
+        name="jaco-stitching",
+        title=(
+            "Goal-based Jaco tasks with DDPG+HER, and JacoPickAndPlace solved by chaining the "
+            "JacoPick and JacoPlace policies: naive sequential stitching, and transition "
+            "policies trained on a proximity predictor's reward (Lee et al., Composing Complex "
+            "Skills by Learning Transition Policies, ICLR 2019); the figures are a seed "
+            "project's test success with naive stitching. The seed states no training "
+            "budget: every skill cell gets the HER paper's 16-worker budget, as in "
+            "dtgsh-table1"
+        ),
+        tasks=("JacoReach", "JacoPick", "JacoPlace", "JacoPickAndPlace"),
+        methods=(
+            _HER,
+            Method(
+                "naive",
+                "naive stitching",
+                "her",
+                stitch="naive",
+                skills=("JacoPick", "JacoPlace"),
+                chain="jaco_pick_and_place",
+            ),
+            Method(
+                "transition",
+                "transition policies",
+                "her",
+                {"train.epochs": 10},  # each round's learner
+                stitch="transition",
+                skills=("JacoPick", "JacoPlace"),
+                chain="jaco_pick_and_place",
+                stitch_options={
+                    "rounds": 2,
+                    "time_limit": 20,
+                    "episodes_per_round": 1024,
+                    "proximity_steps": 500,
+                    "proximity_batch": 1024,
+                },
+            ),
+        ),
+        paper={
+            "JacoReach": {"her": (0.8, None)},
+            "JacoPick": {"her": (0.7, None)},
+            "JacoPickAndPlace": {"naive": (0.2, None)},
+        },
+        workers=16,
+        task_methods={
+            "JacoReach": ("her",),
+            "JacoPick": ("her",),
+            "JacoPlace": ("her",),
+            "JacoPickAndPlace": ("naive", "transition"),
+        },
     ),
 }
 """The registered experiments."""

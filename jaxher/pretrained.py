@@ -32,6 +32,7 @@ __all__ = [
     "available",
     "episode_program",
     "export",
+    "from_run",
     "load",
     "policy_meta",
     "save",
@@ -306,8 +307,6 @@ def export(
     Raises:
       ValueError: when ``seed`` is not one of the run's seeds.
     """
-    import jax
-
     from jaxher import runner
 
     run_dir = Path(run_dir)
@@ -321,14 +320,39 @@ def export(
         index = min(ranked)[1]
     else:
         index = seeds.index(seed)
+    policy = _seed_policy(run_dir, *runner.load(run_dir), index, rates)
+    meta = {**policy.meta, **(extra or {})}
+    return save(directory or run_dir / "policy", policy.actor, policy.stats, meta)
+
+
+def from_run(run_dir: str | os.PathLike) -> tuple[Policy, ...]:
+    """The policies of every seed of a run's newest intact checkpoint, in the run's seed
+    order, each with the meta :func:`export` would write (the checkpoint is read once).
+
+    Raises:
+      FileNotFoundError: when the directory holds no run or no checkpoint.
+    """
+    from jaxher import runner
+
+    run_dir = Path(run_dir)
     plan, trainer, state = runner.load(run_dir)
+    rates = _final_success(run_dir, len(plan.seeds))
+    return tuple(
+        _seed_policy(run_dir, plan, trainer, state, i, rates) for i in range(len(plan.seeds))
+    )
+
+
+def _seed_policy(run_dir: Path, plan, trainer, state, index: int, rates) -> Policy:
+    """Seed ``index``'s :class:`Policy` of a loaded run (``runner.load``)."""
+    import jax
+
     pick = lambda tree: jax.tree.map(lambda x: x[index], tree)
     d = trainer.derived
     summary = json.loads((run_dir / "summary.json").read_text())
     meta = {
-        **policy_meta(plan.config, trainer.derived),
+        **policy_meta(plan.config, d),
         "env_options": dict(plan.env_options),
-        "seed": seeds[index],
+        "seed": plan.seeds[index],
         "sampler": plan.config.train.sampler,
         "preset": plan.preset,
         "epochs": int(jax.device_get(state.epoch)[index]),
@@ -340,5 +364,4 @@ def export(
     gym = summary.get("gymnasium")
     if isinstance(gym, Mapping):
         meta["gymnasium"] = gym
-    meta.update(extra or {})
-    return save(directory or run_dir / "policy", pick(state.learner.actor), pick(state.stats), meta)
+    return Policy(pick(state.learner.actor), pick(state.stats), meta)

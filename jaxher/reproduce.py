@@ -7,8 +7,11 @@ Every cell (task x method, :mod:`jaxher.experiments`) is one run of :mod:`jaxher
 a preset's sizes (``"auto"``: the ``fast`` preset on a GPU). A rerun skips finished cells and
 resumes unfinished ones from their newest checkpoint; a cell whose directory does not hold
 this cell's run (another configuration, or a damaged ``config.json``) is reported and left
-alone. After each cell ``<root>/table.md``, ``table.json`` and ``table.png`` are rewritten
-from every cell under the root.
+alone. A stitched cell (a method with ``stitch``, e.g. ``jaco-stitching``'s) trains no
+policy of its own task: once the cells of its skills are finished, it chains their policies
+seed by seed (:mod:`jaxher.skills`), trains transition policies where the method asks for
+them, and scores the chain in its task's env. After each cell ``<root>/table.md``,
+``table.json`` and ``table.png`` are rewritten from every cell under the root.
 """
 
 from __future__ import annotations
@@ -59,7 +62,7 @@ def cell_plan(
         overrides=overrides,
         backend=backend,
     )
-    if smoke:
+    if smoke or method.stitch:  # a stitched cell: its learner's epochs are the method's
         return plan
     T = _episode_length(task)
     return plan.with_epochs(presets.epochs_for(plan, exp.env_steps_per_seed(T, task), T))
@@ -169,8 +172,18 @@ def reproduce(
             except ValueError:
                 episodes = 0  # a task of our own: nothing to score in gymnasium-robotics
         for method in chosen_methods:
+            if not exp.has(task, method.name):
+                continue
             plan = plans[task, method.name]
             run = RunDir(os.path.join(root, task, method.name))
+            if method.stitch:
+                say(f"== {exp.name}: {task} / {method.label}")
+                reason = _stitch_cell(exp, task, method, plan, root, smoke, say)
+                if reason:
+                    say(f"jaxher: skipped: {reason}")
+                    skipped.append(run.path)
+                write_table(root)
+                continue
             state = _cell_state(run, plan)
             say(f"== {exp.name}: {task} / {method.label} ({state})")
             if state == "done":
@@ -202,14 +215,30 @@ def _check_cells(exp, tasks, methods, seeds, preset, smoke) -> dict:
     """Every chosen cell's plan, each built against its env (nothing compiled): a cell that
     cannot run fails here, before the first cell trains."""
     import envs
+    from jaxher import skills
     from jaxher.train import make_train
 
     plans = {}
     for task in tasks:
         built: dict[str, Any] = {}
         for method in methods:
+            if not exp.has(task, method.name):
+                continue
             n = exp.seeds_for(task) if seeds is None else seeds
             plan = cell_plan(exp, task, method, seeds=n, preset=preset, smoke=smoke)
+            if method.stitch:
+                if method.stitch not in ("naive", "transition"):
+                    raise ValueError(f"{task} / {method.name}: unknown stitch {method.stitch!r}; "
+                                     "allowed: naive, transition")  # fmt: skip
+                if method.chain not in skills.CHAINS:
+                    raise ValueError(f"{task} / {method.name}: unknown chain {method.chain!r}; "
+                                     f"allowed: {', '.join(skills.CHAINS)}")  # fmt: skip
+                missing = [t for t in method.skills if not exp.has(t, "her")]
+                if not method.skills or missing:
+                    raise ValueError(f"{task} / {method.name}: skills {method.skills} need "
+                                     f"'her' cells (missing {missing})")  # fmt: skip
+                plans[task, method.name] = plan
+                continue
             key = json.dumps(dict(plan.env_options), sort_keys=True)
             if key not in built:
                 built[key] = envs.make(task, **plan.env_options)
@@ -224,7 +253,8 @@ def _check_cells(exp, tasks, methods, seeds, preset, smoke) -> dict:
 def _cells(root: str, exp: experiments.Experiment):
     for task in exp.tasks:
         for method in exp.methods:
-            yield task, method, RunDir(os.path.join(root, task, method.name))
+            if exp.has(task, method.name):
+                yield task, method, RunDir(os.path.join(root, task, method.name))
 
 
 def read_table(root: str) -> dict[str, Any]:
@@ -291,7 +321,10 @@ def _markdown(table: dict[str, Any], exp: experiments.Experiment) -> str:
     for method in exp.methods:
         row = [method.label]
         for task in tasks:
-            c = table["cells"][task][method.name]
+            c = table["cells"][task].get(method.name)
+            if c is None:  # not a cell of this table
+                row.append("")
+                continue
             ours = (
                 "not run"
                 if c["median"] is None
@@ -313,8 +346,8 @@ def _markdown(table: dict[str, Any], exp: experiments.Experiment) -> str:
     details = []
     for task in tasks:
         for method in exp.methods:
-            c = table["cells"][task][method.name]
-            if c["median"] is None:
+            c = table["cells"][task].get(method.name)
+            if c is None or c["median"] is None:
                 continue
             details.append(
                 [
@@ -361,6 +394,127 @@ def _md_table(head: list[str], rows: list[list[str]]) -> str:
     out = ["| " + " | ".join(head) + " |", "|" + " --- |" * len(head)]
     out += ["| " + " | ".join(map(str, r)) + " |" for r in rows]
     return "\n".join(out)
+
+
+SMOKE_STITCH = {"rounds": 1, "episodes_per_round": 8, "proximity_steps": 5, "proximity_batch": 16}
+"""A transition's schedule with ``smoke``: checks the stage runs."""
+
+
+def _finished(run: RunDir) -> bool:
+    summary = run.read_summary() if run.exists() else None
+    return bool(
+        summary
+        and summary.get("status") == "done"
+        and summary.get("epochs_done", 0) >= summary.get("epochs", 0)
+    )
+
+
+def _stitch_cell(exp, task, method, plan, root, smoke, say) -> str | None:
+    """Runs the stitched cell (``task``, ``method``) under ``root`` unless it is finished;
+    returns why it was left alone, or None.
+
+    Seed by seed (the skill cells' seeds): the skills' final policies make the chain
+    (:data:`jaxher.skills.CHAINS`); with ``stitch="transition"`` a transition policy is
+    trained into every skill after the first (:func:`jaxher.skills.train_transition`, the
+    learner of ``plan``'s config); the chain is scored over ``train.n_test_episodes``
+    episodes of ``task``'s env.
+    """
+    import time
+
+    import jax
+
+    import envs
+    from jaxher import pretrained, skills
+    from jaxher.rundir import versions
+
+    run = RunDir(os.path.join(root, task, method.name))
+    if _finished(run):
+        say("  done")
+        return None
+    if os.path.isdir(run.path) and os.listdir(run.path) and not run.exists():
+        return f"{run.path} holds files but no jaxher cell; remove it to run this cell"
+    sources = [RunDir(os.path.join(root, t, "her")) for t in method.skills]
+    for t, r in zip(method.skills, sources, strict=True):
+        if not _finished(r):
+            return f"{task} / {method.label} needs the finished {t} / her cell ({r.path}) first"
+    policies = [pretrained.from_run(r.path) for r in sources]  # a tuple of seeds a skill
+    seeds = [p.meta["seed"] for p in policies[0]]
+    if any([p.meta["seed"] for p in ps] != seeds for ps in policies):
+        return f"the skill cells {[r.path for r in sources]} hold different seeds"
+    options = {**method.stitch_options, **(SMOKE_STITCH if smoke else {})}
+    run.write_config(
+        {
+            "experiment": exp.name,
+            "task": task,
+            "method": method.name,
+            "stitch": method.stitch,
+            "chain": method.chain,
+            "skills": {
+                t: os.path.relpath(r.path, root)
+                for t, r in zip(method.skills, sources, strict=True)
+            },
+            "seeds": seeds,
+            "plan": plan.to_dict(),
+            "stitch_options": options if method.stitch == "transition" else {},
+            "versions": versions(),
+        }
+    )
+    env = envs.make(task, **plan.env_options)
+    n = plan.config.train.n_test_episodes
+    metas = [ps[0].meta for ps in policies]
+
+    def score(params, transitions, key):
+        """The chain of the skills of ``params`` (one (actor, stats) a skill) over ``n``
+        episodes; the policies are arguments, so the seeds share one program."""
+        pols = [pretrained.Policy(a, st, m) for (a, st), m in zip(params, metas, strict=True)]
+        chain = skills.make_chain(env, skills.CHAINS[method.chain](*pols), transitions)
+        return chain.run(key, n)
+
+    naive_score = jax.jit(lambda params, key: score(params, None, key))
+    t0 = time.perf_counter()
+    rates, per_seed = [], []
+    for i, seed in enumerate(seeds):
+        params = [(ps[i].actor, ps[i].stats) for ps in policies]
+        k_train, k_eval = jax.random.split(jax.random.fold_in(jax.random.key(seed), 1))
+        history = {}
+        if method.stitch == "transition":
+            chain_skills = skills.CHAINS[method.chain](*(ps[i] for ps in policies))
+            transitions = [None] * len(chain_skills)
+            for k in range(1, len(chain_skills)):  # a transition into every later skill
+                transitions[k], history[chain_skills[k].name] = skills.train_transition(
+                    env, chain_skills, k, jax.random.fold_in(k_train, k), config=plan.config,
+                    **options,
+                )  # fmt: skip
+            result = jax.jit(lambda p, key, t=tuple(transitions): score(p, t, key))(params, k_eval)
+        else:
+            result = naive_score(params, k_eval)
+        rates.append(float(result.success.mean()))
+        per_seed.append(
+            {
+                "seed": seed,
+                "test_success": rates[-1],
+                "skill_success": [float(x) for x in result.skill_success.mean(0)],
+                "transitions": history,
+            }
+        )
+        say(f"  seed {seed}: test success {rates[-1]:.3f} over {n} episodes")
+    run.write_summary(
+        {
+            "status": "done",
+            "epochs": 1,
+            "epochs_done": 1,
+            "final": {
+                "epoch": 1,
+                "median": float(np.median(rates)),
+                "test_success_rate": rates,
+                "env_steps_per_seed": 0.0,  # of its own task: the skills trained in their cells
+            },
+            "train_s": time.perf_counter() - t0,
+            "device": runner._device(),
+            "stitch": per_seed,
+        }
+    )
+    return None
 
 
 def write_table(root: str) -> dict[str, Any]:

@@ -43,6 +43,7 @@ from envs._checks import is_finite_number, is_int
 from envs.base import GoalEnv, State, default_batching, goal_obs, over_envs, select_envs
 
 __all__ = [
+    "CHAINS",
     "Chain",
     "ChainResult",
     "Proximity",
@@ -165,6 +166,13 @@ def jaco_pick_and_place_skills(
         lambda o: jnp.linalg.norm(ball(o) - o["desired_goal"]) < 0.05, time_limit,
     )  # fmt: skip
     return pick_skill, place_skill
+
+
+CHAINS: dict[str, Callable[..., tuple[Skill, ...]]] = {
+    "jaco_pick_and_place": jaco_pick_and_place_skills,
+}
+"""Chains by name, for :mod:`jaxher.experiments`: ``CHAINS[name](*policies)`` gives the
+chain's skills from one policy a skill, in order."""
 
 
 class ChainState(NamedTuple):

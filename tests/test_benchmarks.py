@@ -977,3 +977,21 @@ def test_determinism_parent_leaves_the_device_to_its_processes(tmp_path):
     )
     assert r.returncode == 0, r.stderr[-2000:]
     assert list(tmp_path.glob("determinism-pointreach-cpu.json"))
+
+
+def test_sb3_tqc_reports_each_level_beside_ours_and_bounds_the_unreached():
+    from benchmarks import sb3_tqc
+
+    ours = sb3_tqc._ours(str(sb3_tqc.DEFAULT_OURS))
+    assert ours["seeds"] == 3 and ours["curve"][0]["train_s"] > 0
+    payload = {
+        "ours": {"curve": [{"train_s": 10.0, "env_steps": 1, "test_success": 0.3},
+                           {"train_s": 20.0, "env_steps": 2, "test_success": 0.96}]},
+        "curve": [{"train_s": 500.0, "env_steps": 25_000, "test_success": 0.25}],
+        "clock": {"train_s": 900.0},
+    }  # fmt: skip
+    rows = {r["level"]: r for r in sb3_tqc._levels(payload)}
+    assert rows[0.2]["ratio"] == 50.0 and rows[0.2]["sb3_env_steps"] == 25_000
+    assert rows[0.5]["sb3_train_s"] is None and rows[0.5]["ours_train_s"] == 20.0
+    assert rows[0.5]["ratio"] is None
+    assert sb3_tqc.first_at(payload["curve"], 0.3) is None

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import os
 import pathlib
@@ -227,3 +228,122 @@ def test_all_25_cells_of_the_dtgsh_table_run_at_toy_sizes(tmp_path):
     assert out.returncode == 0, out.stdout[-4000:] + out.stderr[-4000:]
     table = json.loads((root / "table.json").read_text())
     assert all(c["done"] for row in table["cells"].values() for c in row.values())
+
+
+def _toy_stitching(monkeypatch) -> experiments.Experiment:
+    """A stitched experiment on the point tasks: PointPush as a chain of two PointPush
+    policies (the second takes over where the first ended)."""
+    import jax.numpy as jnp
+
+    from jaxher import skills
+
+    def two_pushes(first, second):
+        observe = lambda o: (o["observation"], o["desired_goal"])
+        done = lambda o: jnp.linalg.norm(o["achieved_goal"] - o["desired_goal"]) < 0.05
+        return (skills.skill_from_policy("push", first, observe, done, 10),
+                skills.skill_from_policy("again", second, observe, done, 10))  # fmt: skip
+
+    monkeypatch.setitem(skills.CHAINS, "two_pushes", two_pushes)
+    stitched = dict(skills=("PointPush", "PointPush"), chain="two_pushes")
+    exp = experiments.Experiment(
+        name="toy-stitching",
+        title="toy",
+        tasks=("PointReach", "PointPush"),
+        methods=(
+            experiments.Method("her", "DDPG+HER", "her"),
+            experiments.Method("naive", "naive", "her", stitch="naive", **stitched),
+            experiments.Method(
+                "transition",
+                "transition",
+                "her",
+                stitch="transition",
+                stitch_options={"time_limit": 5},
+                **stitched,
+            ),
+        ),
+        paper={"PointPush": {"naive": (0.2, None)}},
+        workers=1,
+        task_methods={"PointReach": ("her",), "PointPush": ("her", "naive", "transition")},
+    )
+    monkeypatch.setitem(experiments.EXPERIMENTS, exp.name, exp)
+    return exp
+
+
+def test_stitched_cells_chain_the_skill_cells_policies_seed_by_seed(tmp_path, monkeypatch):
+    import jax
+    import numpy as np
+
+    import envs
+    from jaxher import pretrained, skills
+
+    exp = _toy_stitching(monkeypatch)
+    root = str(tmp_path / "toy")
+    lines = []
+    # a stitched cell alone: its skill cell is not there yet
+    reproduce.reproduce(exp.name, root=root, methods=["naive"], smoke=True, seeds=2,
+                        log=lines.append)  # fmt: skip
+    assert any("needs the finished PointPush / her cell" in x for x in lines), lines
+    table = reproduce.reproduce(exp.name, root=root, methods=["her", "naive"], smoke=True,
+                                seeds=2, log=lines.append)  # fmt: skip
+    cells = table["cells"]
+    assert set(cells["PointReach"]) == {"her"}  # only the table's cells
+    c = cells["PointPush"]["naive"]
+    assert c["done"] and len(c["seeds"]) == 2 and all(0 <= r <= 1 for r in c["seeds"])
+    # the naive cell's figures are the chain of the skill cell's own seeds, as one would build it
+    policies = pretrained.from_run(tmp_path / "toy" / "PointPush" / "her")
+    plan = reproduce.cell_plan(exp, "PointPush", exp.method("naive"), seeds=2, preset="auto",
+                               smoke=True)  # fmt: skip
+    env = envs.make("PointPush", **plan.env_options)
+    for policy, rate in zip(policies, c["seeds"], strict=True):
+        chain = skills.make_chain(env, skills.CHAINS["two_pushes"](policy, policy))
+        key = jax.random.split(jax.random.fold_in(jax.random.key(policy.meta["seed"]), 1))[1]
+        result = chain.run(key, plan.config.train.n_test_episodes)
+        np.testing.assert_allclose(float(result.success.mean()), rate)
+    # a rerun leaves finished cells alone; the table shows blanks where a task has no cell
+    lines.clear()
+    reproduce.reproduce(exp.name, root=root, methods=["her", "naive"], smoke=True, seeds=2,
+                        log=lines.append)  # fmt: skip
+    assert "  done" in lines and not any("seed 0: test success" in x for x in lines)
+    md = (tmp_path / "toy" / "table.md").read_text()
+    assert "| naive |  | " in md and "/ 0.20" in md and "| transition |  | not run |" in md
+
+
+@pytest.mark.slow
+def test_a_transition_cell_trains_a_transition_into_the_second_skill(tmp_path, monkeypatch):
+    exp = _toy_stitching(monkeypatch)
+    root = tmp_path / "toy"
+    table = reproduce.reproduce(exp.name, root=str(root), methods=["her", "transition"],
+                                smoke=True, seeds=1, log=None)  # fmt: skip
+    c = table["cells"]["PointPush"]["transition"]
+    assert c["done"] and len(c["seeds"]) == 1 and 0 <= c["seeds"][0] <= 1
+    summary = json.loads((root / "PointPush" / "transition" / "summary.json").read_text())
+    history = summary["stitch"][0]["transitions"]["again"]
+    assert len(history["proximity_loss"]) == 1 and len(history["test_success"]) == 1
+    assert len(summary["stitch"][0]["skill_success"]) == 2
+    config = json.loads((root / "PointPush" / "transition" / "config.json").read_text())
+    assert config["stitch_options"]["rounds"] == 1 and config["skills"] == {
+        "PointPush": os.path.join("PointPush", "her")
+    }
+
+
+def test_a_stitched_method_of_unknown_pieces_is_refused_before_anything_runs(tmp_path, monkeypatch):
+    exp = _toy_stitching(monkeypatch)
+    bad = dataclasses.replace(exp.method("naive"), chain="three_pushes")
+    monkeypatch.setitem(
+        experiments.EXPERIMENTS,
+        exp.name,
+        dataclasses.replace(exp, methods=(exp.method("her"), bad, exp.method("transition"))),
+    )
+    with pytest.raises(ValueError, match="unknown chain 'three_pushes'; allowed: "):
+        reproduce.reproduce(exp.name, root=str(tmp_path / "r"), smoke=True, log=None)
+    assert not (tmp_path / "r").exists()
+
+
+def test_the_jaco_stitching_experiment_names_its_cells():
+    exp = experiments.get("jaco-stitching")
+    assert exp.has("JacoPick", "her") and not exp.has("JacoPick", "naive")
+    assert exp.has("JacoPickAndPlace", "transition") and not exp.has("JacoPickAndPlace", "her")
+    assert exp.paper["JacoPickAndPlace"]["naive"] == (0.2, None)
+    assert exp.method("transition").skills == ("JacoPick", "JacoPlace")
+    # the HER paper's 16-worker budget: 50 x 50 x 2 x 16 episodes of 50 steps
+    assert exp.env_steps_per_seed(50) == 4_000_000
