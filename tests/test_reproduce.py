@@ -230,6 +230,25 @@ def test_all_25_cells_of_the_dtgsh_table_run_at_toy_sizes(tmp_path):
     assert all(c["done"] for row in table["cells"].values() for c in row.values())
 
 
+@pytest.mark.slow
+def test_the_jaco_stitching_grid_runs_at_toy_sizes(tmp_path):
+    """Every jaco-stitching cell through the CLI at toy sizes, one seed (the Jaco models'
+    MJX programs: several minutes on two cores)."""
+    root = tmp_path / "jaco"
+    env = {**_smoke_env(), "XLA_FLAGS": "--xla_cpu_use_fusion_emitters=false "
+           "--xla_backend_optimization_level=0"}  # fmt: skip
+    argv = [sys.executable, "-m", "jaxher.cli", "reproduce", "jaco-stitching", "--smoke",
+            "--seeds", "1", "--root", str(root)]  # fmt: skip
+    out = subprocess.run(argv, env=env, capture_output=True, text=True, timeout=3600)
+    assert out.returncode == 0, out.stdout[-4000:] + out.stderr[-4000:]
+    cells = json.loads((root / "table.json").read_text())["cells"]
+    assert {t: set(row) for t, row in cells.items()} == {
+        "JacoReach": {"her"}, "JacoPick": {"her"}, "JacoPlace": {"her"},
+        "JacoPickAndPlace": {"naive", "transition"},
+    }  # fmt: skip
+    assert all(c["done"] and len(c["seeds"]) == 1 for row in cells.values() for c in row.values())
+
+
 def _toy_stitching(monkeypatch) -> experiments.Experiment:
     """A stitched experiment on the point tasks: PointPush as a chain of two PointPush
     policies (the second takes over where the first ended)."""
