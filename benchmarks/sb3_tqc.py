@@ -316,7 +316,7 @@ def main(argv=None) -> int:
 
     train_env = _make_env(args.env, args.seed)
     eval_env = _make_env(args.env, args.seed + 10_000)
-    name = f"sb3-tqc-her-{args.env}-seed{args.seed}-cpu".lower()
+    name = f"sb3-tqc-her-{args.env}-seed{args.seed}".lower()  # write_results adds "-cpu"
     if state_path.exists():
         payload = json.loads(state_path.read_text())
         if payload["env"] != args.env or payload["seed"] != args.seed:
