@@ -294,8 +294,7 @@ def read_table(root: str) -> dict[str, Any]:
                 epochs=summary.get("epochs_done"),
                 gymnasium_success=gym["success_per_seed"] if gym else None,
                 device=summary.get("device", {}).get("kind"),
-                done=summary.get("status") == "done"
-                and summary.get("epochs_done", 0) >= summary.get("epochs", 0),
+                done=_done(summary),
             )
             device = device or cell["device"]
             if versions is None and run.exists():
@@ -400,13 +399,16 @@ SMOKE_STITCH = {"rounds": 1, "episodes_per_round": 8, "proximity_steps": 5, "pro
 """A transition's schedule with ``smoke``: checks the stage runs."""
 
 
+def _done(summary: dict[str, Any]) -> bool:
+    """Whether a cell's ``summary.json`` says it trained all its epochs."""
+    return summary.get("status") == "done" and summary.get("epochs_done", 0) >= summary.get(
+        "epochs", 0
+    )
+
+
 def _finished(run: RunDir) -> bool:
     summary = run.read_summary() if run.exists() else None
-    return bool(
-        summary
-        and summary.get("status") == "done"
-        and summary.get("epochs_done", 0) >= summary.get("epochs", 0)
-    )
+    return bool(summary) and _done(summary)
 
 
 def _stitch_cell(exp, task, method, plan, root, smoke, say) -> str | None:

@@ -186,20 +186,25 @@ def test_the_point_experiment_runs_its_grid_writes_its_table_and_continues_after
     assert config.read_text() == kept
 
 
-def _smoke_column(tmp_path, task: str, methods: tuple[str, ...] | None = None) -> dict:
-    """One task's cells of the paper's table (``methods``, default all five) at toy sizes,
-    through the CLI. -O0 for LLVM: the same programs, compiled in about two thirds of -O1's
-    time on two cores."""
-    root = tmp_path / "smoke"
+def _smoke_cli(root, experiment: str, *args: str, timeout: int) -> dict:
+    """``jaxher reproduce EXPERIMENT --smoke --seeds 1`` through the CLI; its table.json.
+    -O0 for LLVM: the same programs, compiled in about two thirds of -O1's time on two
+    cores."""
     env = {**_smoke_env(), "XLA_FLAGS": "--xla_cpu_use_fusion_emitters=false "
            "--xla_backend_optimization_level=0"}  # fmt: skip
-    argv = [sys.executable, "-m", "jaxher.cli", "reproduce", "dtgsh-table1", "--smoke",
-            "--tasks", task, "--seeds", "1", "--root", str(root)]  # fmt: skip
-    if methods:
-        argv += ["--methods", ",".join(methods)]
-    out = subprocess.run(argv, env=env, capture_output=True, text=True, timeout=1800)
+    argv = [sys.executable, "-m", "jaxher.cli", "reproduce", experiment, "--smoke",
+            "--seeds", "1", "--root", str(root), *args]  # fmt: skip
+    out = subprocess.run(argv, env=env, capture_output=True, text=True, timeout=timeout)
     assert out.returncode == 0, out.stdout[-4000:] + out.stderr[-4000:]
-    table = json.loads((root / "table.json").read_text())
+    return json.loads((root / "table.json").read_text())
+
+
+def _smoke_column(tmp_path, task: str, methods: tuple[str, ...] | None = None) -> dict:
+    """One task's cells of the paper's table (``methods``, default all five) at toy sizes,
+    through the CLI."""
+    root = tmp_path / "smoke"
+    extra = ["--methods", ",".join(methods)] if methods else []
+    table = _smoke_cli(root, "dtgsh-table1", "--tasks", task, *extra, timeout=1800)
     assert set(table) >= {"experiment", "device", "versions", "cells"}
     row = table["cells"][task]
     assert list(row) == ["ddpg", "her", "hebp", "cher", "dtgsh"]
@@ -219,14 +224,7 @@ def _smoke_column(tmp_path, task: str, methods: tuple[str, ...] | None = None) -
 
 @pytest.mark.slow
 def test_all_25_cells_of_the_dtgsh_table_run_at_toy_sizes(tmp_path):
-    root = tmp_path / "all"
-    env = {**_smoke_env(), "XLA_FLAGS": "--xla_cpu_use_fusion_emitters=false "
-           "--xla_backend_optimization_level=0"}  # fmt: skip
-    argv = [sys.executable, "-m", "jaxher.cli", "reproduce", "dtgsh-table1", "--smoke",
-            "--seeds", "1", "--root", str(root)]  # fmt: skip
-    out = subprocess.run(argv, env=env, capture_output=True, text=True, timeout=14400)
-    assert out.returncode == 0, out.stdout[-4000:] + out.stderr[-4000:]
-    table = json.loads((root / "table.json").read_text())
+    table = _smoke_cli(tmp_path / "all", "dtgsh-table1", timeout=14400)
     assert all(c["done"] for row in table["cells"].values() for c in row.values())
 
 
@@ -234,14 +232,7 @@ def test_all_25_cells_of_the_dtgsh_table_run_at_toy_sizes(tmp_path):
 def test_the_jaco_stitching_grid_runs_at_toy_sizes(tmp_path):
     """Every jaco-stitching cell through the CLI at toy sizes, one seed (the Jaco models'
     MJX programs: several minutes on two cores)."""
-    root = tmp_path / "jaco"
-    env = {**_smoke_env(), "XLA_FLAGS": "--xla_cpu_use_fusion_emitters=false "
-           "--xla_backend_optimization_level=0"}  # fmt: skip
-    argv = [sys.executable, "-m", "jaxher.cli", "reproduce", "jaco-stitching", "--smoke",
-            "--seeds", "1", "--root", str(root)]  # fmt: skip
-    out = subprocess.run(argv, env=env, capture_output=True, text=True, timeout=3600)
-    assert out.returncode == 0, out.stdout[-4000:] + out.stderr[-4000:]
-    cells = json.loads((root / "table.json").read_text())["cells"]
+    cells = _smoke_cli(tmp_path / "jaco", "jaco-stitching", timeout=3600)["cells"]
     assert {t: set(row) for t, row in cells.items()} == {
         "JacoReach": {"her"}, "JacoPick": {"her"}, "JacoPlace": {"her"},
         "JacoPickAndPlace": {"naive", "transition"},
