@@ -82,3 +82,17 @@ for _name, _what in _JACO.items():
     register(_name, f"envs.jaco.tasks:{_name}", description=f"Kinova Jaco on MJX: {_what}")
     register(f"{_name}Dense", f"envs.jaco.tasks:{_name}",
              description=f"Kinova Jaco on MJX: {_what} (dense reward)", dense=True)  # fmt: skip
+
+_PANDA = {
+    "PandaReach": "move the end effector to a goal",
+    "PandaPush": "push a cube to a goal on the table",
+    "PandaSlide": "slide a puck to a goal out of reach",
+    "PandaPickAndPlace": "pick a cube and move it to a goal on or above the table",
+    "PandaStack": "stack two cubes at a goal",
+}
+for _name, _what in _PANDA.items():
+    register(_name, f"envs.panda.tasks:{_name}",
+             description=f"panda-gym {_name}-v3 on MJX: {_what} (sparse reward)")  # fmt: skip
+    register(f"{_name}Dense", f"envs.panda.tasks:{_name}",
+             description=f"panda-gym {_name}Dense-v3 on MJX: {_what} (dense reward)",
+             dense=True)  # fmt: skip
