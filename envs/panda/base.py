@@ -81,6 +81,7 @@ from envs.base import (
 )
 from envs.mjx_base import MjxGoalEnv
 from envs.panda import ik
+from envs.rotations import quat2mat
 
 __all__ = [
     "ARM_JOINTS",
@@ -320,12 +321,6 @@ def quat_to_euler(q: jax.Array) -> jax.Array:
     return jnp.stack([roll, pitch, yaw])
 
 
-def _rotate(q: jax.Array, v: jax.Array) -> jax.Array:
-    """``v`` rotated by the unit quaternion ``q`` (w first)."""
-    u, w = q[1:], q[0]
-    return v + 2.0 * jnp.cross(u, jnp.cross(u, v) + w * v)
-
-
 class PandaEnv(MjxGoalEnv):
     """A panda-gym task on MJX (subclasses set :attr:`scene` and the task's parts).
 
@@ -410,7 +405,7 @@ class PandaEnv(MjxGoalEnv):
         quat = d.qpos[qa + 3 : qa + 7]
         return jnp.concatenate([
             d.qpos[qa : qa + 3], quat_to_euler(quat), d.qvel[va : va + 3],
-            _rotate(quat, d.qvel[va + 3 : va + 6]),  # MuJoCo's is in the body frame
+            quat2mat(quat) @ d.qvel[va + 3 : va + 6],  # MuJoCo's is in the body frame
         ])  # fmt: skip
 
     def _task_obs(self, d: mjx.Data) -> jax.Array:

@@ -37,6 +37,8 @@ import jax.numpy as jnp
 import mujoco
 import numpy as np
 
+from envs.rotations import quat2mat, quat_conjugate, quat_from_angle_and_axis, quat_mul
+
 __all__ = ["Chain", "axis_angle_error", "chain", "dls_ik", "forward", "jacobians"]
 
 DAMPING = 0.5
@@ -94,30 +96,6 @@ def chain(m: mujoco.MjModel, body: str) -> Chain:
     return Chain(f32(pos), f32(quat), f32(axis), np.asarray(joint, np.int32))
 
 
-def _quat_mul(a: jax.Array, b: jax.Array) -> jax.Array:
-    w1, x1, y1, z1 = a
-    w2, x2, y2, z2 = b
-    return jnp.stack([
-        w1 * w2 - x1 * x2 - y1 * y2 - z1 * z2,
-        w1 * x2 + x1 * w2 + y1 * z2 - z1 * y2,
-        w1 * y2 - x1 * z2 + y1 * w2 + z1 * x2,
-        w1 * z2 + x1 * y2 - y1 * x2 + z1 * w2,
-    ])  # fmt: skip
-
-
-def _quat_to_mat(q: jax.Array) -> jax.Array:
-    w, x, y, z = q
-    return jnp.array([
-        [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
-        [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
-        [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
-    ])  # fmt: skip
-
-
-def _axis_angle_quat(axis: jax.Array, angle: jax.Array) -> jax.Array:
-    return jnp.concatenate([jnp.cos(angle / 2)[None], jnp.sin(angle / 2) * axis])
-
-
 def jacobians(c: Chain, q: jax.Array, base: jax.Array | None = None):
     """The end effector's pose and Jacobians at joint angles ``q`` (k,).
 
@@ -135,13 +113,13 @@ def jacobians(c: Chain, q: jax.Array, base: jax.Array | None = None):
     origins, axes = [], []
     for i in range(c.pos.shape[0]):  # static length: unrolled at trace time
         offset = c.pos[i] if (i > 0 or base is None) else jnp.asarray(base, jnp.float32)
-        p = p + _quat_to_mat(r) @ offset
-        r = _quat_mul(r, c.quat[i])
+        p = p + quat2mat(r) @ offset
+        r = quat_mul(r, c.quat[i])
         ji = int(c.joint[i])
         if ji >= 0:
             origins.append(p)
-            axes.append(_quat_to_mat(r) @ c.axis[i])
-            r = _quat_mul(r, _axis_angle_quat(c.axis[i], q[ji]))
+            axes.append(quat2mat(r) @ c.axis[i])
+            r = quat_mul(r, quat_from_angle_and_axis(q[ji], c.axis[i]))
     world_axes = jnp.stack(axes, axis=1)  # (3, k)
     lever = p[:, None] - jnp.stack(origins, axis=1)  # (3, k)
     jac_lin = jnp.cross(world_axes.T, lever.T).T
@@ -158,7 +136,7 @@ def forward(c: Chain, q: jax.Array, base: jax.Array | None = None):
 def axis_angle_error(target: jax.Array, current: jax.Array) -> jax.Array:
     """``theta n`` of ``target * current^-1`` (quaternions w-first), angle in ``(-pi, pi]``:
     Bullet's orientation error (``deltaQ.getAngle()`` wrapped, times the unit axis)."""
-    dq = _quat_mul(target, current * jnp.array([1.0, -1.0, -1.0, -1.0]))
+    dq = quat_mul(target, quat_conjugate(current))
     dq = jnp.where(dq[0] < 0, -dq, dq)  # angle 2 acos(w) > pi wraps to the other sign
     s = jnp.linalg.norm(dq[1:])
     angle = 2.0 * jnp.arctan2(s, dq[0])
