@@ -51,14 +51,16 @@ def test_a_cell_trains_the_papers_env_steps_on_the_fast_preset(monkeypatch):
     assert plan.env_options["impl"] == "warp" and plan.env_options["physics"] == "fast"
 
 
-def _gpu_cell_plan(monkeypatch, task: str, method: str) -> presets.Plan:
+def _gpu_cell_plan(
+    monkeypatch, task: str, method: str, experiment: str = "dtgsh-table1"
+) -> presets.Plan:
     monkeypatch.setattr(presets, "warp_installed", lambda: True)
     import envs
 
     monkeypatch.setattr(envs, "make_config", lambda *a, **k: None)  # no warp-lang needed here
-    length = lambda task: 50 if task.startswith("Fetch") else 100
+    length = lambda task: 100 if task.startswith("Hand") else 50
     monkeypatch.setattr(reproduce, "_episode_length", length)
-    exp = experiments.get("dtgsh-table1")
+    exp = experiments.get(experiment)
     return reproduce.cell_plan(
         exp, task, exp.method(method), seeds=3, preset="fast", smoke=False, backend="gpu"
     )
@@ -81,17 +83,25 @@ def test_a_preset_note_names_only_what_the_run_uses(monkeypatch):
     assert not any("reference physics" in n for n in plan.notes)
 
 
-RESULTS = ROOT / "benchmarks" / "results" / "dtgsh-table1"
-COMMITTED_CELLS = sorted(p.parent for p in RESULTS.glob("*/*/config.json"))
+RESULTS = ROOT / "benchmarks" / "results"
+COMMITTED_CELLS = sorted(
+    p.parent for name in experiments.registered() for p in (RESULTS / name).glob("*/*/config.json")
+)
 
 
-@pytest.mark.parametrize("cell", COMMITTED_CELLS, ids=lambda p: f"{p.parent.name}-{p.name}")
+def test_the_committed_tables_have_cells():
+    assert {c.parent.parent.name for c in COMMITTED_CELLS} >= {"dtgsh-table1", "jaco-stitching"}
+
+
+@pytest.mark.parametrize(
+    "cell", COMMITTED_CELLS, ids=lambda p: f"{p.parent.parent.name}-{p.parent.name}-{p.name}"
+)
 def test_every_committed_cell_is_the_run_the_command_trains(cell, monkeypatch):
-    """The table's cells are what ``jaxher reproduce dtgsh-table1`` would train and resume."""
+    """Each committed cell is what ``jaxher reproduce EXPERIMENT`` would train and resume."""
     from jaxher import runner
 
     held = runner.read_plan(str(cell))
-    plan = _gpu_cell_plan(monkeypatch, cell.parent.name, cell.name)
+    plan = _gpu_cell_plan(monkeypatch, cell.parent.name, cell.name, cell.parent.parent.name)
     assert held.same_run(plan), (held.to_dict(), plan.to_dict())
     assert held.config.train.epochs == plan.config.train.epochs
 
