@@ -17,7 +17,9 @@ episodes run on a separate env; the run stops at ``--target`` test success or af
 
 Resumable: at every evaluation, and on SIGINT / SIGTERM at the next env step, the model, its
 replay buffer and the curve are saved in ``--run-dir``; running the same command again
-continues from there (SB3 marks the episode in progress as ended). Results are rewritten
+continues from there (SB3 marks the episode in progress as ended). The replay buffer is saved
+as its filled rows only (``replay.npz``, a few MB where SB3's own pickle of the 1e6-row buffer
+is ~300 MB), so a run directory can be moved between machines. Results are rewritten
 after every evaluation: ``<out>/sb3-tqc-her-<env>-seed<seed>-cpu.json`` / ``.md``, with the
 time to each success level beside jaxher's (read from ``--ours``, a ``benchmarks/train.py``
 results file).
@@ -97,6 +99,49 @@ def _args(argv=None):
         if getattr(args, name) < 1:
             p.error(f"--{name.replace('_', '-')} must be >= 1, got {getattr(args, name)}")
     return args
+
+
+def _save_buffer(buf, path: Path) -> None:
+    """The filled rows of an SB3 replay buffer, and its scalars, to ``path`` (``.npz``)."""
+    import pickle
+
+    import numpy as np
+
+    rows = buf.buffer_size if buf.full else buf.pos
+    arrays, scalars = {}, {}
+    for key, value in vars(buf).items():
+        if key == "env":
+            continue
+        if isinstance(value, dict) and all(isinstance(v, np.ndarray) for v in value.values()):
+            for k, v in value.items():
+                arrays[f"{key}/{k}"] = v[:rows]
+        elif isinstance(value, np.ndarray) and value.ndim and len(value) == buf.buffer_size:
+            arrays[key] = value[:rows]
+        else:
+            scalars[key] = value
+    arrays["__scalars__"] = np.frombuffer(pickle.dumps(scalars), dtype=np.uint8)
+    with open(path, "wb") as f:
+        np.savez_compressed(f, **arrays)
+
+
+def _load_buffer(buf, path: Path) -> None:
+    """Fills ``buf`` (a freshly made buffer of the same sizes) from :func:`_save_buffer`'s
+    file, then ends the episode in progress as SB3's ``load_replay_buffer`` does."""
+    import pickle
+
+    import numpy as np
+
+    with np.load(path, allow_pickle=True) as data:
+        scalars = pickle.loads(data["__scalars__"].tobytes())
+        for name in data.files:
+            if name == "__scalars__":
+                continue
+            key, _, sub = name.partition("/")
+            target = getattr(buf, key)[sub] if sub else getattr(buf, key)
+            target[: len(data[name])] = data[name]
+    for key, value in scalars.items():
+        setattr(buf, key, value)
+    buf.truncate_last_trajectory()
 
 
 def _make_env(env_id: str, seed: int):
@@ -289,7 +334,7 @@ def main(argv=None) -> int:
     run_dir.mkdir(parents=True, exist_ok=True)
     model_path, buffer_path, state_path = (
         run_dir / "model.zip",
-        run_dir / "replay.pkl",
+        run_dir / "replay.npz",
         run_dir / "state.json",
     )
     h = HYPERPARAMETERS
@@ -328,7 +373,7 @@ def main(argv=None) -> int:
             print(f"{run_dir}: {payload['status']}; nothing to do", flush=True)
             return 0
         model = TQC.load(model_path, env=train_env, device="cpu")
-        model.load_replay_buffer(buffer_path)  # HER: the episode in progress is ended
+        _load_buffer(model.replay_buffer, buffer_path)  # the episode in progress is ended
         print(f"resumed {run_dir} at {model.num_timesteps:,} env steps", flush=True)
     else:
         model = make_model(train_env)
@@ -380,9 +425,9 @@ def main(argv=None) -> int:
         segment["end_env_steps"] = int(model.num_timesteps)
         # written beside, then renamed: a save cut short leaves the previous one whole
         model.save(run_dir / "model.next.zip")
-        model.save_replay_buffer(run_dir / "replay.next.pkl")
+        _save_buffer(model.replay_buffer, run_dir / "replay.next.npz")
         (run_dir / "model.next.zip").replace(model_path)
-        (run_dir / "replay.next.pkl").replace(buffer_path)
+        (run_dir / "replay.next.npz").replace(buffer_path)
         tmp = state_path.with_suffix(".tmp")
         tmp.write_text(json.dumps(payload, indent=1))
         tmp.replace(state_path)
