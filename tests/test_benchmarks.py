@@ -995,3 +995,68 @@ def test_sb3_tqc_reports_each_level_beside_ours_and_bounds_the_unreached():
     assert rows[0.5]["sb3_train_s"] is None and rows[0.5]["ours_train_s"] == 20.0
     assert rows[0.5]["ratio"] is None
     assert sb3_tqc.first_at(payload["curve"], 0.3) is None
+
+
+def _trace(events, processes):
+    meta = [
+        {"ph": "M", "name": "process_name", "pid": pid, "args": {"name": name}}
+        for pid, name in processes.items()
+    ]
+    return {"traceEvents": meta + [{"ph": "X", **e} for e in events]}
+
+
+def test_profile_summary_counts_overlapping_device_streams_once_and_ranks_kernels():
+    from benchmarks import profile
+
+    events = [  # two streams of device 1 (us): busy [0, 30] and [40, 50] -> 40 us
+        {"pid": 1, "tid": 1, "name": "loop_add_fusion", "ts": 0, "dur": 20},
+        {"pid": 1, "tid": 2, "name": "sm90_xmma_gemm_f32", "ts": 10, "dur": 20},
+        {"pid": 1, "tid": 1, "name": "MemcpyD2H", "ts": 40, "dur": 5},
+        {"pid": 1, "tid": 1, "name": "loop_add_fusion", "ts": 45, "dur": 5},
+        {"pid": 2, "tid": 1, "name": "$python frame", "ts": 0, "dur": 1000},  # host: not counted
+    ]
+    s = profile.summarise(_trace(events, {1: "/device:GPU:0", 2: "/host:CPU"}), 2, 1e-4)
+    assert s["device_busy_s"] == pytest.approx(40e-6)
+    assert s["device_busy_fraction"] == pytest.approx(0.4)
+    assert s["per_epoch_busy_s"] == pytest.approx(20e-6)
+    assert s["kinds"]["xla fusion"] == {"s": 25e-6, "count": 2, "fraction_of_busy": 0.5}
+    assert s["kinds"]["matmul"]["s"] == pytest.approx(20e-6)
+    assert s["kinds"]["memcpy d2h"]["count"] == 1
+    assert s["largest_costs"] == ["xla fusion", "matmul", "memcpy d2h"]
+    assert [t["name"] for t in s["top"]] == ["loop_add_fusion", "sm90_xmma_gemm_f32", "MemcpyD2H"]
+    # no device process (a CPU run): the host's XLA operations, without Python frames
+    host = profile.summarise(_trace(events, {1: "/host:CPU", 2: "/host:CPU"}), 1, 1.0)
+    assert host["device_events"].startswith("host") and host["kinds"]["xla fusion"]["count"] == 2
+    assert "$python frame" not in [t["name"] for t in host["top"]]
+
+
+@pytest.mark.parametrize(
+    ("name", "kind"),
+    [
+        ("MemcpyHtoD", "memcpy h2d"),
+        ("Memcpy DtoH (Pinned -> Device)", "memcpy d2h"),
+        ("cutlass_80_tensorop_s1688gemm", "matmul"),
+        ("input_reduce_fusion_3", "xla fusion"),
+        ("_primitive_narrowphase_kernel", "custom kernel"),
+    ],
+)
+def test_profile_tells_kinds_of_device_work_apart(name, kind):
+    from benchmarks import profile
+
+    assert profile.kind(name) == kind
+
+
+def test_profile_refuses_bad_counts_before_anything_compiles():
+    from benchmarks import profile
+
+    with pytest.raises(SystemExit):
+        profile.run(["--epochs", "0"])
+
+
+def test_profile_traces_an_epoch_and_writes_its_summary(tmp_path):
+    from benchmarks import profile
+
+    payload, md = profile.run(["--env", "PointReach", "--preset", "smoke", "--out", str(tmp_path)])
+    s = payload["summary"]
+    assert s["device_busy_s"] > 0 and s["kinds"] and len(s["largest_costs"]) <= 3
+    assert payload["epoch_s"] > 0 and md.exists() and md.with_suffix(".json").exists()
