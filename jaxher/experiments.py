@@ -218,12 +218,13 @@ EXPERIMENTS: dict[str, Experiment] = {
         title=(
             "Task-space teachers with DDPG on goal tasks: final success over 1,000 tasks of "
             "the task's own distribution (a thesis on curriculum RL for sparse-reward "
-            "robotics, on panda-gym's Reach and Push with task vectors; run here on the Fetch "
-            "ports, whose task boxes have the thesis's sizes: goals +-0.15 m, Reach heights "
-            "over 0.3 m, Push object starts +-0.15 m). DDPG with OU noise; HER is the thesis's "
-            "variant (each failed episode stored again with its final achieved goal)"
+            "robotics, on panda-gym's Reach and Push with task vectors). Run on the Panda "
+            "ports (panda-gym's own tasks, whose boxes are the thesis's: goals +-0.15 m, Reach "
+            "heights over 0.3 m, Push object starts +-0.15 m, threshold 0.05 m) and on the "
+            "Fetch ports, whose boxes have the same sizes. DDPG with OU noise; HER is the "
+            "thesis's variant (each failed episode stored again with its final achieved goal)"
         ),
-        tasks=("FetchReach", "FetchPush"),
+        tasks=("PandaReach", "PandaPush", "FetchReach", "FetchPush"),
         methods=(
             Method("her", "HER", "her", {**_THESIS, "replay.failed_final_copy": True}),
             Method("alp_gmm", "ALP-GMM", "her", {**_THESIS, "train.teacher": "alp_gmm"}),
@@ -243,15 +244,17 @@ EXPERIMENTS: dict[str, Experiment] = {
         ),
         # the figures the thesis states as numbers (the others are read off its curves)
         paper={
-            "FetchReach": {"alp_gmm": (0.886, None), "alp_gmm_her": (0.99, None)},
-            "FetchPush": {"her": (0.567, None), "alp_gmm_her": (0.803, None)},
+            task: {"alp_gmm": (0.886, None), "alp_gmm_her": (0.99, None)}
+            if task.endswith("Reach")
+            else {"her": (0.567, None), "alp_gmm_her": (0.803, None)}
+            for task in ("PandaReach", "PandaPush", "FetchReach", "FetchPush")
         },
         workers=1,
         epochs=50,  # Reach: 50 epochs of 50 episodes
         cycles=50,
         episodes_per_cycle=1,
-        task_epochs={"FetchPush": 1000},  # Push: 1,000 epochs of 50 episodes
-        seeds={"FetchReach": 5, "FetchPush": 3},
+        task_epochs={"PandaPush": 1000, "FetchPush": 1000},  # Push: 1,000 epochs of 50 episodes
+        seeds={"PandaReach": 5, "PandaPush": 3, "FetchReach": 5, "FetchPush": 3},
         overrides={"train.n_test_episodes": 1000},
         test_success="final success over 1,000 tasks of the task's own distribution",
     ),

@@ -134,10 +134,12 @@ def test_the_thesis_experiment_has_the_thesis_budgets_and_methods():
     from jaxher import experiments, reproduce
 
     exp = experiments.get("curriculum-thesis")
-    assert exp.tasks == ("FetchReach", "FetchPush")
-    assert exp.env_steps_per_seed(50, "FetchReach") == 50 * 50 * 50  # 50 epochs of 50 episodes
-    assert exp.env_steps_per_seed(50, "FetchPush") == 1000 * 50 * 50
-    assert (exp.seeds_for("FetchReach"), exp.seeds_for("FetchPush")) == (5, 3)
+    assert exp.tasks == ("PandaReach", "PandaPush", "FetchReach", "FetchPush")
+    for reach, push in (("PandaReach", "PandaPush"), ("FetchReach", "FetchPush")):
+        assert exp.env_steps_per_seed(50, reach) == 50 * 50 * 50  # 50 epochs of 50 episodes
+        assert exp.env_steps_per_seed(50, push) == 1000 * 50 * 50
+        assert (exp.seeds_for(reach), exp.seeds_for(push)) == (5, 3)
+        assert exp.paper[push]["alp_gmm_her"] == (0.803, None)
     want = {  # teacher, HER variant
         "her": ("none", True), "alp_gmm": ("alp_gmm", False), "riac": ("riac", False),
         "alp_gmm_her": ("alp_gmm", True), "riac_her": ("riac", True),
