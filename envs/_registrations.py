@@ -89,6 +89,7 @@ _PANDA = {
     "PandaSlide": "slide a puck to a goal out of reach",
     "PandaPickAndPlace": "pick a cube and move it to a goal on or above the table",
     "PandaStack": "stack two cubes at a goal",
+    "PandaFlip": "turn a cube to a goal orientation",
 }
 for _name, _what in _PANDA.items():
     register(_name, f"envs.panda.tasks:{_name}",

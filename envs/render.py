@@ -16,7 +16,11 @@ draws it: Fetch moves the ``target0`` sphere to the goal; HandReach moves the fi
 ``target<i>`` spheres to the goal's fingertips and the ``finger<i>`` ones to the achieved
 tips; HandManipulate puts the translucent ``target`` copy of the object at the goal pose
 (0.15 m to the side when the task ignores the position) and shows ``object_hidden``. The
-default view is gymnasium-robotics' default camera of the task.
+default view is gymnasium-robotics' default camera of the task. Jaco and Panda are drawn
+with the port's own model (Panda's with its visual-only geoms, which the simulated model
+leaves out): the goal site at the goal (Jaco, PandaReach), or panda-gym's translucent
+targets where the port's mocap bodies place them (the other Panda tasks; panda-gym's
+default view).
 
 Shapes. A state's leading axes (none for one state, ``(T,)`` for a rollout, ``(B,)`` for a
 batch of envs, ``(T, B)`` for a rollout of a batch) give the frames: :func:`render` returns
@@ -75,6 +79,8 @@ _PROBE_TIMEOUT_S = 60
 _FETCH_CAMERA = {"distance": 2.5, "azimuth": 132.0, "elevation": -14.0, "lookat": (1.3, 0.75, 0.55)}
 _HAND_CAMERA = {"distance": 0.5, "azimuth": 55.0, "elevation": -25.0, "lookat": (1.0, 0.96, 0.14)}
 _JACO_CAMERA = {"distance": 1.4, "azimuth": 150.0, "elevation": -25.0, "lookat": (0.4, 0.0, 0.1)}
+# panda-gym's default view (RobotTaskEnv: distance 1.4, yaw 45, pitch -30 at the origin)
+_PANDA_CAMERA = {"distance": 1.4, "azimuth": 135.0, "elevation": -30.0, "lookat": (0.0, 0.0, 0.0)}
 _CAMERA_KEYS = ("distance", "azimuth", "elevation", "lookat")
 _HAND_IGNORED_POSITION_SHIFT = 0.15  # manipulate.py: the target moves aside by 0.15 m in x
 
@@ -226,7 +232,8 @@ def _check_cols(cols: Any, n: int) -> int:
 def supported(env: Any) -> str:
     """Which drawing :func:`render` uses for ``env`` (an env or its class, e.g.
     ``envs.spec(name).resolve()``, so that it can be checked before building anything):
-    ``"fetch"``, ``"hand_reach"``, ``"hand_manipulate"``, ``"jaco"`` or ``"point"``.
+    ``"fetch"``, ``"hand_reach"``, ``"hand_manipulate"``, ``"jaco"``, ``"panda"`` or
+    ``"point"``.
 
     Raises:
       ValueError: for any other env, naming the supported families.
@@ -234,6 +241,7 @@ def supported(env: Any) -> str:
     from envs.fetch.base import FetchEnv
     from envs.hand.base import HandManipulateEnv, HandReachEnv
     from envs.jaco.base import JacoEnv
+    from envs.panda.base import PandaEnv
 
     cls = env if isinstance(env, type) else type(env)
     for family, kind in (
@@ -241,6 +249,7 @@ def supported(env: Any) -> str:
         (HandReachEnv, "hand_reach"),
         (HandManipulateEnv, "hand_manipulate"),
         (JacoEnv, "jaco"),
+        (PandaEnv, "panda"),
     ):
         if issubclass(cls, family):
             return kind
@@ -249,7 +258,8 @@ def supported(env: Any) -> str:
     if issubclass(cls, PointReach | PointPush):
         return "point"
     raise ValueError(
-        f"cannot render {cls.__name__}: render supports the Fetch*, Hand*, Jaco* and Point* envs"
+        f"cannot render {cls.__name__}: render supports the Fetch*, Hand*, Jaco*, Panda* and "
+        "Point* envs"
     )
 
 
@@ -267,7 +277,7 @@ def state_fields(env: Any) -> tuple[str, ...]:
 class _Scene:
     """What turns a port's state into the reference model's data (built once an env)."""
 
-    model: Any  # mujoco.MjModel of gymnasium-robotics' unedited XML, or Jaco's own (copied)
+    model: Any  # gymnasium-robotics' unedited XML's MjModel, or Jaco's / Panda's own (copied)
     base_qpos: np.ndarray  # (nq,) values of the joints the port lacks
     dst: np.ndarray  # qpos indices in the reference model ...
     src: np.ndarray  # ... filled from these of the port's qpos
@@ -343,6 +353,17 @@ def _build_scene(env: Any) -> _Scene:
         model, base = env.mj_model, env.mj_model.qpos0.copy()
         goal_sites, achieved_sites = ("goal",), ()
         camera = _JACO_CAMERA
+    elif kind == "panda":
+        from envs.panda.base import build_model
+
+        # The port's model with the geoms that collide with nothing (the links' meshes, the
+        # ghost targets at the port's mocap), which the simulated one leaves out.
+        model = build_model(env.scene, env.config, visual=True)
+        base = model.qpos0.copy()
+        goal_sites, achieved_sites = ("goal",) if not env.scene.objects else (), ()
+        if env.scene.objects:
+            model.site_rgba[assets.element_id(model, "site", "goal"), 3] = 0.0
+        camera = _PANDA_CAMERA
     elif kind == "fetch":
         from envs.fetch.base import settle_reference
 
@@ -570,8 +591,8 @@ def render(
     """Pictures of env states, the goal drawn as gymnasium-robotics draws it.
 
     Args:
-      env: the env the states are of: a Fetch*, Hand* or Jaco* port (any of their registered
-        names, Dense variants and ``impl`` included) or a Point* toy.
+      env: the env the states are of: a Fetch*, Hand*, Jaco* or Panda* port (any of their
+        registered names, Dense variants and ``impl`` included) or a Point* toy.
       states: one ``State`` or a pytree of them with leading axes (a rollout ``(T,)``, a
         batch ``(B,)``, or both ``(T, B)``), e.g. ``jax.vmap(env.reset)(keys)``; anything
         with ``.obs`` and the ``.pipeline_state`` attributes of :func:`state_fields` will do.

@@ -1,16 +1,19 @@
 """The Panda tasks (envs.panda) against panda-gym 3.0.7 on PyBullet: the arm's kinematics,
-inertia and inverse kinematics; rewards and success on the same goal pairs; the reset
-distributions; the observation of the same state; the end effector's trajectory under the
-same actions (slow); bad options refused."""
+inertia and inverse kinematics; the motors' torques in the same states; rewards and success
+on the same goal pairs; the reset distributions; the observation of the same state; the end
+effector's trajectory under the same actions (slow); bad options refused. The motor solve
+against a bounded least-squares solve, and MJX's step against C MuJoCo's (slow)."""
 
 from __future__ import annotations
+
+from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
 import mujoco
 import numpy as np
 import pytest
-from scipy import stats
+from scipy import linalg, optimize, stats
 
 import envs
 from envs.panda import base as panda
@@ -20,15 +23,32 @@ gym = pytest.importorskip("gymnasium")
 pytest.importorskip("panda_gym")
 pybullet = pytest.importorskip("pybullet")
 
-TASKS = ("Reach", "Push", "Slide", "PickAndPlace", "Stack")
+TASKS = ("Reach", "Push", "Slide", "PickAndPlace", "Stack", "Flip")
 ARM = [0, 1, 2, 3, 4, 5, 6]  # PyBullet's joint indices of the arm
 FINGERS = [9, 10]
+
+
+def _make_reference(name):
+    if name != "Flip":
+        return gym.make(f"Panda{name}-v3").unwrapped
+    from unittest import mock
+
+    from panda_gym.pybullet import PyBullet
+
+    create_box = PyBullet.create_box
+
+    def untextured(self, *args, texture=None, **kwargs):
+        return create_box(self, *args, **kwargs)
+
+    # panda-gym 3.0.7's wheel lacks colored_cube.png, the Flip cube's (visual) texture
+    with mock.patch.object(PyBullet, "create_box", untextured):
+        return gym.make("PandaFlip-v3").unwrapped
 
 
 @pytest.fixture(scope="module")
 def reference():
     """panda-gym's envs by task name (one PyBullet client each, built once)."""
-    made = {name: gym.make(f"Panda{name}-v3").unwrapped for name in TASKS}
+    made = {name: _make_reference(name) for name in TASKS}
     yield made
     for env in made.values():
         env.close()
@@ -58,9 +78,128 @@ def test_inertia_is_pybullets(reference, ours):
         name = client.getJointInfo(body, link)[12].decode()
         b = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, name)
         assert m.body_mass[b] == pytest.approx(info[0], abs=1e-9), name
+        np.testing.assert_allclose(m.body_inertia[b], info[2], rtol=1e-3, err_msg=name)
         if info[0] > 0:
-            np.testing.assert_allclose(m.body_inertia[b], info[2], rtol=1e-3, err_msg=name)
             np.testing.assert_allclose(m.body_ipos[b], info[3], atol=1e-9, err_msg=name)
+
+
+def test_arm_inertia_is_c_mujocos_mass_matrix(ours):
+    env = ours["Push"]
+    m, d = env.mj_model, mujoco.MjData(env.mj_model)
+    rng = np.random.default_rng(2)
+    full = np.zeros((m.nv, m.nv))
+    for _ in range(5):
+        d.qpos[:9] = (
+            np.asarray(panda.NEUTRAL) + np.r_[rng.normal(0, 0.5, 7), rng.uniform(0, 0.04, 2)]
+        )
+        mujoco.mj_forward(m, d)
+        mujoco.mj_fullM(m, d, full)
+        dofs = env.motors.dofs
+        got = panda.arm_inertia(env.motors, _CData.of(d))
+        np.testing.assert_allclose(got, full[np.ix_(dofs, dofs)], atol=1e-5)
+
+
+def _box_lstsq(a, b, bound):
+    """The minimiser of x^T a x / 2 - b^T x over |x_i| <= bound_i, by scipy: with a = L L^T
+    it is the bounded least-squares solution of L^T x = L^-1 b."""
+    chol = np.linalg.cholesky(a)
+    rhs = linalg.solve_triangular(chol, b, lower=True)
+    return optimize.lsq_linear(chol.T, rhs, bounds=(-bound, bound), tol=1e-12).x
+
+
+def test_box_pgs_matches_a_bounded_least_squares_solve():
+    rng = np.random.default_rng(3)
+    solve = jax.jit(lambda a, b, bound: panda.box_pgs(a, b, bound, sweeps=300))
+    saturated = free = 0
+    for _ in range(20):
+        q, _ = np.linalg.qr(rng.normal(size=(9, 9)))
+        a = q @ np.diag(rng.uniform(0.2, 5.0, 9)) @ q.T
+        b = rng.normal(0, 1, 9)
+        bound = rng.uniform(0.05, 0.5, 9)
+        expected = _box_lstsq(a, b, bound)
+        got = np.asarray(solve(*(jnp.asarray(x, jnp.float32) for x in (a, b, bound))))
+        np.testing.assert_allclose(got, expected, atol=1e-4)
+        at_bound = np.isclose(np.abs(expected), bound, atol=1e-6)
+        saturated, free = saturated + at_bound.sum(), free + (~at_bound).sum()
+    assert saturated > 20 and free > 20  # both kinds of rows exercised
+
+
+def test_motors_move_the_joints_as_pybullets_from_the_same_states(reference, ours):
+    """From PyBullet's states over two env steps of Reach (the arm in free motion, several
+    motors at their force limits): one physics step of the port, its motor torques then
+    ``mj_step``, gives the joint velocities of PyBullet's step. (Not the torques themselves:
+    where joints 1 and 3 are nearly aligned, torques 10 N m apart move them alike, and
+    Bullet's Gauss-Seidel leaves a different split there.)"""
+    ref, env = reference["Reach"], ours["Reach"]
+    ref.reset(seed=0)
+    client, body = ref.sim.physics_client, ref.sim._bodies_idx["panda"]
+    m, d = env.mj_model, mujoco.MjData(env.mj_model)
+    torques = jax.jit(lambda data, t: panda.motor_torques(env.motors, data, t, 0.002))
+    joints, force = ARM + FINGERS, list(panda.JOINT_FORCES)
+    saturated, errors = 0, []
+    for a in ([0.3, -0.5, -0.9], [-1.0, 0.6, 0.8]):
+        target = ref.robot.inverse_kinematics(11, ref.robot.get_ee_position() + 0.05 * np.array(a),
+                                              np.array([1.0, 0.0, 0.0, 0.0]))  # fmt: skip
+        target = np.r_[target[:7], 0.0, 0.0]
+        for _ in range(ref.sim.n_substeps):
+            states = client.getJointStates(body, joints)
+            d.qpos[:9], d.qvel[:9] = [s[0] for s in states], [s[1] for s in states]
+            mujoco.mj_forward(m, d)
+            d.ctrl[:] = np.asarray(torques(_CData.of(d), jnp.asarray(target, jnp.float32)))
+            mujoco.mj_step(m, d)
+            client.setJointMotorControlArray(body, joints, controlMode=pybullet.POSITION_CONTROL,
+                                             targetPositions=target, forces=force)  # fmt: skip
+            client.stepSimulation()
+            states = client.getJointStates(body, joints)
+            errors.append(np.abs(d.qvel[:9] - [s[1] for s in states]).max())
+            saturated += np.sum(np.isclose(np.abs([s[3] for s in states[:7]]), force[:7]))
+    assert max(errors) < 0.05, max(errors)
+    assert saturated > 20
+
+
+class _CData(NamedTuple):
+    """The fields of a C ``MjData`` that :func:`envs.panda.base.motor_torques` reads."""
+
+    qpos: jax.Array
+    qvel: jax.Array
+    cdof: jax.Array
+    xipos: jax.Array
+    ximat: jax.Array
+    subtree_com: jax.Array
+    qfrc_bias: jax.Array
+    qfrc_passive: jax.Array
+
+    @classmethod
+    def of(cls, d):
+        return cls(*(jnp.asarray(getattr(d, name), jnp.float32) for name in cls._fields))
+
+
+def _box_pgs_numpy(a, b, bound, sweeps):
+    x = np.zeros_like(b)
+    for _ in range(sweeps):
+        for i in range(len(b)):
+            x[i] = np.clip(x[i] + (b[i] - a[i] @ x) / a[i, i], -bound[i], bound[i])
+    return x
+
+
+def _c_env_step(env, m, d, target):
+    """One env step of C MuJoCo (float64) the way ``PandaEnv.step`` takes it: the kinematics
+    and mass matrix of ``d.qpos`` (``_kinematics``), then ``n_substeps`` of ``mj_step`` with
+    Bullet's motor torques towards ``target`` from the data the last step left (M from
+    C's ``mj_fullM``, the free acceleration from ``qfrc_bias``, a NumPy Gauss-Seidel)."""
+    mo, dt = env.motors, m.opt.timestep
+    mujoco.mj_kinematics(m, d)
+    mujoco.mj_comPos(m, d)
+    mujoco.mj_makeM(m, d)
+    full = np.zeros((m.nv, m.nv))
+    for _ in range(env.config.n_substeps):
+        mujoco.mj_fullM(m, d, full)
+        inv_m = np.linalg.inv(full[np.ix_(mo.dofs, mo.dofs)])
+        free = (d.qfrc_passive - d.qfrc_bias)[mo.dofs]
+        v_star = panda.BULLET_MOTOR_KP * (target - d.qpos[mo.qpos]) / dt
+        rhs = v_star - d.qvel[mo.dofs] - dt * inv_m @ free
+        d.ctrl[:] = _box_pgs_numpy(inv_m, rhs, mo.force * dt, panda.MOTOR_SWEEPS) / dt
+        mujoco.mj_step(m, d)
 
 
 def test_forward_kinematics_and_ik_are_pybullets(reference, ours):
@@ -111,22 +250,41 @@ def test_reward_and_success_are_panda_gyms(reference, name, dense):
     env = envs.make(f"Panda{name}" + ("Dense" if dense else ""))
     rng = np.random.default_rng(1)
     n, k = 256, env.goal_size
-    desired = rng.uniform(-0.2, 0.2, (n, k))
-    direction = rng.normal(size=(n, k))
-    radius = rng.uniform(0, 2 * env.threshold, (n, 1))  # half inside the threshold
-    achieved = desired + radius * direction / np.linalg.norm(direction, axis=1, keepdims=True)
+    if name == "Flip":
+        achieved, desired = _quat_pairs(rng, n, env.threshold)
+    else:
+        desired = rng.uniform(-0.2, 0.2, (n, k))
+        direction = rng.normal(size=(n, k))
+        radius = rng.uniform(0, 2 * env.threshold, (n, 1))  # half inside the threshold
+        achieved = desired + radius * direction / np.linalg.norm(direction, axis=1, keepdims=True)
+    # one pair a call: Flip's angle_distance (np.inner) gives all pairs' values for a batch
     ref.task.reward_type = "dense" if dense else "sparse"
     try:
-        expected = ref.task.compute_reward(achieved, desired, {})
+        expected = np.array(
+            [ref.task.compute_reward(a, d, {}) for a, d in zip(achieved, desired, strict=True)]
+        )
     finally:
         ref.task.reward_type = "sparse"
     got = env.compute_reward(jnp.asarray(achieved, jnp.float32), jnp.asarray(desired, jnp.float32))
     np.testing.assert_allclose(got, expected, atol=1e-6)
-    success = ref.task.is_success(achieved, desired)
+    success = np.array([ref.task.is_success(a, d) for a, d in zip(achieved, desired, strict=True)])
     np.testing.assert_array_equal(
         env.compute_success(jnp.asarray(achieved), jnp.asarray(desired)), success.astype(float)
     )
     assert 0.2 < success.mean() < 0.9  # both outcomes exercised
+
+
+def _quat_pairs(rng, n, threshold):
+    """``(achieved, desired)`` unit quaternions ``(x, y, z, w)``, either sign, the achieved
+    turned from the desired by up to twice the angle of Flip's threshold."""
+    from scipy.spatial.transform import Rotation
+
+    desired = Rotation.random(n, random_state=rng)
+    axis = rng.normal(size=(n, 3))
+    angle = rng.uniform(0, 4 * np.arcsin(np.sqrt(threshold)), (n, 1))  # d = sin^2(angle / 2)
+    turn = Rotation.from_rotvec(angle * axis / np.linalg.norm(axis, axis=1, keepdims=True))
+    sign = rng.choice([-1.0, 1.0], (n, 1))
+    return sign * (desired * turn).as_quat(), desired.as_quat()
 
 
 def _reference_resets(ref, name, n):
@@ -134,7 +292,9 @@ def _reference_resets(ref, name, n):
     for seed in range(n):
         obs, _ = ref.reset(seed=seed)
         parts = [obs["desired_goal"]]
-        if name != "Reach":
+        if name == "Flip":  # the achieved goal is the cube's (unturned) orientation
+            parts.insert(0, obs["observation"][7:10])
+        elif name != "Reach":
             parts.insert(0, obs["achieved_goal"])
         out.append(np.concatenate(parts))
     return np.array(out)
@@ -168,7 +328,8 @@ def test_same_state_same_observation(reference, ours, name):
         task += list(sim.get_base_position(o)[:2])
     goal = obs["desired_goal"]
     task += {"Reach": list(goal), "Push": list(goal[:2]), "Slide": list(goal[:2]),
-             "PickAndPlace": list(goal), "Stack": list(goal[:2])}[name]  # fmt: skip
+             "PickAndPlace": list(goal), "Stack": list(goal[:2]),
+             "Flip": list(goal)}[name]  # fmt: skip
     state = env.reset(jax.random.PRNGKey(0), jnp.asarray(task, jnp.float32))
     for key in ("observation", "achieved_goal", "desired_goal"):
         np.testing.assert_allclose(state.obs[key], obs[key], atol=2e-6, err_msg=key)
@@ -187,8 +348,9 @@ def test_bad_options_are_refused():
 @pytest.mark.slow
 def test_end_effector_follows_pybullets_under_the_same_actions(reference):
     """50 random actions in PandaReach from the same start, C MuJoCo stepping the port's
-    model with the port's joint targets: the end effector stays within 10 cm of PyBullet's
-    (different engines and motor models: this bounds the difference, it is not zero)."""
+    model with the port's joint targets and motors: the end effector stays within 4 cm of
+    PyBullet's, 1.2 cm on average (measured 2.3 and 0.8: the motors agree, the contacts of
+    the fingers with the table and the engines' integration do not exactly)."""
     ref, env = reference["Reach"], envs.make("PandaReach")
     _obs, _ = ref.reset(seed=0)
     m, d = env.mj_model, mujoco.MjData(env.mj_model)
@@ -203,11 +365,11 @@ def test_end_effector_follows_pybullets_under_the_same_actions(reference):
         before = d.xpos[body].copy()
         ref.step(a)
         q, v = jnp.asarray(d.qpos, jnp.float32), jnp.asarray(d.qvel, jnp.float32)
-        d.ctrl[:] = np.asarray(targets(q, v, jnp.asarray(a)))
-        mujoco.mj_step(m, d, nstep=env.config.n_substeps)
+        _c_env_step(env, m, d, np.asarray(targets(q, v, jnp.asarray(a)), np.float64))
         errors.append(np.linalg.norm(d.xpos[body] - ref.robot.get_ee_position()))
         moved.append(np.linalg.norm(d.xpos[body] - before))
-    assert max(errors) < 0.1, max(errors)
+    assert max(errors) < 0.04, max(errors)
+    assert np.mean(errors) < 0.012, np.mean(errors)
     assert np.mean(moved) > 0.02  # the arm did move (about 0.05 m commanded a step)
 
 
@@ -231,10 +393,9 @@ def test_mjx_step_does_not_retrace_and_matches_c_mujoco():
     d.qpos[:] = np.asarray(state.pipeline_state.qpos)
     mujoco.mj_forward(m, d)
     for a in ([1.0, 0.0, -1.0], [0.0, -1.0, 0.5], [-1.0, 1.0, 1.0]):
-        ctrl = np.asarray(env.targets(state.pipeline_state, jnp.asarray(a)))
+        target = np.asarray(env.targets(state.pipeline_state, jnp.asarray(a)), np.float64)
         state = step(state, jnp.asarray(a, jnp.float32))
-        d.ctrl[:] = ctrl
-        mujoco.mj_step(m, d, nstep=env.config.n_substeps)
+        _c_env_step(env, m, d, target)
         np.testing.assert_allclose(state.pipeline_state.qpos[:9], d.qpos[:9], atol=2e-3)
     assert len(traces) == 1
     assert state.obs["observation"].shape == (env.observation_size,)

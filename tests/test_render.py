@@ -314,3 +314,35 @@ def test_jaco_is_drawn_with_its_goal_marker(gl):
     ya, xa = np.argwhere(_red(a) & changed).mean(0)
     yb, xb = np.argwhere(_red(b) & changed).mean(0)
     assert np.hypot(ya - yb, xa - xb) > 3
+
+
+def test_panda_is_drawn_with_its_goal(gl):
+    """PandaReach's goal site and PandaFlip's target cube (the port's mocap) move with the
+    goal; the arm, table and cube are drawn from the port's own model."""
+    assert render.supported(envs.spec("PandaFlipDense").resolve()) == "panda"
+    for name, goals in (
+        ("PandaReach", ([0.05, 0.0, 0.15], [-0.1, 0.12, 0.05])),
+        ("PandaFlip", ([0.0, 0.0, 0.0, 1.0], [0.3827, 0.0, 0.0, 0.9239])),  # 45 degrees about x
+    ):
+        env = envs.make(name)
+        m = env.mj_model
+        d = mujoco.MjData(m)
+        d.qpos[:] = env._home
+        pictures = []
+        for goal in goals:
+            if name == "PandaFlip":  # the target cube turned to the goal, w first
+                d.mocap_pos[0], d.mocap_quat[0] = [0.0, 0.0, 0.06], np.roll(goal, 1)
+            mujoco.mj_kinematics(m, d)
+            data = mjx.put_data(m, d)  # the home pose; no MJX program to compile
+            obs = {
+                "observation": np.zeros(env.observation_size),
+                "achieved_goal": np.zeros(env.goal_size),
+                "desired_goal": np.asarray(goal),
+            }
+            pictures.append(
+                render.render(env, State(data, obs, 0.0, 0.0, {}, {}), width=240, height=240)[0]
+            )
+        a, b = pictures
+        assert a.std() > 20 and len(np.unique(a.reshape(-1, 3), axis=0)) > 100, name
+        changed = np.any(a != b, axis=-1)
+        assert 10 < changed.sum() < 0.05 * changed.size, name  # only the goal's marker moved

@@ -9,18 +9,21 @@ importer with the base at panda-gym's ``(-0.6, 0, 0)`` and edited by :func:`buil
    link says ``0.1 I``) unless ``URDF_USE_INERTIA_FROM_FILE`` is passed, which panda-gym
    does not: each link gets the inertia of a solid box of its URDF mass spanning its
    collision mesh's bounding box plus Bullet's 4 mm collision margin on each side, at the
-   URDF's inertial origin (``tests/test_panda.py`` checks the values against
-   ``pybullet.getDynamicsInfo``).
+   URDF's inertial origin; a massless link (``panda_link8``, the grasp target) gets none
+   (``tests/test_panda.py`` checks the values against ``pybullet.getDynamicsInfo``).
 2. PyBullet's position motors (``POSITION_CONTROL``, panda-gym's forces: 87 N m on joints
-   1-4, 12 on joint 5, 120 on joints 6-7, 170 N on each finger). Bullet's motor is a
-   velocity constraint: each substep it drives the joint velocity to
-   ``kp (q* - q) / dt`` with ``kp = 0.1`` (its velocity gain ``kd = 1`` cancels the current
-   velocity), within the force limit, solving all the arm's motors together. A MuJoCo
-   position servo of stiffness ``0.1 / dt * kv`` and damping ``kv`` limited to the motor
-   force has that velocity as its fixed point; :data:`SERVO_KV` was chosen by the
-   end-effector trajectories it gives against PyBullet's. While the limit binds, C MuJoCo
-   leaves a clamped servo's damping out of implicit integration and MJX's JAX code keeps
-   it, so the model integrates with Euler (edit 6), where the two agree.
+   1-4, 12 on joint 5, 120 on joints 6-7, 170 N on each finger; the URDF's effort limits,
+   12 N m on joints 6-7 and 20 N on the fingers, bound nothing in PyBullet and are
+   dropped). Bullet's motor (``btMultiBodyJointMotor``) is a velocity constraint: each
+   substep it drives the joint velocity to ``kp (q* - q) / dt`` with ``kp = 0.1`` (its
+   velocity gain ``kd = 1`` cancels the current velocity) by an impulse within ``force
+   dt``, all the arm's motors solved together by projected Gauss-Seidel. The port solves
+   the same box-constrained problem before each physics step (:func:`motor_torques`: the
+   9 dofs' inertia and free acceleration from the last step's data, :func:`box_pgs` with
+   PyBullet's 50 sweeps) and applies the impulses as torques of joint motor actuators
+   (``ctrl`` in N m and N) for that step; from PyBullet's states a physics step gives
+   PyBullet's joint velocities to 0.03 rad/s. Rigid, not a servo: no stiffness or damping
+   for an integrator to treat, so C MuJoCo and MJX step it alike.
 3. Collisions: the links' meshes are visual only (MJX's mesh colliders cost a convex-hull
    search per pair); the hand and each finger collide as the box of their collision mesh's
    bounds. PyBullet collides the convex hulls of all links; in panda-gym's tasks the arm
@@ -38,11 +41,19 @@ importer with the base at panda-gym's ``(-0.6, 0, 0)`` and edited by :func:`buil
    cylinder-box collider), and the targets as
    mocap bodies with visual geoms only (panda-gym's ghost bodies); a ``goal`` site for
    :mod:`envs.render`.
-6. Time: PyBullet's 2 ms step, 20 substeps an env step (0.04 s), integrator Euler.
+6. Time: PyBullet's 2 ms step, 20 substeps an env step (0.04 s), integrator Euler
+   (Bullet's semi-implicit step; the model has no damping, so implicitfast would add
+   nothing).
+7. Joint limits and contacts near rigid, as Bullet's (its limits and contacts are hard
+   constraints): ``solref`` of two physics steps (MuJoCo's stiffest stable time constant)
+   and ``solimp`` up to 0.99 on every joint limit and colliding geom. At MuJoCo's defaults
+   (0.02 s, 0.95) the 170 N finger motors open the fingers to 0.15 m past their 0.08 m
+   limit and close them to 1.2 cm on a 4 cm cube.
 
 Not matched (different physics engines): Bullet's link damping (0.04 on every link's
-velocity), its iterative constraint solver and contact model; trajectories agree within the
-tolerances ``tests/test_panda.py`` measures.
+velocity), its contact model, and its solving of the motors together with the contacts and
+joint limits (MuJoCo's constraint solver acts on the motors' torques after them); the
+end-effector trajectories agree within the tolerances ``tests/test_panda.py`` measures.
 
 The controller follows ``panda_gym.envs.robots.panda.Panda.set_action``: the action is
 clipped to ``[-1, 1]``; ``"ee"`` control moves the end-effector target by ``0.05 a[:3]`` m
@@ -89,13 +100,20 @@ __all__ = [
     "CONTROLS",
     "FINGER_JOINTS",
     "JOINT_FORCES",
+    "MOTOR_SWEEPS",
     "NEUTRAL",
+    "Motors",
     "PandaConfig",
     "PandaEnv",
     "PandaScene",
+    "arm_inertia",
+    "box_pgs",
     "build_model",
+    "motor_torques",
+    "motors",
     "panda_dir",
     "quat_to_euler",
+    "weight_torques",
 ]
 
 ARM_JOINTS = tuple(f"panda_joint{i}" for i in range(1, 8))
@@ -110,10 +128,9 @@ EE_BODY = "panda_grasptarget"
 EE_DOWN = (0.0, 1.0, 0.0, 0.0)
 """The IK's target orientation, w first: panda-gym's ``(x, y, z, w) = (1, 0, 0, 0)``."""
 CONTROLS = ("ee", "joints")
-SERVO_KV = 300.0
-"""Damping of the arm's position servos (N m s; the fingers' a tenth), stiffness
-``0.1 / timestep * SERVO_KV``: of 30, 100, 300 and 1,000, the value whose end-effector
-trajectory under 50 random actions stays closest to PyBullet's on average."""
+MOTOR_SWEEPS = 50
+"""Projected Gauss-Seidel sweeps of the motor solve (:func:`box_pgs`): PyBullet's
+``numSolverIterations``."""
 PUCK_SIDES = 32
 """Sides of the prism mesh that stands in for Slide's cylinder puck."""
 BULLET_MOTOR_KP = 0.1  # pybullet's default positionGain
@@ -222,8 +239,12 @@ def _mesh_bounds(compiled: mujoco.MjModel, gid: int) -> tuple[np.ndarray, np.nda
     return verts.min(0), verts.max(0)
 
 
-def build_model(scene: PandaScene, config: PandaConfig) -> mujoco.MjModel:
-    """The MJX-ready model of ``scene`` (the edits of the module docstring)."""
+def build_model(scene: PandaScene, config: PandaConfig, visual: bool = False) -> mujoco.MjModel:
+    """The MJX-ready model of ``scene`` (the edits of the module docstring).
+
+    With ``visual`` the geoms that collide with nothing (the links' meshes, the targets)
+    are kept, for :mod:`envs.render`; the simulated model leaves them out (MuJoCo's
+    ``discardvisual``), which changes no body, joint or dynamics."""
     spec = _urdf_spec()
     spec.worldbody.first_body().pos = BASE
     compiled = spec.compile()
@@ -258,13 +279,16 @@ def build_model(scene: PandaScene, config: PandaConfig) -> mujoco.MjModel:
                        size=(hi - lo) / 2, mass=0.0, group=3, contype=_ROBOT_BITS[0],
                        conaffinity=_ROBOT_BITS[1],
                        friction=[0.5 if "finger" in body else 0.25, 0.005, 0.0001])  # fmt: skip
+    for b in spec.bodies:  # 1. Bullet gives a massless link no inertia (the URDF says 0.1 I)
+        if b.name != "world" and b.mass == 0:
+            b.explicitinertial, b.inertia, b.fullinertia = True, [0.0] * 3, [np.nan] * 6
+    for joint in spec.joints:  # 2. the URDF's efforts bound nothing in PyBullet
+        joint.actfrclimited = mujoco.mjtLimited.mjLIMITED_FALSE
     for name, force in zip((*ARM_JOINTS, *FINGER_JOINTS), JOINT_FORCES, strict=True):
-        kv = SERVO_KV if name in ARM_JOINTS else SERVO_KV / 10
-        kp = BULLET_MOTOR_KP / config.timestep * kv
         spec.add_actuator(name=name, target=name, trntype=mujoco.mjtTrn.mjTRN_JOINT,
-                          gaintype=mujoco.mjtGain.mjGAIN_FIXED, gainprm=[kp] + [0] * 9,
-                          biastype=mujoco.mjtBias.mjBIAS_AFFINE, biasprm=[0, -kp, -kv] + [0] * 7,
-                          forcelimited=True, forcerange=[-force, force])  # fmt: skip
+                          gaintype=mujoco.mjtGain.mjGAIN_FIXED, gainprm=[1.0] + [0] * 9,
+                          biastype=mujoco.mjtBias.mjBIAS_NONE, ctrllimited=True,
+                          ctrlrange=[-force, force])  # fmt: skip
     world = spec.worldbody
     world.add_geom(name="plane", type=mujoco.mjtGeom.mjGEOM_BOX, size=[3.0, 3.0, 0.01],
                    pos=[0, 0, -0.41], rgba=[0.15, 0.15, 0.15, 1], contype=_TABLE_BITS[0],
@@ -297,9 +321,18 @@ def build_model(scene: PandaScene, config: PandaConfig) -> mujoco.MjModel:
         target.add_geom(type=shape, size=size, rgba=[0.1, 0.9, 0.1, 0.3], contype=0,
                         conaffinity=0)  # fmt: skip
     assets.zero_margins(spec)
-    # Euler: no implicit actuator damping, which C MuJoCo and MJX treat differently for a
-    # clamped servo (see the module docstring)
+    # 7. near-rigid joint limits and contacts, as Bullet's: at MuJoCo's default softness
+    # the 170 N finger motors push 3 cm through the limits and into a grasped cube
+    stiff_ref, stiff_imp = [2 * config.timestep, 1.0], [0.9, 0.99, 0.001, 0.5, 2.0]
+    for joint in spec.joints:
+        joint.solref_limit, joint.solimp_limit = stiff_ref, stiff_imp
+    for geom in spec.geoms:
+        if geom.contype or geom.conaffinity:
+            geom.solref, geom.solimp = stiff_ref, stiff_imp
+    # Euler: Bullet's semi-implicit step, and with no damping in the model C MuJoCo and MJX
+    # integrate it alike
     assets.set_physics(spec, config, integrator=mujoco.mjtIntegrator.mjINT_EULER)
+    spec.compiler.discardvisual = not visual
     return spec.compile()
 
 
@@ -319,6 +352,145 @@ def quat_to_euler(q: jax.Array) -> jax.Array:
     pitch = jnp.arcsin(jnp.clip(2 * (w * y - z * x), -1.0, 1.0))
     yaw = jnp.arctan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
     return jnp.stack([roll, pitch, yaw])
+
+
+class Motors(NamedTuple):
+    """The model constants of the motor solve (:func:`motors`), over the motors' dofs."""
+
+    qpos: np.ndarray  # (k,) the motor joints' qpos addresses
+    dofs: np.ndarray  # (k,) their dof addresses
+    bodies: np.ndarray  # (b,) the bodies with mass those dofs move
+    root: int  # the bodies' tree root: cdof's linear part is at its subtree_com
+    moves: np.ndarray  # (b, k) 1.0 where the dof is on the body's path to the root
+    mass: np.ndarray  # (b,)
+    inertia: np.ndarray  # (b, 3) principal moments, axes ximat's columns
+    force: np.ndarray  # (k,) the motor forces (N m, N)
+
+
+def motors(m: mujoco.MjModel, joints: tuple[str, ...], forces: tuple[float, ...]) -> Motors:
+    """The :class:`Motors` of single-dof ``joints`` of one tree of ``m``, with ``forces``."""
+    jid = [mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, n) for n in joints]
+    dofs = np.array([m.jnt_dofadr[j] for j in jid])
+    root = int(m.body_rootid[m.dof_bodyid[dofs[0]]])
+    bodies, moves = [], []
+    for b in range(1, m.nbody):
+        if m.body_rootid[b] != root or m.body_mass[b] == 0:
+            continue
+        path, a = set(), b
+        while a != 0:
+            path.add(a)
+            a = int(m.body_parentid[a])
+        row = np.array([float(m.dof_bodyid[v] in path) for v in dofs])
+        if row.any():
+            bodies.append(b)
+            moves.append(row)
+    bodies = np.array(bodies)
+    return Motors(np.array([m.jnt_qposadr[j] for j in jid]), dofs, bodies, root,
+                  np.array(moves), m.body_mass[bodies].copy(), m.body_inertia[bodies].copy(),
+                  np.asarray(forces, np.float64))  # fmt: skip
+
+
+def arm_inertia(mo: Motors, d: mjx.Data) -> jax.Array:
+    """The joint-space inertia matrix ``M`` (k x k) of the motor dofs at ``d``'s kinematics.
+
+    ``M = sum_b m_b Jp_b^T Jp_b + Jr_b^T R_b I_b R_b^T Jr_b`` over the bodies the dofs move,
+    with each body's Jacobians at its centre of mass (``mjx.jac``'s, from ``cdof`` and
+    ``subtree_com``) and ``R_b`` its inertial frame (``ximat``): public ``mjx.Data`` fields
+    only, so it works on MJX's JAX code and on MuJoCo Warp. Equals C MuJoCo's ``mj_fullM``
+    block of those dofs (the arm has no armature).
+    """
+    jp, jr = _com_jacobians(mo, d)
+    rot = d.ximat[mo.bodies].reshape(-1, 3, 3)
+    inertia = jnp.einsum("bij,bj,bkj->bik", rot, jnp.asarray(mo.inertia, jp.dtype), rot)
+    mass = jnp.asarray(mo.mass, jp.dtype)
+    return jnp.einsum("b,bni,bmi->nm", mass, jp, jp) + jnp.einsum(
+        "bni,bij,bmj->nm", jr, inertia, jr
+    )
+
+
+def _com_jacobians(mo: Motors, d: mjx.Data) -> tuple[jax.Array, jax.Array]:
+    """(b, k, 3) linear and angular Jacobians of the motors' bodies at their centres of mass."""
+    cdof = d.cdof[mo.dofs]  # (k, 6): angular, then linear at the root's subtree_com
+    ang, lin = cdof[:, :3], cdof[:, 3:]
+    off = d.xipos[mo.bodies] - d.subtree_com[mo.root]
+    moves = jnp.asarray(mo.moves, cdof.dtype)[:, :, None]
+    return moves * (lin[None] + jnp.cross(ang[None], off[:, None])), moves * ang[None]
+
+
+def weight_torques(mo: Motors, d: mjx.Data, gravity: jax.Array) -> jax.Array:
+    """(k,) the motor dofs' ``qfrc_bias`` at rest (their bodies' weight, ``-sum_b m_b Jp_b^T
+    g``) at ``d``'s kinematics."""
+    jp, _ = _com_jacobians(mo, d)
+    return -jnp.einsum("b,bni,i->n", jnp.asarray(mo.mass, jp.dtype), jp, gravity)
+
+
+def box_pgs(a: jax.Array, b: jax.Array, bound: jax.Array, sweeps: int = MOTOR_SWEEPS):
+    """Projected Gauss-Seidel for ``a x = b`` within ``|x_i| <= bound_i``, from ``x = 0``.
+
+    Row by row, ``x_i <- clip(x_i + (b_i - a_i . x) / a_ii, -bound_i, bound_i)``, ``sweeps``
+    times: Bullet's solver for its joint-motor rows (``btMultiBodyJointMotor``, rows in joint
+    order, no warm start). For symmetric positive definite ``a`` it converges to the
+    minimiser of ``x^T a x / 2 - b^T x`` over the box.
+
+    Args:
+      a: (k, k) symmetric positive definite.
+      b: (k,) right-hand side.
+      bound: (k,) non-negative bounds.
+      sweeps: passes over the rows (static).
+
+    Returns:
+      (k,) the solution ``x``.
+    """
+    n = b.shape[-1]
+    # scalars, not vectors: the sweep is elementwise arithmetic that XLA fuses into one loop
+    rows = [[a[i, j] for j in range(n)] for i in range(n)]
+    inv_diag = [1.0 / a[i, i] for i in range(n)]
+    bounds = [bound[i] for i in range(n)]
+
+    def sweep(_, x):
+        x = list(x)
+        for i in range(n):
+            r = b[i] - sum(rows[i][j] * x[j] for j in range(n))
+            x[i] = jnp.clip(x[i] + r * inv_diag[i], -bounds[i], bounds[i])
+        return tuple(x)
+
+    x = jax.lax.fori_loop(0, sweeps, sweep, tuple(jnp.zeros_like(b[i]) for i in range(n)))
+    return jnp.stack(x)
+
+
+def motor_torques(
+    mo: Motors, d: mjx.Data, target: jax.Array, dt: float, sweeps: int = MOTOR_SWEEPS
+) -> jax.Array:
+    """The torques of Bullet's position motors over the next physics step of ``d``.
+
+    Bullet's ``btMultiBodyJointMotor`` (``POSITION_CONTROL``, position gain ``kp = 0.1``,
+    velocity gain ``kd = 1``) is a velocity constraint per joint: over a step of ``dt`` the
+    joint velocity goes to ``v* = kp (q* - q) / dt`` with an impulse ``|lambda_i| <=
+    force_i dt``, all motors solved together by projected Gauss-Seidel. Here: ``v + dt a +
+    M^-1 lambda = v*`` with ``M`` the motor dofs' inertia (:func:`arm_inertia`), ``a =
+    M^-1 (qfrc_passive - qfrc_bias)`` their free acceleration, ``lambda`` by
+    :func:`box_pgs`; the torque ``lambda / dt`` applied for the step gives that velocity.
+
+    ``d`` holds the previous physics step's dynamics: ``mjx.step`` leaves the kinematics,
+    ``qfrc_bias`` and ``qfrc_passive`` of the state it started from, one step (2 ms) before
+    ``d.qpos``; the motor re-aims at ``v*`` every step, so the lag does not accumulate.
+
+    Args:
+      mo: the motors (:func:`motors`).
+      d: the data (kinematics and dynamics as the last ``mjx.step`` or forward left them).
+      target: (k,) the joint targets ``q*``.
+      dt: the physics step (s).
+      sweeps: :func:`box_pgs` sweeps.
+
+    Returns:
+      (k,) the joint torques (N m, N), within the motor forces.
+    """
+    inv_m = jnp.linalg.inv(arm_inertia(mo, d))
+    free = d.qfrc_passive[mo.dofs] - d.qfrc_bias[mo.dofs]
+    v_star = BULLET_MOTOR_KP * (target - d.qpos[mo.qpos]) / dt
+    rhs = v_star - d.qvel[mo.dofs] - dt * inv_m @ free
+    impulse = box_pgs(inv_m, rhs, jnp.asarray(mo.force * dt, rhs.dtype), sweeps)
+    return impulse / dt
 
 
 class PandaEnv(MjxGoalEnv):
@@ -348,12 +520,18 @@ class PandaEnv(MjxGoalEnv):
             for o in self.scene.objects
         ]
         self.chain = ik.chain(m, EE_BODY)
+        self.motors = motors(m, (*ARM_JOINTS, *FINGER_JOINTS), JOINT_FORCES)
         home = m.qpos0.copy()
         home[np.r_[self._arm_q, self._finger_q]] = NEUTRAL
         self._home = home
 
     def _build_model(self, config: PandaConfig) -> mujoco.MjModel:
         return build_model(self.scene, config)
+
+    def init_data(self, qpos: jax.Array, qvel: jax.Array) -> mjx.Data:
+        """MJX data at ``(qpos, qvel)`` after a whole forward pass (the first step's motors
+        read its ``qfrc_bias``)."""
+        return mjx.forward(self.mjx_model, super().init_data(qpos, qvel))
 
     @property
     def threshold(self) -> float:
@@ -444,11 +622,20 @@ class PandaEnv(MjxGoalEnv):
         return jnp.concatenate([arm, jnp.stack([width / 2, width / 2])])
 
     def step(self, state: State, action: jax.Array) -> State:
-        """Sets the joint targets of ``action`` (:meth:`targets`), ``n_substeps`` physics steps."""
+        """The joint targets of ``action`` (:meth:`targets`), then ``n_substeps`` physics
+        steps with Bullet's motors driving the joints to them (:meth:`motor_substep`)."""
         d = state.pipeline_state
-        ctrl = self.targets(d, self._check_action(action))
-        d = self._substeps(d.replace(ctrl=ctrl.astype(jnp.float32)))
+        target = self.targets(d, self._check_action(action)).astype(jnp.float32)
+        d = jax.lax.fori_loop(
+            0, self.config.n_substeps, lambda _, x: self.motor_substep(x, target), d
+        )
         return self._transition(state, self._kinematics(d))
+
+    def motor_substep(self, d: mjx.Data, target: jax.Array) -> mjx.Data:
+        """One ``mjx.step`` of ``d`` with ``ctrl`` the motors' torques towards ``target``
+        (:func:`motor_torques`; the actuators are joint motors, ctrl in N m and N)."""
+        tau = motor_torques(self.motors, d, target, self.config.timestep)
+        return mjx.step(self.mjx_model, d.replace(ctrl=tau.astype(d.ctrl.dtype)))
 
     # --- resets -------------------------------------------------------------------------
     @property
@@ -466,6 +653,12 @@ class PandaEnv(MjxGoalEnv):
         """``(object positions, goal)`` of an episode from its task vector."""
         raise NotImplementedError
 
+    def _targets(self, d: mjx.Data, goal: jax.Array) -> dict[str, jax.Array]:
+        """The ``mjx.Data`` fields that show ``goal``: the target bodies (mocap) at the goal
+        positions, 3 entries each (none for Reach: :mod:`envs.render` draws its goal site)."""
+        n = len(self.scene.objects)
+        return {"mocap_pos": d.mocap_pos.at[:n].set(goal.reshape(n, 3))} if n else {}
+
     def reset(self, rng: jax.Array, task: jax.Array | None = None) -> State:
         """An episode from ``task`` (clipped to :attr:`task_space`) or, when None, from the
         task's own distribution: the arm at :data:`NEUTRAL`, at rest, objects at rest."""
@@ -475,12 +668,14 @@ class PandaEnv(MjxGoalEnv):
         for (qa, _), pos in zip(self._objects, objects, strict=True):
             qpos = qpos.at[qa : qa + 7].set(jnp.concatenate([pos, jnp.array([1.0, 0.0, 0.0, 0.0])]))
         d = mjx_impl.make_data(self._impl_model, self.mjx_model, self.config, self.WARP_NJMAX)
-        n = max(1, len(self.scene.objects))
-        targets = goal.reshape(n, 3)
         d = d.replace(
             qpos=qpos,
             qvel=jnp.zeros_like(d.qvel),
-            ctrl=jnp.asarray(NEUTRAL, jnp.float32),
-            mocap_pos=d.mocap_pos.at[:n].set(targets) if self.scene.objects else d.mocap_pos,
+            ctrl=jnp.zeros_like(d.ctrl),
+            **self._targets(d, goal),
         )
-        return self.state_from_data(self._kinematics(d), goal)
+        d = self._kinematics(d)
+        # at rest qfrc_bias is the arm's weight: the first step's motors read it
+        bias = weight_torques(self.motors, d, self.mjx_model.opt.gravity)
+        d = d.replace(qfrc_bias=d.qfrc_bias.at[self.motors.dofs].set(bias))
+        return self.state_from_data(d, goal)

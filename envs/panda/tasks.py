@@ -16,10 +16,12 @@ from typing import ClassVar
 
 import jax
 import jax.numpy as jnp
+from mujoco import mjx
 
 from envs.panda.base import PandaEnv, PandaObject, PandaScene
+from envs.rotations import quat2mat
 
-__all__ = ["PandaPickAndPlace", "PandaPush", "PandaReach", "PandaSlide", "PandaStack"]
+__all__ = ["PandaFlip", "PandaPickAndPlace", "PandaPush", "PandaReach", "PandaSlide", "PandaStack"]
 
 _CUBE = 0.02  # half-size of panda-gym's 4 cm cubes
 
@@ -145,3 +147,81 @@ class PandaStack(PandaEnv):
         objects = [jnp.stack([task[0], task[1], low]), jnp.stack([task[2], task[3], high])]
         goal = jnp.stack([task[4], task[5], low, task[4], task[5], high])
         return objects, goal
+
+
+_XYZW = (1, 2, 3, 0)  # MuJoCo's (w, x, y, z) to PyBullet's (x, y, z, w)
+_WXYZ = (3, 0, 1, 2)  # and back
+
+
+class PandaFlip(PandaEnv):
+    """Turn a 4 cm cube (1 kg) to a goal orientation, gripper free (panda-gym's
+    ``panda_gym/envs/tasks/flip.py``, ``Flip``, in ``PandaFlipEnv`` of
+    ``panda_gym/envs/panda_tasks.py``).
+
+    Goals are quaternions in PyBullet's order ``(x, y, z, w)``; the achieved goal is the
+    cube's. The distance is panda-gym's ``utils.angle_distance``, ``1 - <q_a, q_d>^2`` (the
+    squared sine of half the angle between the two rotations; ``q`` and ``-q`` alike),
+    success below 0.2 (about 53 degrees), dense reward ``-d``. For a batch of pairs
+    panda-gym's ``np.inner`` gives every pair's value (a matrix); here each pair's own (its
+    diagonal).
+
+    Task vector ``(object_x, object_y, goal_qx, goal_qy, goal_qz, goal_qw)``: the cube's
+    centre at ``(object_x, object_y, 0.02)`` in ``[-0.15, 0.15]^2``, unrotated; the goal
+    quaternion in ``[-1, 1]^4``, normalised (the zero vector: no rotation). panda-gym's own
+    distribution: the goal uniform over rotations, either sign (scipy's ``Rotation.random``,
+    a normalised 4-d normal). The translucent target cube stands at ``(0, 0, 0.06)`` turned
+    to the goal. Observation (20): end effector (6), finger opening (1), the cube's
+    position, quaternion ``(x, y, z, w)``, linear and angular velocity (13, world frame).
+    """
+
+    scene: ClassVar[PandaScene] = PandaScene(
+        1.1, -0.3, (PandaObject("object", "box", _CUBE, 1.0, 0.5),), False, 0.2, 50
+    )
+
+    @property
+    def observation_size(self) -> int:
+        return 7 + 13
+
+    @property
+    def goal_size(self) -> int:
+        return 4
+
+    def _distance(self, achieved_goal, desired_goal):
+        return 1.0 - jnp.sum(achieved_goal * desired_goal, axis=-1) ** 2
+
+    def _quat(self, d: mjx.Data) -> jax.Array:
+        qa, _ = self._objects[0]
+        return d.qpos[qa + 3 : qa + 7]
+
+    def _task_obs(self, d):
+        qa, va = self._objects[0]
+        quat = self._quat(d)
+        return jnp.concatenate([
+            d.qpos[qa : qa + 3], quat[jnp.array(_XYZW)], d.qvel[va : va + 3],
+            quat2mat(quat) @ d.qvel[va + 3 : va + 6],  # MuJoCo's is in the body frame
+        ])  # fmt: skip
+
+    def _achieved(self, d):
+        return self._quat(d)[jnp.array(_XYZW)]
+
+    def _task_box(self):
+        names = ("object_x", "object_y", "goal_qx", "goal_qy", "goal_qz", "goal_qw")
+        return (-0.15, -0.15, -1.0, -1.0, -1.0, -1.0), (0.15, 0.15, 1.0, 1.0, 1.0, 1.0), names
+
+    def _sample_task(self, rng):
+        k1, k2 = jax.random.split(rng)
+        xy = jax.random.uniform(k1, (2,), minval=-0.15, maxval=0.15)
+        q = jax.random.normal(k2, (4,))
+        return jnp.concatenate([xy, q / jnp.linalg.norm(q)])
+
+    def _start(self, task):
+        q = task[2:6]
+        norm = jnp.linalg.norm(q)
+        goal = jnp.where(norm > 1e-6, q / jnp.maximum(norm, 1e-6), jnp.array([0.0, 0.0, 0.0, 1.0]))
+        return [jnp.stack([task[0], task[1], jnp.asarray(_CUBE)])], goal
+
+    def _targets(self, d, goal):
+        return {
+            "mocap_pos": d.mocap_pos.at[0].set(jnp.array([0.0, 0.0, 3 * _CUBE])),
+            "mocap_quat": d.mocap_quat.at[0].set(goal[jnp.array(_WXYZ)]),
+        }
