@@ -1006,7 +1006,7 @@ def _trace(events, processes):
 
 
 def test_profile_summary_counts_overlapping_device_streams_once_and_ranks_kernels():
-    from benchmarks import profile
+    from benchmarks import profile_epoch as profile
 
     events = [  # two streams of device 1 (us): busy [0, 30] and [40, 50] -> 40 us
         {"pid": 1, "tid": 1, "name": "loop_add_fusion", "ts": 0, "dur": 20},
@@ -1041,22 +1041,34 @@ def test_profile_summary_counts_overlapping_device_streams_once_and_ranks_kernel
     ],
 )
 def test_profile_tells_kinds_of_device_work_apart(name, kind):
-    from benchmarks import profile
+    from benchmarks import profile_epoch as profile
 
     assert profile.kind(name) == kind
 
 
 def test_profile_refuses_bad_counts_before_anything_compiles():
-    from benchmarks import profile
+    from benchmarks import profile_epoch as profile
 
     with pytest.raises(SystemExit):
         profile.run(["--epochs", "0"])
 
 
 def test_profile_traces_an_epoch_and_writes_its_summary(tmp_path):
-    from benchmarks import profile
+    from benchmarks import profile_epoch as profile
 
     payload, md = profile.run(["--env", "PointReach", "--preset", "smoke", "--out", str(tmp_path)])
     s = payload["summary"]
     assert s["device_busy_s"] > 0 and s["kinds"] and len(s["largest_costs"]) <= 3
     assert payload["epoch_s"] > 0 and md.exists() and md.with_suffix(".json").exists()
+
+
+def test_no_benchmark_script_shadows_a_standard_library_module():
+    """``python benchmarks/X.py`` puts ``benchmarks/`` first on ``sys.path``: a script named
+    like a standard-library module (e.g. ``profile``, which ``cProfile`` and torch import)
+    would replace it for every benchmark."""
+    import pathlib
+    import sys
+
+    here = pathlib.Path(__file__).resolve().parents[1] / "benchmarks"
+    clashes = {p.stem for p in here.glob("*.py")} & set(sys.stdlib_module_names)
+    assert not clashes, clashes

@@ -1,7 +1,7 @@
 """Where a training epoch's time goes: one epoch under ``jax.profiler``, summarised.
 
-    PYTHONPATH=. python benchmarks/profile.py --env FetchPush --seeds 3      # on a GPU
-    python benchmarks/profile.py --env PointReach                           # CPU: the cpu preset
+    PYTHONPATH=. python benchmarks/profile_epoch.py --env FetchPush --seeds 3   # on a GPU
+    python benchmarks/profile_epoch.py --env PointReach                        # CPU preset
 
 Builds the run's plan (:func:`jaxher.presets.resolve`) and its epoch program as
 :mod:`jaxher.runner` does (every seed in one jitted, state-donating program), compiles it, runs
