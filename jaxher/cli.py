@@ -120,6 +120,13 @@ def _add_common(p: argparse.ArgumentParser) -> None:
         help="persistent XLA compilation cache (default $JAXHER_COMPILE_CACHE or "
         "~/.cache/jaxher/xla; 'none': off)",
     )
+    p.add_argument(
+        "--kernel-cache",
+        default=None,
+        metavar="DIR",
+        help="MuJoCo Warp's kernel cache (default $JAXHER_KERNEL_CACHE or Warp's own, "
+        "~/.cache/warp): ship it with a run to skip Warp's kernel builds elsewhere",
+    )
 
 
 def _add_run_options(p: argparse.ArgumentParser) -> None:
@@ -402,10 +409,11 @@ def _distributed(args) -> bool:
     return True
 
 
-def _cache(flag: str | None) -> str | None:
+def _cache(flag: str | None, kernel_flag: str | None = None) -> str | None:
     from jaxher import xla
 
     try:
+        xla.enable_kernel_cache(kernel_flag)
         return xla.enable_compile_cache(flag)
     except ValueError as err:
         raise _fail(err) from None
@@ -417,7 +425,7 @@ def _train(args: argparse.Namespace) -> int:
 
     from jaxher import presets, runner
 
-    cache = _cache(args.compile_cache)
+    cache = _cache(args.compile_cache, args.kernel_cache)
     devices: Any = _num_devices(
         args.devices, jax.device_count() if multi else jax.local_device_count()
     )
@@ -503,7 +511,7 @@ def _eval(args: argparse.Namespace) -> int:
         return _eval_policy(args)
     _check_video_options(args, video=False)
     episodes = args.episodes or _SCORE_EPISODES
-    _cache(args.compile_cache)
+    _cache(args.compile_cache, args.kernel_cache)
     try:
         plan = runner.read_plan(args.run_dir)
         if args.gymnasium:
@@ -807,7 +815,7 @@ def _eval_policy(args: argparse.Namespace) -> int:
         _check_renderable(name, suffix)
     elif args.gymnasium:
         return _score_policy_gymnasium(args, name, policy)
-    _cache(args.compile_cache)
+    _cache(args.compile_cache, args.kernel_cache)
     try:
         env = envs.make(name, **options)
     except ValueError as err:
@@ -840,7 +848,7 @@ def _render(args: argparse.Namespace) -> int:
     _check_video_options(args, video=True)
     name, options, policy = _policy_source(args)
     _check_renderable(name, suffix if video else None)
-    _cache(args.compile_cache)
+    _cache(args.compile_cache, args.kernel_cache)
     try:
         env = envs.make(name, **options)
     except ValueError as err:
@@ -864,7 +872,7 @@ def _render(args: argparse.Namespace) -> int:
 def _reproduce(args: argparse.Namespace) -> int:
     from jaxher import reproduce
 
-    _cache(args.compile_cache)
+    _cache(args.compile_cache, args.kernel_cache)
     if args.gymnasium_eval < 0:
         raise SystemExit(f"jaxher: --gymnasium-eval must be >= 0, got {args.gymnasium_eval}")
     try:
@@ -919,7 +927,7 @@ def _heatmap(args: argparse.Namespace) -> int:
         )
     except (ValueError, FileNotFoundError) as err:
         raise _fail(err) from None
-    _cache(args.compile_cache)
+    _cache(args.compile_cache, args.kernel_cache)
     import jax
 
     _, trainer, state = runner.load(args.run_dir)

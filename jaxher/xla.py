@@ -26,15 +26,19 @@ __all__ = [
     "COMPILE_CACHE_ENV",
     "CPU_COMPILER_OPTIONS",
     "GPU_COMPILER_OPTIONS",
+    "KERNEL_CACHE_ENV",
     "compile_cache_dir",
     "compiler_options",
     "describe",
     "enable_compile_cache",
+    "enable_kernel_cache",
     "xla_flags_with",
 ]
 
 COMPILE_CACHE_ENV = "JAXHER_COMPILE_CACHE"
 """Environment variable naming the persistent compile cache directory (``none``: off)."""
+KERNEL_CACHE_ENV = "JAXHER_KERNEL_CACHE"
+"""Environment variable naming MuJoCo Warp's kernel cache directory (unset: Warp's own)."""
 
 # XLA's CPU option that selects the MLIR fusion emitters (jaxlib 0.10 / 0.11's default) over
 # the older loop-fusion code generator; an unknown option fails the compile by name.
@@ -127,13 +131,51 @@ def enable_compile_cache(flag: str | None) -> str | None:
         return None
     source = f"{origin} {directory!r}"
     fix = f"give a writable directory or 'none' (--compile-cache or ${COMPILE_CACHE_ENV})"
+    _writable(directory, source, fix)
+    import jax
+
+    jax.config.update("jax_compilation_cache_dir", directory)
+    return directory
+
+
+def _writable(directory: str, source: str, fix: str) -> None:
     try:
         os.makedirs(directory, exist_ok=True)
     except OSError as err:
         raise ValueError(f"{source} cannot be created ({err.strerror}); {fix}") from None
     if not os.access(directory, os.W_OK):
         raise ValueError(f"{source} is not writable; {fix}")
-    import jax
 
-    jax.config.update("jax_compilation_cache_dir", directory)
+
+def enable_kernel_cache(flag: str | None, environ: Mapping[str, str] = os.environ) -> str | None:
+    """Points MuJoCo Warp's kernel cache at ``flag`` (else ``$JAXHER_KERNEL_CACHE``; neither:
+    Warp's own, ``~/.cache/warp``), created, before Warp builds its kernels; returns it.
+
+    Warp builds the kernels of a model at their first launch (about a minute for a port,
+    against seconds once cached) and reads ``$WARP_CACHE_PATH`` (or ``warp.config.
+    kernel_cache_dir``) when it initialises: a cache shipped beside a run's results spares a
+    fresh machine those builds.
+
+    Raises:
+      ValueError: naming the directory when it cannot be created or written, or when Warp
+        was initialised already (its kernels go where it was pointed then).
+    """
+    if flag is not None:
+        directory, origin = flag, "--kernel-cache"
+    elif environ.get(KERNEL_CACHE_ENV):
+        directory, origin = environ[KERNEL_CACHE_ENV], f"${KERNEL_CACHE_ENV} ="
+    else:
+        return None
+    source = f"{origin} {directory!r}"
+    fix = f"give a writable directory (--kernel-cache or ${KERNEL_CACHE_ENV})"
+    _writable(directory, source, fix)
+    directory = os.path.abspath(directory)
+    import sys
+
+    warp = sys.modules.get("warp")
+    if warp is not None and getattr(getattr(warp, "context", None), "runtime", None) is not None:
+        raise ValueError(f"{source}: Warp is initialised already; set the cache before it runs")
+    os.environ["WARP_CACHE_PATH"] = directory
+    if warp is not None and hasattr(warp, "config"):
+        warp.config.kernel_cache_dir = directory
     return directory

@@ -70,3 +70,34 @@ def test_compile_cache_dir_resolution():
     assert xla.compile_cache_dir("/y", {"JAXHER_COMPILE_CACHE": "/x"}) == "/y"
     assert xla.compile_cache_dir("none", {"JAXHER_COMPILE_CACHE": "/x"}) is None
     assert xla.compile_cache_dir(None, {"JAXHER_COMPILE_CACHE": "None"}) is None
+
+
+def test_the_kernel_cache_points_warp_at_the_directory_before_it_initialises(tmp_path, monkeypatch):
+    import sys
+    import types
+
+    for name in ("WARP_CACHE_PATH", xla.KERNEL_CACHE_ENV):  # restored after the test
+        monkeypatch.setenv(name, "")
+        monkeypatch.delenv(name)
+    assert xla.enable_kernel_cache(None) is None  # Warp's own default, nothing set
+    assert "WARP_CACHE_PATH" not in os.environ
+    got = xla.enable_kernel_cache(str(tmp_path / "run" / "warp"))
+    assert got == str(tmp_path / "run" / "warp") and os.path.isdir(got)
+    assert os.environ["WARP_CACHE_PATH"] == got
+    monkeypatch.setenv(xla.KERNEL_CACHE_ENV, str(tmp_path / "env"))
+    assert xla.enable_kernel_cache(None) == str(tmp_path / "env")
+    # an imported, not yet initialised Warp gets its config set too; an initialised one: refused
+    warp = types.SimpleNamespace(config=types.SimpleNamespace(kernel_cache_dir=None),
+                                 context=types.SimpleNamespace(runtime=None))  # fmt: skip
+    monkeypatch.setitem(sys.modules, "warp", warp)
+    assert xla.enable_kernel_cache(str(tmp_path / "w")) == warp.config.kernel_cache_dir
+    warp.context.runtime = object()
+    with pytest.raises(ValueError, match="Warp is initialised already"):
+        xla.enable_kernel_cache(str(tmp_path / "w"))
+
+
+def test_an_unusable_kernel_cache_is_refused_by_name(tmp_path):
+    blocker = tmp_path / "a-file"
+    blocker.write_text("")
+    with pytest.raises(ValueError, match=r"--kernel-cache '.*a-file/warp' cannot be created"):
+        xla.enable_kernel_cache(str(blocker / "warp"))
