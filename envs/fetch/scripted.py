@@ -11,48 +11,30 @@ from __future__ import annotations
 
 import numpy as np
 
+from envs import feedback
+
 __all__ = ["pick_and_place", "policy", "port_successes", "push", "reference_successes"]
 
 _GAIN = 10.0  # action per metre of position error (an action of 1 moves 5 cm)
 EPISODE_STEPS = 50  # the reference's time limit for these tasks
 
 
-def _towards(grip: np.ndarray, target: np.ndarray, gripper: float) -> np.ndarray:
-    return np.clip(np.append(_GAIN * (target - grip), gripper), -1.0, 1.0)
-
-
 def push(obs: dict) -> np.ndarray:
     """Go behind the block (opposite the goal), lower, then push it along the goal direction."""
     o, goal = np.asarray(obs["observation"]), np.asarray(obs["desired_goal"])
-    grip, obj = o[:3], o[3:6]
-    to_goal = goal[:2] - obj[:2]
-    dist = np.linalg.norm(to_goal)
-    u = to_goal / max(dist, 1e-6)
-    rel = grip[:2] - obj[:2]
-    along, across = rel @ u, rel @ np.array([-u[1], u[0]])
-    behind = obj[:2] - 0.06 * u
-    if along < -0.04 and abs(across) < 0.012:
-        # In place: push, steering the block back onto the line to the goal.
-        target_xy = grip[:2] + min(dist, 0.05) * u - 0.5 * across * np.array([-u[1], u[0]])
-        return _towards(grip, np.append(target_xy, obj[2] - 0.01), 0.0)
-    far = np.linalg.norm(grip[:2] - behind) > 0.02
-    z = obj[2] + 0.06 if far and along > -0.05 else obj[2] - 0.01
-    return _towards(grip, np.append(behind, z), 0.0)
+    return feedback.push(
+        o[:3], o[3:6], goal, gain=_GAIN, behind=0.06, in_place_along=-0.04,
+        in_place_across=0.012, push_dz=-0.01, far=0.02, hover=0.06, approach_along=-0.05,
+        gripper=(0.0,),
+    )  # fmt: skip
 
 
 def pick_and_place(obs: dict) -> np.ndarray:
     """Open above the block, descend, close, carry it to the goal."""
     o, goal = np.asarray(obs["observation"]), np.asarray(obs["desired_goal"])
-    grip, obj, width = o[:3], o[3:6], o[9] + o[10]
-    rel = obj - grip
-    holding = np.linalg.norm(rel) < 0.02 and width < 0.06
-    if holding:
-        return _towards(grip, goal, -1.0)
-    if np.linalg.norm(rel[:2]) > 0.01:
-        return _towards(grip, np.append(obj[:2], obj[2] + 0.06), 1.0)
-    if rel[2] < -0.005:
-        return _towards(grip, obj, 1.0)
-    return np.array([0.0, 0.0, 0.0, -1.0])
+    width = o[9] + o[10]
+    return feedback.pick_and_place(o[:3], o[3:6], width, goal, gain=_GAIN, hold_width=0.06,
+                                   hover=0.06)  # fmt: skip
 
 
 def policy(name: str, obs: dict) -> np.ndarray:

@@ -17,6 +17,8 @@ from collections.abc import Callable, Sequence
 
 import numpy as np
 
+from envs import feedback
+
 __all__ = [
     "EPISODE_STEPS",
     "TASKS",
@@ -33,50 +35,27 @@ EPISODE_STEPS = 50  # panda-gym's time limit for these tasks
 TASKS = ("PandaReach", "PandaPush", "PandaPickAndPlace")
 
 
-def _towards(ee: np.ndarray, target: np.ndarray, *gripper: float) -> np.ndarray:
-    return np.clip(np.append(_GAIN * (target - ee), gripper), -1.0, 1.0)
-
-
 def reach(obs: dict) -> np.ndarray:
     """Move the end effector straight to the goal (action ``(3,)``)."""
     ee = np.asarray(obs["observation"])[:3]
-    return _towards(ee, np.asarray(obs["desired_goal"]))
+    return feedback.towards(_GAIN, ee, np.asarray(obs["desired_goal"]))
 
 
 def push(obs: dict) -> np.ndarray:
     """Go behind the cube (opposite the goal) above it, lower, then push it along the goal
     direction, steering it back onto the line to the goal (action ``(3,)``)."""
     o, goal = np.asarray(obs["observation"]), np.asarray(obs["desired_goal"])
-    ee, obj = o[:3], o[6:9]
-    to_goal = goal[:2] - obj[:2]
-    dist = np.linalg.norm(to_goal)
-    u = to_goal / max(dist, 1e-6)
-    side = np.array([-u[1], u[0]])
-    rel = ee[:2] - obj[:2]
-    along, across = rel @ u, rel @ side
-    behind = obj[:2] - 0.08 * u
-    if along < -0.03 and abs(across) < 0.02:
-        # In place: push, steering the cube back onto the line to the goal.
-        target_xy = ee[:2] + min(dist, 0.05) * u - 0.5 * across * side
-        return _towards(ee, np.append(target_xy, obj[2]))
-    far = np.linalg.norm(ee[:2] - behind) > 0.025
-    z = obj[2] + 0.05 if far and along > -0.075 else obj[2]
-    return _towards(ee, np.append(behind, z))
+    return feedback.push(
+        o[:3], o[6:9], goal, gain=_GAIN, behind=0.08, in_place_along=-0.03,
+        in_place_across=0.02, push_dz=0.0, far=0.025, hover=0.05, approach_along=-0.075,
+    )  # fmt: skip
 
 
 def pick_and_place(obs: dict) -> np.ndarray:
     """Open above the cube, descend, close, carry it to the goal (action ``(4,)``)."""
     o, goal = np.asarray(obs["observation"]), np.asarray(obs["desired_goal"])
-    ee, width, obj = o[:3], o[6], o[7:10]
-    rel = obj - ee
-    holding = np.linalg.norm(rel) < 0.02 and width < 0.045
-    if holding:
-        return _towards(ee, goal, -1.0)
-    if np.linalg.norm(rel[:2]) > 0.01:
-        return _towards(ee, np.append(obj[:2], obj[2] + 0.05), 1.0)
-    if rel[2] < -0.005:
-        return _towards(ee, obj, 1.0)
-    return np.array([0.0, 0.0, 0.0, -1.0])
+    return feedback.pick_and_place(o[:3], o[7:10], o[6], goal, gain=_GAIN, hold_width=0.045,
+                                   hover=0.05)  # fmt: skip
 
 
 _POLICIES = {"PandaReach": reach, "PandaPush": push, "PandaPickAndPlace": pick_and_place}
