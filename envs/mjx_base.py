@@ -86,12 +86,16 @@ class MjxGoalEnv(GoalEnv):
             0, self.config.n_substeps, lambda _, x: mjx.step(self.mjx_model, x), d
         )
 
+    def _data_at(self, qpos: jax.Array, qvel: jax.Array) -> mjx.Data:
+        """Fresh MJX data of the configured implementation with ``qpos`` and ``qvel`` written,
+        nothing computed yet."""
+        d = mjx_impl.make_data(self._impl_model, self.mjx_model, self.config, self.WARP_NJMAX)
+        return d.replace(qpos=jnp.asarray(qpos, jnp.float32), qvel=jnp.asarray(qvel, jnp.float32))
+
     def init_data(self, qpos: jax.Array, qvel: jax.Array) -> mjx.Data:
         """MJX data at ``(qpos, qvel)`` with fresh kinematics (the reference's reset of the
         data and ``mj_forward``), for the configured implementation."""
-        d = mjx_impl.make_data(self._impl_model, self.mjx_model, self.config, self.WARP_NJMAX)
-        d = d.replace(qpos=jnp.asarray(qpos, jnp.float32), qvel=jnp.asarray(qvel, jnp.float32))
-        return self._kinematics(d)
+        return self._kinematics(self._data_at(qpos, qvel))
 
     def state_from_data(self, d: mjx.Data, goal: jax.Array) -> State:
         """A fresh-episode State for data ``d`` (kinematics up to date) and ``goal``."""

@@ -530,8 +530,8 @@ class PandaEnv(MjxGoalEnv):
 
     def init_data(self, qpos: jax.Array, qvel: jax.Array) -> mjx.Data:
         """MJX data at ``(qpos, qvel)`` after a whole forward pass (the first step's motors
-        read its ``qfrc_bias``)."""
-        return mjx.forward(self.mjx_model, super().init_data(qpos, qvel))
+        read its ``qfrc_bias``; the pass includes the kinematics)."""
+        return mjx.forward(self.mjx_model, self._data_at(qpos, qvel))
 
     @property
     def threshold(self) -> float:
@@ -667,14 +667,8 @@ class PandaEnv(MjxGoalEnv):
         qpos = jnp.asarray(self._home, jnp.float32)
         for (qa, _), pos in zip(self._objects, objects, strict=True):
             qpos = qpos.at[qa : qa + 7].set(jnp.concatenate([pos, jnp.array([1.0, 0.0, 0.0, 0.0])]))
-        d = mjx_impl.make_data(self._impl_model, self.mjx_model, self.config, self.WARP_NJMAX)
-        d = d.replace(
-            qpos=qpos,
-            qvel=jnp.zeros_like(d.qvel),
-            ctrl=jnp.zeros_like(d.ctrl),
-            **self._targets(d, goal),
-        )
-        d = self._kinematics(d)
+        d = self._data_at(qpos, jnp.zeros(self.mj_model.nv))
+        d = self._kinematics(d.replace(ctrl=jnp.zeros_like(d.ctrl), **self._targets(d, goal)))
         # at rest qfrc_bias is the arm's weight: the first step's motors read it
         bias = weight_torques(self.motors, d, self.mjx_model.opt.gravity)
         d = d.replace(qfrc_bias=d.qfrc_bias.at[self.motors.dofs].set(bias))
