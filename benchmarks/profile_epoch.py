@@ -33,7 +33,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from benchmarks import _common
 
 KINDS = ("xla fusion", "matmul", "custom kernel", "memcpy h2d", "memcpy d2h", "memcpy d2d")
-"""Kinds of device work :func:`kind` tells apart (``"other"`` for the rest)."""
+"""Kinds of device work :func:`kind` tells apart."""
 
 
 def _args(argv=None):
@@ -58,14 +58,13 @@ def _args(argv=None):
 
 
 def kind(name: str) -> str:
-    """The kind of device work an event named ``name`` is (one of :data:`KINDS` or
-    ``"other"``), from the names CUDA, cuBLAS / CUTLASS and XLA give their kernels."""
+    """The kind of device work an event named ``name`` is (one of :data:`KINDS`: a kernel
+    of no other kind is a custom kernel), from the names CUDA, cuBLAS / CUTLASS and XLA give
+    their kernels."""
     n = name.lower()
     if "memcpy" in n or "memset" in n:
-        for direction in ("h2d", "d2h", "d2d"):
-            if direction in n.replace("htod", "h2d").replace("dtoh", "d2h").replace("dtod", "d2d"):
-                return f"memcpy {direction}"
-        return "memcpy d2d"
+        n = n.replace("htod", "h2d").replace("dtoh", "d2h").replace("dtod", "d2d")
+        return next((f"memcpy {d}" for d in ("h2d", "d2h") if d in n), "memcpy d2d")
     if any(s in n for s in ("gemm", "cutlass", "xmma", "cublas", "matmul", "sm90_", "dot")):
         return "matmul"
     if any(s in n for s in ("fusion", "loop_", "input_", "reduce", "transpose", "copy", "convert")):
