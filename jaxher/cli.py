@@ -908,45 +908,16 @@ def _plot(args: argparse.Namespace) -> int:
 
 
 def _heatmap(args: argparse.Namespace) -> int:
-    import envs
-    from jaxher import runner, taskmap
+    from jaxher import taskmap
 
+    options = dict(dims=args.dims, fixed=parse_pairs(args.fix, "--fix"))
     try:
-        plan = runner.read_plan(args.run_dir)
-        seeds = list(plan.seeds)
-        seed = seeds[0] if args.seed is None else args.seed
-        if seed not in seeds:
-            raise ValueError(f"--seed {seed} is not one of the run's seeds {seeds}")
-        space = envs.make(plan.config.train.env, **plan.env_options).task_space
-        if space is None:
-            raise ValueError(f"{plan.config.train.env} has no task vectors to map")
-        if args.grid < 2:
-            raise ValueError(f"--grid must be >= 2, got {args.grid}")
-        panels = taskmap.grid(
-            space, args.grid, dims=args.dims, fixed=parse_pairs(args.fix, "--fix")
-        )
+        taskmap.run_panels(args.run_dir, args.grid, seed=args.seed, **options)
     except (ValueError, FileNotFoundError) as err:
         raise _fail(err) from None
     _cache(args.compile_cache, args.kernel_cache)
-    import jax
-
-    _, trainer, state = runner.load(args.run_dir)
-    one = jax.tree.map(lambda x: x[seeds.index(seed)], state)
-    rates = taskmap.success(trainer, one, panels.tasks, jax.random.key(seed))
     out = args.out or os.path.join(args.run_dir, "heatmap.png")
-    title = f"{plan.config.train.env}, seed {seed}, epoch {int(jax.device_get(one.epoch))}"
-    taskmap.plot(panels, rates, out, title=title)
-    summary = {
-        "seed": seed,
-        "grid": args.grid,
-        "dims": list(panels.dims),
-        "panels": [
-            {"fixed": label, "success": float(r.mean())}
-            for label, r in zip(panels.labels, rates, strict=True)
-        ],
-    }
-    with open(os.path.splitext(out)[0] + ".json", "w") as f:
-        json.dump(summary, f, indent=2)
+    summary = taskmap.write(args.run_dir, args.grid, seed=args.seed, out=out, **options)
     for panel in summary["panels"]:
         print(f"  {panel['fixed']}: success {panel['success']:.3f}")
     print(f"wrote {out}")

@@ -72,6 +72,8 @@ class Experiment:
       overrides: config overrides of every cell (under the methods' own).
       task_methods: tasks whose cells are only some of the methods (default: every
         method on every task).
+      heatmap: grid points an axis of each finished cell's task-space map
+        (:func:`jaxher.taskmap.write`, first seed, default panels; 0: no maps).
     """
 
     name: str
@@ -88,6 +90,7 @@ class Experiment:
     seeds: Mapping[str, int] = dataclasses.field(default_factory=dict)
     overrides: Mapping[str, Any] = dataclasses.field(default_factory=dict)
     task_methods: Mapping[str, tuple[str, ...]] = dataclasses.field(default_factory=dict)
+    heatmap: int = 0
 
     def has(self, task: str, method: str) -> bool:
         """Whether the table has the cell (``task``, ``method``)."""
@@ -257,6 +260,7 @@ EXPERIMENTS: dict[str, Experiment] = {
         seeds={"PandaReach": 5, "PandaPush": 3, "FetchReach": 5, "FetchPush": 3},
         overrides={"train.n_test_episodes": 1000},
         test_success="final success over 1,000 tasks of the task's own distribution",
+        heatmap=100,  # the thesis's maps: 100 x 100 goals a panel
     ),
     "jaco-stitching": Experiment(
         name="jaco-stitching",

@@ -187,6 +187,8 @@ def reproduce(
             state = _cell_state(run, plan)
             say(f"== {exp.name}: {task} / {method.label} ({state})")
             if state == "done":
+                if _map_cell(exp, run, smoke, say):
+                    write_table(root)
                 continue
             if state not in ("new", "resume"):
                 say(f"jaxher: skipped: {state}; remove it to run this cell")
@@ -203,12 +205,46 @@ def reproduce(
                 result = runner.start(plan, run.path, **common)
             else:
                 result = runner.resume(run.path, epochs=plan.config.train.epochs, **common)
+            _map_cell(exp, run, smoke, say)
             write_table(root)
             if result.status in ("interrupted", "terminated"):  # the whole grid stops
                 stopped = result.status
                 break
     table = write_table(root)
     return {**table, "root": root, "skipped": skipped, "stopped": stopped}
+
+
+SMOKE_GRID = 4
+"""Grid points an axis of a cell's task-space map with ``smoke``."""
+
+
+def _map_cell(exp, run: RunDir, smoke: bool, say) -> bool:
+    """Draws a finished cell's task-space map (``heatmap.png`` / ``.json``) where the
+    experiment has maps, the task has task vectors and the cell has none of its last epoch;
+    returns whether it drew one."""
+    if not exp.heatmap or not _finished(run):
+        return False
+    import envs
+    from jaxher import taskmap
+
+    plan = runner.read_plan(run.path)
+    if getattr(envs.make(plan.config.train.env, **plan.env_options), "task_space", None) is None:
+        return False
+    held = _read_json(os.path.join(run.path, "heatmap.json"))
+    if held and held.get("epoch") == run.read_summary().get("epochs_done"):
+        return False
+    summary = taskmap.write(run.path, SMOKE_GRID if smoke else exp.heatmap)
+    panels = ", ".join(f"{p['fixed']}: {p['success']:.2f}" for p in summary["panels"])
+    say(f"task-space map of seed {summary['seed']}: {panels}")
+    return True
+
+
+def _read_json(path: str) -> dict[str, Any] | None:
+    try:
+        with open(path) as f:
+            return json.load(f)
+    except FileNotFoundError:
+        return None
 
 
 def _check_cells(exp, tasks, methods, seeds, preset, smoke) -> dict:
@@ -278,6 +314,7 @@ def read_table(root: str) -> dict[str, Any]:
             "gymnasium_success": None,
             "device": None,
             "done": False,
+            "heatmap": None,
         }
         summary = run.read_summary() if run.exists() else None
         if summary and summary.get("final"):
@@ -295,6 +332,7 @@ def read_table(root: str) -> dict[str, Any]:
                 gymnasium_success=gym["success_per_seed"] if gym else None,
                 device=summary.get("device", {}).get("kind"),
                 done=_done(summary),
+                heatmap=_read_json(os.path.join(run.path, "heatmap.json")),
             )
             device = device or cell["device"]
             if versions is None and run.exists():
@@ -360,6 +398,29 @@ def _markdown(table: dict[str, Any], exp: experiments.Experiment) -> str:
                     "yes" if c["done"] else "no",
                 ]
             )
+    maps = [
+        [
+            task,
+            method.label,
+            f"{c['heatmap']['grid']} x {c['heatmap']['grid']}, seed {c['heatmap']['seed']}",
+            "; ".join(f"{p['fixed']}: {p['success']:.2f}" for p in c["heatmap"]["panels"]),
+            f"[map]({task}/{method.name}/heatmap.png)",
+        ]
+        for task in tasks
+        for method in exp.methods
+        if (c := table["cells"][task].get(method.name)) and c.get("heatmap")
+    ]
+    if maps:
+        maps_md = [
+            "",
+            "Task-space maps: success of one deterministic episode from each task of a grid "
+            "over the goal's x and y, the other task entries at the 25/50/75 % points of "
+            "their ranges (a panel each).",
+            "",
+            _md_table(["task", "method", "tasks a panel", "success per panel", ""], maps),
+        ]
+    else:
+        maps_md = []
     lines = [
         f"# {exp.name}",
         "",
@@ -383,6 +444,7 @@ def _markdown(table: dict[str, Any], exp: experiments.Experiment) -> str:
             ],
             details,
         ),
+        *maps_md,
         "",
         f"Versions: {table['versions']}",
     ]

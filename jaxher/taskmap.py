@@ -4,7 +4,8 @@ For an env with a ``task_space`` (see :mod:`envs.base`), :func:`grid` lays an ``
 grid over two of its entries (default ``goal_x`` and ``goal_y``) and sets the others per
 panel; :func:`success` runs one deterministic episode from each task, all in one vmapped
 rollout (chunked by ``lax.map`` to bound memory); :func:`plot` draws the panels as
-heatmaps. ``jaxher heatmap RUN`` is the command-line form.
+heatmaps; :func:`write` does all three for a run directory (``jaxher heatmap RUN`` is its
+command-line form, and ``jaxher reproduce`` draws each finished cell's map with it).
 
     panels = taskmap.grid(env.task_space, n=100)          # Reach: goal_z at 3 heights
     rates = taskmap.success(trainer, state, panels.tasks, key)   # (panels, n * n)
@@ -17,6 +18,7 @@ three goal heights, for Push three object starts along the diagonal of its box).
 
 from __future__ import annotations
 
+import json
 import math
 import os
 from collections.abc import Mapping, Sequence
@@ -24,7 +26,7 @@ from typing import Any, NamedTuple
 
 import numpy as np
 
-__all__ = ["Panels", "grid", "plot", "success"]
+__all__ = ["Panels", "grid", "plot", "run_panels", "success", "write"]
 
 
 class Panels(NamedTuple):
@@ -191,3 +193,82 @@ def plot(
     fig.savefig(out, dpi=110)
     plt.close(fig)
     return os.fspath(out)
+
+
+def run_panels(
+    run_dir: str | os.PathLike,
+    n: int = 50,
+    *,
+    dims: Sequence[str] = ("goal_x", "goal_y"),
+    fixed: Mapping[str, float] | None = None,
+    seed: int | None = None,
+) -> tuple[Any, int, Panels]:
+    """The run's plan, the seed to map and the panels of :func:`write`, checked without
+    building or compiling anything.
+
+    Raises:
+      ValueError: for a seed the run does not have, an env without task vectors, or a bad
+        grid (see :func:`grid`); FileNotFoundError for a directory that holds no run.
+    """
+    import envs
+    from jaxher import runner
+
+    plan = runner.read_plan(os.fspath(run_dir))
+    seeds = list(plan.seeds)
+    seed = seeds[0] if seed is None else seed
+    if seed not in seeds:
+        raise ValueError(f"--seed {seed} is not one of the run's seeds {seeds}")
+    space = envs.make(plan.config.train.env, **plan.env_options).task_space
+    if space is None:
+        raise ValueError(f"{plan.config.train.env} has no task vectors to map")
+    if not isinstance(n, int) or isinstance(n, bool) or n < 2:
+        raise ValueError(f"--grid must be an int >= 2, got {n!r}")
+    return plan, seed, grid(space, n, dims=dims, fixed=fixed)
+
+
+def write(
+    run_dir: str | os.PathLike,
+    n: int = 50,
+    *,
+    dims: Sequence[str] = ("goal_x", "goal_y"),
+    fixed: Mapping[str, float] | None = None,
+    seed: int | None = None,
+    out: str | os.PathLike | None = None,
+) -> dict[str, Any]:
+    """Maps the success of one seed of a saved run over an ``n x n`` grid of tasks a panel:
+    writes the PNG (default ``RUN_DIR/heatmap.png``) and a JSON of each panel's mean beside
+    it; returns that summary.
+
+    Args:
+      run_dir: a run directory (``jaxher train --run-dir``), at its last checkpoint.
+      n, dims, fixed: the grid (:func:`grid`).
+      seed: which of the run's seeds (default its first).
+      out: the PNG's path.
+    """
+    from jaxher import config, runner
+
+    plan, seed, panels = run_panels(run_dir, n, dims=dims, fixed=fixed, seed=seed)
+    import jax
+
+    _, trainer, state = runner.load(os.fspath(run_dir))
+    one = jax.tree.map(lambda x: x[list(plan.seeds).index(seed)], state)
+    # no more envs side by side than the run's env was sized for (MuJoCo Warp's contact
+    # pool holds the contacts of that many worlds)
+    chunk = min(4096, len(plan.seeds) * config.largest_env_batch(plan.config.train))
+    rates = success(trainer, one, panels.tasks, jax.random.key(seed), chunk=chunk)
+    out = os.fspath(out or os.path.join(run_dir, "heatmap.png"))
+    epoch = int(jax.device_get(one.epoch))
+    plot(panels, rates, out, title=f"{plan.config.train.env}, seed {seed}, epoch {epoch}")
+    summary = {
+        "seed": seed,
+        "epoch": epoch,
+        "grid": n,
+        "dims": list(panels.dims),
+        "panels": [
+            {"fixed": label, "success": float(r.mean())}
+            for label, r in zip(panels.labels, rates, strict=True)
+        ],
+    }
+    with open(os.path.splitext(out)[0] + ".json", "w") as f:
+        json.dump(summary, f, indent=2)
+    return summary

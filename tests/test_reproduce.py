@@ -62,8 +62,9 @@ def _gpu_cell_plan(
     monkeypatch.setattr(reproduce, "_episode_length", length)
     exp = experiments.get(experiment)
     return reproduce.cell_plan(
-        exp, task, exp.method(method), seeds=3, preset="fast", smoke=False, backend="gpu"
-    )
+        exp, task, exp.method(method), seeds=exp.seeds_for(task), preset="fast", smoke=False,
+        backend="gpu",
+    )  # fmt: skip
 
 
 def test_a_preset_note_names_only_what_the_run_uses(monkeypatch):
@@ -90,7 +91,11 @@ COMMITTED_CELLS = sorted(
 
 
 def test_the_committed_tables_have_cells():
-    assert {c.parent.parent.name for c in COMMITTED_CELLS} >= {"dtgsh-table1", "jaco-stitching"}
+    assert {c.parent.parent.name for c in COMMITTED_CELLS} >= {
+        "dtgsh-table1",
+        "jaco-stitching",
+        "curriculum-thesis",
+    }
 
 
 @pytest.mark.parametrize(
@@ -367,3 +372,31 @@ def test_the_jaco_stitching_experiment_names_its_cells():
     assert exp.method("transition").skills == ("JacoPick", "JacoPlace")
     # the HER paper's 16-worker budget: 50 x 50 x 2 x 16 episodes of 50 steps
     assert exp.env_steps_per_seed(50) == 4_000_000
+
+
+def test_an_experiment_with_maps_draws_each_finished_cell_once(tmp_path, monkeypatch):
+    """A finished cell of an experiment with ``heatmap`` gets its task-space map, shown in
+    the table; a rerun of the finished grid leaves the map alone."""
+    exp = dataclasses.replace(
+        experiments.get("point-her"), tasks=("PointReach",), methods=(experiments._HER,),
+        heatmap=6,
+    )  # fmt: skip
+    monkeypatch.setitem(experiments.EXPERIMENTS, "point-her", exp)
+    root = tmp_path / "maps"
+    said: list[str] = []
+    reproduce.reproduce("point-her", root=str(root), seeds=1, smoke=True, log=said.append)
+    cell = root / "PointReach" / "her"
+    held = json.loads((cell / "heatmap.json").read_text())
+    assert held["grid"] == reproduce.SMOKE_GRID and held["epoch"] == 1
+    assert (cell / "heatmap.png").read_bytes()[:4] == b"\x89PNG"
+    assert any(s.startswith("task-space map of seed 0: ") for s in said), said
+    table = json.loads((root / "table.json").read_text())
+    assert table["cells"]["PointReach"]["her"]["heatmap"] == held
+    md = (root / "table.md").read_text()
+    assert "| PointReach | DDPG+HER | 4 x 4, seed 0 |" in md
+    assert "[map](PointReach/her/heatmap.png)" in md
+    stamp = (cell / "heatmap.json").stat().st_mtime_ns
+    said.clear()
+    reproduce.reproduce("point-her", root=str(root), seeds=1, smoke=True, log=said.append)
+    assert (cell / "heatmap.json").stat().st_mtime_ns == stamp
+    assert not any(s.startswith("task-space map") for s in said), said
