@@ -113,6 +113,10 @@ def test_resets_and_trajectories_match_c_mujoco(name):
     assert (tasks >= lo - 1e-6).all() and (tasks <= hi + 1e-6).all()
     for j in range(tasks.shape[1]):
         assert stats.kstest((tasks[:, j] - lo[j]) / (hi[j] - lo[j]), "uniform").pvalue > 1e-3
+    if name == "JacoPick":  # no goal met at rest, the lowest a lift of just over 1 cm away
+        lift = np.asarray(default.obs["desired_goal"] - default.obs["achieved_goal"])[:, 2]
+        assert not np.asarray(default.info["is_success"]).any()
+        assert lift.min() > env.threshold and lift.min() < 0.025, lift.min()
     # the reset is C MuJoCo's forward of the same qpos: grip site and observation
     d0 = s0.pipeline_state
     m, d = env.mj_model, mujoco.MjData(env.mj_model)

@@ -54,13 +54,18 @@ class JacoPick(JacoEnv):
 
     Task vector ``(object_x, object_y, goal_z)``: the ball at rest on the table at
     ``(object_x, object_y)`` in ``[0.3, 0.6] x [-0.2, 0.2]``, the goal right above it at
-    ``goal_z`` in ``[0.1, 0.25]``. The achieved goal is the ball's centre.
+    ``goal_z`` in ``[0.045, 0.25]``: from two thresholds above the resting ball (no goal is
+    met at the start) up, as FetchPickAndPlace's goals rise from the table. The low goals
+    make a small lift a success, which HER's relabelling builds on (Andrychowicz et al.,
+    2017); with goals 7.5 cm and more above the ball (an earlier box) DDPG + HER never
+    succeeded in 1M env steps a seed. The achieved goal is the ball's centre.
     """
 
     task: ClassVar[JacoTask] = JacoTask(True, False, False, 0.01)
 
     def _task_box(self):
-        return (0.3, -0.2, 0.1), (0.6, 0.2, 0.25), ("object_x", "object_y", "goal_z")
+        low_z = _TABLE_Z + 2 * self.task.distance_threshold
+        return (0.3, -0.2, low_z), (0.6, 0.2, 0.25), ("object_x", "object_y", "goal_z")
 
     def _start(self, task):
         qpos = _with_ball(self, jnp.asarray(self._home), task[0], task[1], _TABLE_Z)
