@@ -71,17 +71,18 @@ def pick_and_place(
     gain: float,
     hold_width: float,
     hover: float,
+    hold_radius: float = 0.02,
 ) -> np.ndarray:
     """Open above the object, descend, close, carry it to the goal (action ``(4,)``, the last
     entry the gripper: 1 opens, -1 closes).
 
     Args:
-      width: the finger opening; the object counts as held within 2 cm of the grip with the
-        opening below ``hold_width``.
+      width: the finger opening; the object counts as held within ``hold_radius`` of the
+        grip with the opening below ``hold_width``.
       hover: height above the object to line up at (m).
     """
     rel = obj - grip
-    holding = np.linalg.norm(rel) < 0.02 and width < hold_width
+    holding = np.linalg.norm(rel) < hold_radius and width < hold_width
     if holding:
         return towards(gain, grip, goal, -1.0)
     if np.linalg.norm(rel[:2]) > 0.01:

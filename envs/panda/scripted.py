@@ -32,6 +32,10 @@ __all__ = [
 
 _GAIN = 7.0  # action per metre of position error (an action of 1 moves the target 5 cm)
 EPISODE_STEPS = 50  # panda-gym's time limit for these tasks
+# Closed on the cube, both finger motors push at their force limit, so the fingers and the
+# cube drift together sideways in the hand, up to half the finger travel (2 cm; PyBullet:
+# 1.95 cm measured): a 2-cm hold test would judge a grasp by a fraction of a millimetre.
+_HOLD_RADIUS = 0.03
 TASKS = ("PandaReach", "PandaPush", "PandaPickAndPlace")
 
 
@@ -55,7 +59,7 @@ def pick_and_place(obs: dict) -> np.ndarray:
     """Open above the cube, descend, close, carry it to the goal (action ``(4,)``)."""
     o, goal = np.asarray(obs["observation"]), np.asarray(obs["desired_goal"])
     return feedback.pick_and_place(o[:3], o[7:10], o[6], goal, gain=_GAIN, hold_width=0.045,
-                                   hover=0.05)  # fmt: skip
+                                   hover=0.05, hold_radius=_HOLD_RADIUS)  # fmt: skip
 
 
 _POLICIES = {"PandaReach": reach, "PandaPush": push, "PandaPickAndPlace": pick_and_place}
