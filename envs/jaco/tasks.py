@@ -57,8 +57,8 @@ class JacoPick(JacoEnv):
     ``goal_z`` in ``[0.045, 0.25]``: from two thresholds above the resting ball (no goal is
     met at the start) up, as FetchPickAndPlace's goals rise from the table. The low goals
     make a small lift a success, which HER's relabelling builds on (Andrychowicz et al.,
-    2017); with goals 7.5 cm and more above the ball (an earlier box) DDPG + HER never
-    succeeded in 1M env steps a seed. The achieved goal is the ball's centre.
+    2017; goals 7.5 cm and more above the ball were never reached: docs/results.md). The
+    achieved goal is the ball's centre.
     """
 
     task: ClassVar[JacoTask] = JacoTask(True, False, False, 0.01)
