@@ -25,7 +25,7 @@ from typing import Any
 import numpy as np
 
 from jaxher import experiments, presets, runner
-from jaxher.rundir import RunDir
+from jaxher.rundir import RunDir, read_json
 
 __all__ = ["cell_plan", "read_table", "reproduce", "write_table"]
 
@@ -227,24 +227,16 @@ def _map_cell(exp, run: RunDir, smoke: bool, say) -> bool:
     import envs
     from jaxher import taskmap
 
+    held = read_json(os.path.join(run.path, "heatmap.json"))
+    if held and held.get("epoch") == run.read_summary().get("epochs_done"):
+        return False  # before building the env: a rerun of a mapped grid builds nothing
     plan = runner.read_plan(run.path)
     if getattr(envs.make(plan.config.train.env, **plan.env_options), "task_space", None) is None:
-        return False
-    held = _read_json(os.path.join(run.path, "heatmap.json"))
-    if held and held.get("epoch") == run.read_summary().get("epochs_done"):
         return False
     summary = taskmap.write(run.path, SMOKE_GRID if smoke else exp.heatmap)
     panels = ", ".join(f"{p['fixed']}: {p['success']:.2f}" for p in summary["panels"])
     say(f"task-space map of seed {summary['seed']}: {panels}")
     return True
-
-
-def _read_json(path: str) -> dict[str, Any] | None:
-    try:
-        with open(path) as f:
-            return json.load(f)
-    except FileNotFoundError:
-        return None
 
 
 def _check_cells(exp, tasks, methods, seeds, preset, smoke) -> dict:
@@ -332,7 +324,7 @@ def read_table(root: str) -> dict[str, Any]:
                 gymnasium_success=gym["success_per_seed"] if gym else None,
                 device=summary.get("device", {}).get("kind"),
                 done=_done(summary),
-                heatmap=_read_json(os.path.join(run.path, "heatmap.json")),
+                heatmap=read_json(os.path.join(run.path, "heatmap.json")),
             )
             device = device or cell["device"]
             if versions is None and run.exists():

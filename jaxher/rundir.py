@@ -24,7 +24,7 @@ from typing import Any
 
 from jaxher.config import Config, DDPGConfig, ReplayConfig, TrainConfig
 
-__all__ = ["RunDir", "config_from_dict", "config_to_dict", "versions"]
+__all__ = ["RunDir", "config_from_dict", "config_to_dict", "read_json", "versions", "write_json"]
 
 CONFIG_FILE = "config.json"
 METRICS_FILE = "metrics.csv"
@@ -93,11 +93,23 @@ def versions() -> dict[str, str]:
     return out
 
 
-def _atomic_json(path: str, record: Any) -> None:
+def write_json(path: str, record: Any) -> None:
+    """Writes ``record`` to ``path`` as JSON through a temporary file (never half-written)."""
     tmp = path + ".tmp"
     with open(tmp, "w") as f:
         json.dump(record, f, indent=2, sort_keys=True, default=str)
-    os.replace(tmp, path)  # never a half-written file
+    os.replace(tmp, path)
+
+
+def read_json(path: str) -> dict[str, Any] | None:
+    """The JSON record at ``path``; None if there is none or it is not valid JSON."""
+    if not os.path.isfile(path):
+        return None
+    try:
+        with open(path) as f:
+            return json.load(f)
+    except json.JSONDecodeError:
+        return None
 
 
 class RunDir:
@@ -151,7 +163,7 @@ class RunDir:
     # -- config --------------------------------------------------------------------------
     def write_config(self, record: Mapping[str, Any]) -> None:
         os.makedirs(self.path, exist_ok=True)
-        _atomic_json(self.config_path, dict(record))
+        write_json(self.config_path, dict(record))
 
     def read_config(self) -> dict[str, Any]:
         """The stored ``config.json`` record.
@@ -224,13 +236,7 @@ class RunDir:
 
     # -- summary -------------------------------------------------------------------------
     def read_summary(self) -> dict[str, Any] | None:
-        if not os.path.isfile(self.summary_path):
-            return None
-        try:
-            with open(self.summary_path) as f:
-                return json.load(f)
-        except json.JSONDecodeError:
-            return None
+        return read_json(self.summary_path)
 
     def write_summary(self, summary: Mapping[str, Any]) -> None:
-        _atomic_json(self.summary_path, dict(summary))
+        write_json(self.summary_path, dict(summary))

@@ -18,7 +18,6 @@ three goal heights, for Push three object starts along the diagonal of its box).
 
 from __future__ import annotations
 
-import json
 import math
 import os
 from collections.abc import Mapping, Sequence
@@ -203,8 +202,8 @@ def run_panels(
     fixed: Mapping[str, float] | None = None,
     seed: int | None = None,
 ) -> tuple[Any, int, Panels]:
-    """The run's plan, the seed to map and the panels of :func:`write`, checked without
-    building or compiling anything.
+    """The run's plan, the seed to map and the panels of :func:`write`, checked before
+    anything is compiled (the env's model is built to read its task space).
 
     Raises:
       ValueError: for a seed the run does not have, an env without task vectors, or a bad
@@ -218,11 +217,11 @@ def run_panels(
     seed = seeds[0] if seed is None else seed
     if seed not in seeds:
         raise ValueError(f"--seed {seed} is not one of the run's seeds {seeds}")
+    if not isinstance(n, int) or isinstance(n, bool) or n < 2:
+        raise ValueError(f"--grid must be an int >= 2, got {n!r}")
     space = envs.make(plan.config.train.env, **plan.env_options).task_space
     if space is None:
         raise ValueError(f"{plan.config.train.env} has no task vectors to map")
-    if not isinstance(n, int) or isinstance(n, bool) or n < 2:
-        raise ValueError(f"--grid must be an int >= 2, got {n!r}")
     return plan, seed, grid(space, n, dims=dims, fixed=fixed)
 
 
@@ -246,6 +245,7 @@ def write(
       out: the PNG's path.
     """
     from jaxher import config, runner
+    from jaxher.rundir import write_json
 
     plan, seed, panels = run_panels(run_dir, n, dims=dims, fixed=fixed, seed=seed)
     import jax
@@ -269,6 +269,5 @@ def write(
             for label, r in zip(panels.labels, rates, strict=True)
         ],
     }
-    with open(os.path.splitext(out)[0] + ".json", "w") as f:
-        json.dump(summary, f, indent=2)
+    write_json(os.path.splitext(out)[0] + ".json", summary)  # reproduce's tables read it
     return summary
