@@ -6,6 +6,8 @@ against a bounded least-squares solve, and MJX's step against C MuJoCo's (slow).
 
 from __future__ import annotations
 
+import pathlib
+import re
 from typing import NamedTuple
 
 import jax
@@ -68,6 +70,34 @@ def _pb_set_arm(ref, q):
 def test_every_panda_name_is_registered():
     for name in TASKS:
         assert f"Panda{name}" in envs.registered() and f"Panda{name}Dense" in envs.registered()
+
+
+def test_shipped_description_is_pybullets():
+    """The shipped URDF, licence and collision meshes equal pybullet 3.2.7's bytes, and the
+    URDF imported with its visuals (from pybullet_data) gives the model ours gives without
+    them (the geoms' colours aside, which build_model sets)."""
+    import pybullet_data
+
+    upstream = pathlib.Path(pybullet_data.getDataPath()) / "franka_panda"
+    shipped = panda.panda_dir()
+    files = sorted(p.relative_to(shipped) for p in shipped.rglob("*") if p.is_file())
+    assert {"panda.urdf", "LICENSE.txt"} <= {str(f) for f in files}
+    meshes = {f.name for f in files if f.parent.name == "collision"}
+    assert meshes == {p.name for p in (upstream / "meshes" / "collision").glob("*.obj")}
+    for f in files:
+        assert (shipped / f).read_bytes() == (upstream / f).read_bytes(), f
+
+    text = (upstream / "panda.urdf").read_text().replace("package://", "")
+    compiler = (
+        f'<mujoco><compiler meshdir="{upstream}" discardvisual="true" fusestatic="false"/></mujoco>'
+    )
+    text = re.sub(r"<robot[^>]*>", '<robot name="panda">' + compiler, text, count=1)
+    a, b = mujoco.MjSpec.from_string(text).compile(), panda._urdf_spec().compile()
+    assert (a.nbody, a.njnt, a.ngeom, a.nmesh) == (b.nbody, b.njnt, b.ngeom, b.nmesh)
+    for name in dir(a):
+        x = getattr(a, name)
+        if isinstance(x, np.ndarray) and name != "geom_rgba":
+            np.testing.assert_array_equal(x, getattr(b, name), err_msg=name)
 
 
 def test_inertia_is_pybullets(reference, ours):

@@ -1,9 +1,10 @@
 """panda-gym's Franka Emika Panda on MJX: the robot, its controller and the scene.
 
 The model is the Panda description panda-gym 3.0.7 loads, ``franka_panda/panda.urdf`` of
-PyBullet's data package (``pybullet_data``, shipped by ``pybullet==3.2.7``; read from the
-installed package, neither PyBullet nor panda-gym is imported), loaded by MuJoCo's URDF
-importer with the base at panda-gym's ``(-0.6, 0, 0)`` and edited by :func:`build_model`:
+PyBullet's data package (``pybullet_data`` of ``pybullet==3.2.7``, Apache 2.0), whose URDF and
+collision meshes ship unchanged with jaxher (``envs/panda/assets/franka_panda``, see
+:func:`panda_dir`; neither PyBullet nor panda-gym is needed or imported), loaded by MuJoCo's
+URDF importer with the base at panda-gym's ``(-0.6, 0, 0)`` and edited by :func:`build_model`:
 
 1. Inertia as PyBullet computes it. PyBullet ignores the URDF's inertia tensors (every
    link says ``0.1 I``) unless ``URDF_USE_INERTIA_FROM_FILE`` is passed, which panda-gym
@@ -68,7 +69,6 @@ closed.
 from __future__ import annotations
 
 import dataclasses
-import importlib.util
 import pathlib
 import re
 from typing import ClassVar, NamedTuple
@@ -141,17 +141,14 @@ _TABLE_BITS = (1, 2)
 
 
 def panda_dir() -> pathlib.Path:
-    """``pybullet_data/franka_panda`` of the installed ``pybullet`` (not imported)."""
-    spec = importlib.util.find_spec("pybullet_data")
-    if spec is None or not spec.submodule_search_locations:
-        raise ModuleNotFoundError(
-            "the Panda tasks read panda-gym's Panda model from PyBullet's data package: "
-            "pip install 'pybullet==3.2.7'"
-        )
-    path = pathlib.Path(next(iter(spec.submodule_search_locations))) / "franka_panda"
-    if not (path / "panda.urdf").is_file():
-        raise FileNotFoundError(f"no panda.urdf in {path}: pybullet 3.2.7 ships it there")
-    return path
+    """The Panda description's folder: ``panda.urdf`` and ``meshes/collision/*.obj``.
+
+    A copy of ``pybullet_data/franka_panda`` from ``pybullet==3.2.7`` (its ``LICENSE.txt``
+    beside it), less the visual meshes, which the URDF's ``<visual>`` elements name and
+    :func:`build_model` never uses: it draws the collision meshes
+    (``tests/test_panda.py`` checks the copy against the installed package, byte for byte,
+    and that both give the same model)."""
+    return pathlib.Path(__file__).resolve().parent / "assets" / "franka_panda"
 
 
 class PandaObject(NamedTuple):
@@ -218,9 +215,13 @@ class PandaConfig:
         mjx_impl.check_options(self)
 
 
-def _urdf_spec() -> mujoco.MjSpec:
-    root = panda_dir()
+def _urdf_spec(root: pathlib.Path | None = None) -> mujoco.MjSpec:
+    """MuJoCo's import of ``root/panda.urdf`` (default :func:`panda_dir`), visuals left out."""
+    root = panda_dir() if root is None else root
     text = (root / "panda.urdf").read_text().replace("package://", "")
+    # the <visual> elements name meshes/visual/*, which are not shipped; the importer would
+    # drop their geoms anyway (discardvisual)
+    text = re.sub(r"\s*<visual>.*?</visual>", "", text, flags=re.S)
     compiler = (
         f'<mujoco><compiler meshdir="{root}" discardvisual="true" fusestatic="false"/></mujoco>'
     )
