@@ -429,3 +429,28 @@ def test_mjx_step_does_not_retrace_and_matches_c_mujoco():
         np.testing.assert_allclose(state.pipeline_state.qpos[:9], d.qpos[:9], atol=2e-3)
     assert len(traces) == 1
     assert state.obs["observation"].shape == (env.observation_size,)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", ["Push", "PickAndPlace"])
+def test_mujoco_warp_steps_the_same_model(name):
+    """MuJoCo Warp (``impl="warp"``, the GPU path) against MJX's JAX code: 4 worlds, 8 random
+    actions from the same resets (a Warp kernel build on a CPU: minutes)."""
+    pytest.importorskip("warp")
+    n, steps = 4, 8
+
+    def qpos(env):
+        size = env.action_size
+        actions = jax.random.uniform(jax.random.key(1), (steps, size), minval=-1.0, maxval=1.0)
+
+        def body(s, a):
+            s = jax.vmap(env.step)(s, jnp.broadcast_to(a, (n, size)))
+            return s, s.pipeline_state.qpos
+
+        keys = jax.random.split(jax.random.key(0), n)
+        run = jax.jit(lambda k: jax.lax.scan(body, jax.vmap(env.reset)(k), actions)[1])
+        return np.asarray(run(keys))
+
+    warp = qpos(envs.make(f"Panda{name}", impl="warp", naconmax=n * 64))
+    jax_ = qpos(envs.make(f"Panda{name}"))
+    assert np.abs(warp - jax_).max() < 1e-3  # measured on a CPU: 1.8e-5 (both tasks)
