@@ -33,6 +33,7 @@ every process, so a call cut short keeps the processes that finished (``complete
 from __future__ import annotations
 
 import argparse
+import collections
 import hashlib
 import json
 import os
@@ -362,10 +363,21 @@ def _markdown(payload) -> str:
             last = [run[-1]["test_success_per_seed"] for run in p["train"]["runs"]]
             successes.append(f"{p['setting']} (process {p['pid']}): {last[0]} / {last[1]}")
     c = payload["sizes"]
+    unfinished = []
+    if not payload.get("complete", True) and "planned" in payload:
+        done = [p["setting"] for p in payload["processes"]]
+        left = collections.Counter(payload["planned"]) - collections.Counter(done)
+        missing = [f"{name} ({n} process{'es' if n > 1 else ''})" for name, n in left.items()]
+        unfinished = [
+            f"**Incomplete**: {len(done)} of {len(payload['planned'])} processes finished "
+            f"before the run stopped; not run: {', '.join(missing)}.",
+            "",
+        ]
     return "\n".join(
         [
             f"# Determinism: {payload['env_name']} on {payload['device']['device_kind']}",
             "",
+            *unfinished,
             f"Command: `{payload['command']}`  ",
             f"Versions: {payload['versions']}  ",
             f"Date: {payload['date']}  ",
@@ -465,6 +477,7 @@ def main(argv=None) -> int:
             processes=processes,
             summary=summarise(processes),
             complete=len(processes) == len(runs),
+            planned=[setting for setting, _ in runs],
         )
         payload["versions"].update(_common.versions(("mujoco-mjx", "warp-lang")))
         md = _markdown(payload)

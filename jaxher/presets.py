@@ -191,6 +191,10 @@ def _preset_env_options(preset: str, env: str) -> tuple[dict[str, Any], dict[str
     if "impl" in fields:
         if warp_installed():
             options["impl"] = "warp"
+            notes["impl"] = (
+                "MuJoCo Warp: a seed's run is not repeated bit for bit (its kernels sum with "
+                "atomics; docs/reproducibility.md); --env-option impl=jax for MJX's JAX code"
+            )
         else:
             notes["impl"] = (
                 "MJX's JAX code: MuJoCo Warp is several times faster on a GPU; install it with "

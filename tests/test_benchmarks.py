@@ -866,7 +866,14 @@ def test_determinism_main_writes_after_each_process_and_keeps_failures(tmp_path,
     )
     argv = ["--out", str(tmp_path), "--settings", "default", "deterministic-ops"]
     assert det.main(argv) == 0
-    assert writes == [2, 3, 4]  # after each process once one has finished
+    assert [n for n, _ in writes] == [2, 3, 4]  # after each process once one has finished
+    # a run cut short says what it did not run; the finished one says nothing of the kind
+    assert (
+        "**Incomplete**: 2 of 4 processes finished before the run stopped; not run: "
+        "deterministic-ops (2 processes)." in writes[0][1]
+    )
+    assert "not run: deterministic-ops (1 process)." in writes[1][1]
+    assert "Incomplete" not in writes[2][1]
     (path,) = tmp_path.glob("determinism-pointreach-cpu.json")
     payload = json.loads(path.read_text())
     assert payload["complete"] is True and len(payload["processes"]) == 4

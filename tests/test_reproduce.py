@@ -82,6 +82,16 @@ def test_a_preset_note_names_only_what_the_run_uses(monkeypatch):
     )
     assert plan.env_options["physics"] == "fast"
     assert not any("reference physics" in n for n in plan.notes)
+    # Warp chosen by the preset: the run says it is not repeated bit for bit; not so where
+    # the caller picked the implementation
+    assert egg.env_options["impl"] == "warp"
+    assert any("not repeated bit for bit" in n for n in egg.notes)
+    jax_plan = presets.resolve(
+        "FetchPush", preset="fast", sampler="her", seeds=3, env_options={"impl": "jax"},
+        backend="gpu",
+    )  # fmt: skip
+    assert jax_plan.env_options["impl"] == "jax"
+    assert not any("bit for bit" in n or "MuJoCo Warp" in n for n in jax_plan.notes)
 
 
 RESULTS = ROOT / "benchmarks" / "results"
