@@ -608,15 +608,27 @@ def _drive(
 
     first_launch_s = compile_s = None
     if train_now:
-        env = trainer.env
+        env, launch = trainer.env, None
         if getattr(env, "backend", None) == "warp":
+            from concurrent.futures import ThreadPoolExecutor
+
             from jaxher.config import largest_env_batch
 
-            first_launch_s = _first_launch(env, n * largest_env_batch(cfg.train), options)
-            say(f"  MuJoCo Warp's first launch (kernels built or loaded): {first_launch_s:.1f} s")
+            # Warp builds its kernels at their first launch, XLA the epoch program at its
+            # compile: both mostly wait on compilers that release the GIL, so side by side
+            pool = ThreadPoolExecutor(1, thread_name_prefix="jaxher-warp-launch")
+            launch = pool.submit(_first_launch, env, n * largest_env_batch(cfg.train), options)
+            pool.shutdown(wait=False)
         t0 = time.perf_counter()
         compiled = program.epoch.lower(state, epoch_keys(k_run, start_epoch)).compile()
         compile_s = time.perf_counter() - t0
+        if launch is not None:
+            first_launch_s = launch.result()  # re-raises the launch's error, if any
+            waited = time.perf_counter() - t0
+            say(
+                f"  MuJoCo Warp's first launch (kernels built or loaded) {first_launch_s:.1f} s "
+                f"beside the compile: {waited:.1f} s for both"
+            )
         say(f"  compiled one epoch of {n} seed(s) in {compile_s:.1f} s")
     if fresh and main:
         record = {

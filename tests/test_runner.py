@@ -248,3 +248,33 @@ def test_two_processes_train_the_sharded_run_of_one(tmp_path):
         for k in ("critic_loss", "actor_loss", "q_mean", "test_success_rate", "buffer_size"):
             assert float(ra[k]) == pytest.approx(float(rb[k]), rel=1e-3, abs=1e-4), k
     assert sorted(os.listdir(two / "checkpoints")) == ["2", "2.digest.json"]
+
+
+def test_warps_first_launch_runs_beside_the_epoch_compile(tmp_path, monkeypatch):
+    """On MuJoCo Warp the first batched reset + step (Warp's kernel builds) runs in a thread
+    while the main thread compiles the epoch program; the run and its metrics are as without
+    (PointReach standing in for a Warp env: the runner only asks ``env.backend``)."""
+    import threading
+
+    from envs.point import PointReach
+
+    plan = _plan(epochs=1)
+    ref = runner.start(plan, str(tmp_path / "ref"), **QUIET)
+    launches, first = [], runner._first_launch
+
+    def launch(env, worlds, options):
+        launches.append((threading.current_thread().name, worlds))
+        return first(env, worlds, options)
+
+    monkeypatch.setattr(runner, "_first_launch", launch)
+    monkeypatch.setattr(PointReach, "backend", "warp", raising=False)
+    said = []
+    got = runner.start(plan, str(tmp_path / "warp"), log=said.append, handle_signals=False)
+    ((name, worlds),) = launches
+    assert name.startswith("jaxher-warp-launch") and worlds == 2 * 4  # 2 seeds x 4 envs
+    (call,) = got.summary["invocations"]
+    assert call["first_launch_s"] > 0 and call["compile_s"] > 0
+    assert any("first launch" in s and "beside the compile" in s for s in said)
+    untimed = lambda rows: [{k: v for k, v in r.items() if not k.endswith("_s")} for r in rows]
+    assert untimed(_csv(tmp_path / "warp")) == untimed(_csv(tmp_path / "ref"))
+    assert ref.summary["invocations"][0]["first_launch_s"] is None
