@@ -314,6 +314,26 @@ EXPERIMENTS: dict[str, Experiment] = {
             "JacoPickAndPlace": ("naive", "transition"),
         },
     ),
+    "panda-her": Experiment(
+        name="panda-her",
+        title=(
+            "DDPG+HER on panda-gym 3.0.7's single-arm Franka Panda tasks (Gallouedec et al., "
+            "panda-gym: Open-source goal-conditioned environments for robotic learning, 2021), "
+            "at the HER paper's 16-worker budget as in dtgsh-table1; panda-gym publishes no "
+            "table of final success rates, so the cells stand alone"
+        ),
+        tasks=(
+            "PandaReach",
+            "PandaPush",
+            "PandaSlide",
+            "PandaPickAndPlace",
+            "PandaStack",
+            "PandaFlip",
+        ),
+        methods=(_HER,),
+        paper={},
+        workers=16,
+    ),
 }
 """The registered experiments."""
 

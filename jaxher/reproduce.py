@@ -159,18 +159,13 @@ def reproduce(
     with open(os.path.join(root, ROOT_FILE), "w") as f:
         json.dump({"experiment": exp.name, "smoke": smoke}, f, indent=2)
     say = log or (lambda _: None)
-    from envs import reference
-
     skipped, stopped = [], None
     for task in chosen_tasks:
         if stopped:
             break
         episodes = 0 if smoke else gymnasium_eval
-        if episodes:
-            try:
-                reference.check(task)
-            except ValueError:
-                episodes = 0  # a task of our own: nothing to score in gymnasium-robotics
+        if episodes and not _has_gymnasium_original(task):
+            episodes = 0  # a task of our own: nothing to score in gymnasium-robotics
         for method in chosen_methods:
             if not exp.has(task, method.name):
                 continue
@@ -418,8 +413,7 @@ def _markdown(table: dict[str, Any], exp: experiments.Experiment) -> str:
         "",
         exp.title + ".",
         "",
-        "Each cell: our median of the seeds' final test success [min-max], the median "
-        "gymnasium-robotics score of the final policies (gym), and the paper's mean ± std.",
+        _cell_legend(exp, tasks),
         "",
         _md_table(head, rows),
         "",
@@ -571,6 +565,29 @@ def _stitch_cell(exp, task, method, plan, root, smoke, say) -> str | None:
         }
     )
     return None
+
+
+def _has_gymnasium_original(task: str) -> bool:
+    """Whether ``task`` ports a gymnasium-robotics env whose own physics can score it."""
+    from envs import reference
+
+    try:
+        reference.check(task)
+    except ValueError:
+        return False
+    return True
+
+
+def _cell_legend(exp: experiments.Experiment, tasks) -> str:
+    """What a cell of the table shows: the gymnasium-robotics score only where a task has an
+    original there, the paper's figure only where the experiment has one."""
+    parts = ["our median of the seeds' final test success [min-max]"]
+    if any(_has_gymnasium_original(task) for task in tasks):
+        parts.append("the median gymnasium-robotics score of the final policies (gym)")
+    if exp.paper:
+        parts.append("the paper's mean ± std")
+    listed = " and ".join(parts) if len(parts) < 3 else f"{parts[0]}, {parts[1]}, and {parts[2]}"
+    return f"Each cell: {listed}."
 
 
 def write_table(root: str) -> dict[str, Any]:

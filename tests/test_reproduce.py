@@ -51,6 +51,30 @@ def test_a_cell_trains_the_papers_env_steps_on_the_fast_preset(monkeypatch):
     assert plan.env_options["impl"] == "warp" and plan.env_options["physics"] == "fast"
 
 
+@pytest.mark.parametrize("task", experiments.get("panda-her").tasks)
+def test_panda_her_cells_train_the_her_papers_budget_on_warp(monkeypatch, task):
+    """Each Panda task's cell at the HER paper's 16-worker budget on a GPU (plans only: the
+    episode length read from the env, nothing compiled, no warp-lang needed)."""
+    import envs
+
+    length = reproduce._episode_length(task)  # the env's own, on MJX's JAX code
+    assert length == (100 if task == "PandaStack" else 50)
+    monkeypatch.setattr(presets, "warp_installed", lambda: True)
+    monkeypatch.setattr(envs, "make_config", lambda *a, **k: None)
+    monkeypatch.setattr(reproduce, "_episode_length", lambda _: length)
+    exp = experiments.get("panda-her")
+    plan = reproduce.cell_plan(
+        exp, task, exp.method("her"), seeds=exp.seeds_for(task), preset="fast", smoke=False,
+        backend="gpu",
+    )  # fmt: skip
+    t = plan.config.train
+    assert plan.env_options["impl"] == "warp" and "physics" not in plan.env_options
+    assert (t.sampler, t.num_envs, t.cycles_per_epoch, plan.seeds) == ("her", 512, 4, (0, 1, 2))
+    per_epoch = t.cycles_per_epoch * t.num_envs * length
+    assert (t.epochs - 1) * per_epoch < exp.env_steps_per_seed(length, task) <= t.epochs * per_epoch
+    assert exp.paper == {} and exp.has(task, "her")
+
+
 def _gpu_cell_plan(
     monkeypatch, task: str, method: str, experiment: str = "dtgsh-table1"
 ) -> presets.Plan:
@@ -410,3 +434,15 @@ def test_an_experiment_with_maps_draws_each_finished_cell_once(tmp_path, monkeyp
     reproduce.reproduce("point-her", root=str(root), seeds=1, smoke=True, log=said.append)
     assert (cell / "heatmap.json").stat().st_mtime_ns == stamp
     assert not any(s.startswith("task-space map") for s in said), said
+
+
+def test_a_tables_legend_names_only_the_columns_its_cells_have():
+    legend = lambda name: reproduce._cell_legend(experiments.get(name), experiments.get(name).tasks)
+    assert legend("dtgsh-table1") == (
+        "Each cell: our median of the seeds' final test success [min-max], the median "
+        "gymnasium-robotics score of the final policies (gym), and the paper's mean ± std."
+    )
+    assert legend("jaco-stitching").endswith("[min-max] and the paper's mean ± std.")
+    assert legend("panda-her") == (
+        "Each cell: our median of the seeds' final test success [min-max]."
+    )
