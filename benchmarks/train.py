@@ -2,10 +2,15 @@
 
     python benchmarks/train.py --env PointReach                    # CPU: the cpu preset
     PYTHONPATH=. python benchmarks/train.py --env FetchPush --sampler her,dtgsh --seeds 3
+    PYTHONPATH=. python benchmarks/train.py --env FetchPush --seeds 3 --target 0.95 \
+        --variant fast: --variant n1024:train.num_envs=1024,train.grad_steps_per_cycle=1078
 
 Each ``--sampler`` (several: one after the other, the same seeds, side by side in one file)
-is resolved by :func:`jaxher.presets.resolve` and trained by :mod:`jaxher.runner` in
-``<runs>/<env>-<sampler>``, where a rerun with the same arguments continues it. Then the
+and, with ``--variant NAME:KEY=VALUE[,KEY=VALUE...]`` (repeatable; ``NAME:`` alone is the
+preset's own run), each variant of its overrides, applied after ``--set``, is resolved by
+:func:`jaxher.presets.resolve` and trained by :mod:`jaxher.runner` in
+``<runs>/<env>-<sampler>[-<variant>]``, where a rerun with the same arguments continues it:
+a sweep of sizes for the time to ``--target``, side by side on one card. Then the
 cycle's rollout, gradient steps and evaluation are timed alone on the final state: the
 epoch against the sum of its pieces is the cost of composing them in one jitted epoch.
 Writes ``<out>/train-<env>-<samplers>[-<physics>][-<tag>]-<device>.json`` / ``.md`` after
@@ -42,9 +47,33 @@ def _args(argv=None):
     _common.add_tag_argument(p)
     p.add_argument("--no-pieces", action="store_true", help="time no pieces alone")
     p.add_argument("--no-plot", action="store_true", help="write no .png")
+    p.add_argument(
+        "--variant", action="append", default=[], metavar="NAME:KEY=VALUE[,KEY=VALUE...]",
+        help="a run per variant and sampler, its overrides after --set (NAME: alone: none)",
+    )  # fmt: skip
     args = p.parse_args(argv)
     _common.check_tag(p, args.tag)
+    args.variants = [_variant(p, text) for text in args.variant]
+    names = [name for name, _ in args.variants]
+    if len(set(names)) < len(names):
+        p.error(f"--variant names must differ, got {', '.join(names)}")
     return args
+
+
+def _variant(parser, text: str) -> tuple[str, list[str]]:
+    """``NAME:KEY=VALUE[,KEY=VALUE...]`` as ``(NAME, ["KEY=VALUE", ...])``, checked."""
+    name, sep, rest = text.partition(":")
+    if not sep or not name or _common.slugify(name) != name:
+        parser.error(
+            f"--variant expects NAME:KEY=VALUE[,KEY=VALUE...] with NAME of lower-case letters, "
+            f"digits and '-', got {text!r}"
+        )
+    pairs = [pair for pair in rest.split(",") if pair]
+    for pair in pairs:
+        key, eq, _ = pair.partition("=")
+        if not eq or not key:
+            parser.error(f"--variant {name}: expects KEY=VALUE pairs, got {pair!r}")
+    return name, pairs
 
 
 def _with_pieces(record, result) -> dict:
@@ -74,13 +103,18 @@ def _with_pieces(record, result) -> dict:
     return {**record, "pieces": pieces}
 
 
+def _label(record) -> str:
+    """A run's name in the table and the plot: its sampler, then its variant if any."""
+    return " ".join(x for x in (record["sampler"], record.get("variant")) if x)
+
+
 def _row(r, target) -> list:
     tp, hit, fin = r["throughput"], r["reached_target"], r["curve"][-1] if r["curve"] else None
     compiled = "-" if r["compile_s"] is None else f"{r['compile_s']:.1f} s"
     if r["warp_first_launch_s"] is not None:
         compiled += f" + {r['warp_first_launch_s']:.1f} s Warp first launch"
     status = f"{r['status']}, {len(r['invocations'])} call(s)"
-    cells = [r["sampler"] + ("" if r["complete"] else " (partial)"), status, compiled]
+    cells = [_label(r) + ("" if r["complete"] else " (partial)"), status, compiled]
     cells.append(fin and f"{fin['test_success_median']:.3f} (epoch {fin['epoch']})")
     reach = hit and f"{hit['wall_s']:.1f} s / epoch {hit['epoch']}"
     cells.append(reach or ("not reached" if target is not None else None))
@@ -115,22 +149,33 @@ def _markdown(payload) -> str:
     )
 
 
+def _with_sets(args, pairs: list[str]):
+    """``args`` with ``pairs`` after its ``--set`` pairs (a later pair wins)."""
+    return argparse.Namespace(**{**vars(args), "overrides": [*args.overrides, *pairs]})
+
+
 def run(argv=None) -> tuple[dict, Path]:
     """Trains and writes the results; returns the payload and the JSON file."""
     args = _args(argv)
     fixed = {} if args.epochs is None else {"train.epochs": args.epochs}
-    dirs = [Path(args.runs) / f"{args.env}-{s}" for s in args.sampler]
+    variants = args.variants or [(None, [])]
+    runs = [(s, name, pairs) for s in args.sampler for name, pairs in variants]
+    dirs = [Path(args.runs) / "-".join(x for x in (args.env, s, name) if x) for s, name, _ in runs]
     options = {k: vars(args)[k] for k in ("target", "time_budget", "gymnasium_eval")}
     finish = lambda record, result: _with_pieces(record, None if args.no_pieces else result)
 
     def write(records):
+        for record, (_, variant, pairs) in zip(records, runs, strict=False):
+            record.update(variant=variant, variant_overrides=pairs)
         payload = _common.metadata(benchmark="train", env=args.env, seeds=args.seeds)
         payload.update(target=args.target, runs=records)
         payload["versions"].update(_common.versions(("mujoco-mjx", "brax", "warp-lang")))
         return payload, _common.write_results(args.out, name, payload, _markdown(payload))[0]
 
     try:  # every sampler's plan is resolved before anything compiles
-        plans = [_common.run_plan(args, fixed, sampler=s) for s in args.sampler]
+        plans = [
+            _common.run_plan(_with_sets(args, pairs), fixed, sampler=s) for s, _, pairs in runs
+        ]
         physics = plans[0].env_options.get("physics")
         name = _common.run_name("train", args.env, *args.sampler, physics, tag=args.tag)
         records = _common.train_plans(plans, dirs, write, finish=finish, **options)
@@ -139,7 +184,7 @@ def run(argv=None) -> tuple[dict, Path]:
     payload, json_path = write(records)
     if not args.no_plot and all(r["curve"] for r in records):
         title = f"{args.env} on {payload['device']['device_kind']} ({args.seeds} seed(s))"
-        labels = [r["sampler"] for r in records]
+        labels = [_label(r) for r in records]
         _common.plot_runs(records, json_path.with_suffix(".png"), labels, title)
     print(_markdown(payload))
     print(f"wrote {json_path}")

@@ -253,6 +253,43 @@ def test_train_benchmark_puts_samplers_side_by_side_with_the_runners_gymnasium_s
     assert not (tmp_path / "bad").exists()
 
 
+def test_train_benchmark_sweeps_variants_side_by_side(tmp_path, capsys):
+    from benchmarks import train as train_bench
+
+    argv = [*TRAIN_TINY, "--epochs", "1", "--no-plot", "--set", "train.batch_size=32"]
+    argv += ["--variant", "base:", "--variant", "wide:train.num_envs=6,train.batch_size=16"]
+    payload, path = train_bench.run(
+        [*argv, "--runs", str(tmp_path / "runs"), "--out", str(tmp_path), "--tag", "sweep"]
+    )
+    assert path.name == "train-pointreach-her-sweep-cpu.json"
+    assert sorted(p.name for p in (tmp_path / "runs").iterdir()) == [
+        "PointReach-her-base", "PointReach-her-wide"
+    ]  # fmt: skip
+    base, wide = payload["runs"]
+    assert (base["variant"], wide["variant"]) == ("base", "wide")
+    assert wide["variant_overrides"] == ["train.num_envs=6", "train.batch_size=16"]
+    # --set reaches every variant; a variant's own pair wins over it
+    assert base["config"]["train"]["batch_size"] == 32 and base["config"]["train"]["num_envs"] == 4
+    assert wide["config"]["train"]["batch_size"] == 16 and wide["config"]["train"]["num_envs"] == 6
+    assert wide["curve"][0]["env_steps_per_seed"] == 1.5 * base["curve"][0]["env_steps_per_seed"]
+    md = path.with_suffix(".md").read_text()
+    assert "| her base | done, 1 call(s) |" in md and "| her wide | done, 1 call(s) |" in md
+    for bad, says in [
+        (["--variant", "wide"], "expects NAME:KEY=VALUE"),
+        (["--variant", "Wide:train.num_envs=6"], "expects NAME:KEY=VALUE"),
+        (["--variant", "w:train.num_envs"], "expects KEY=VALUE pairs"),
+        (["--variant", "a:", "--variant", "a:train.num_envs=6"], "names must differ"),
+    ]:
+        with pytest.raises(SystemExit):
+            train_bench._args(bad)
+        assert says in capsys.readouterr().err
+    with pytest.raises(SystemExit, match="unknown"):  # a bad key fails before anything trains
+        train_bench.run(
+            [*TRAIN_TINY, "--variant", "x:train.no_such_key=1", "--out", str(tmp_path / "bad")]
+        )
+    assert not (tmp_path / "bad").exists()
+
+
 def test_train_benchmark_refuses_a_gymnasium_eval_before_anything_compiles(tmp_path, monkeypatch):
     from benchmarks import train as train_bench
     from jaxher import runner
@@ -861,7 +898,7 @@ def test_determinism_main_writes_after_each_process_and_keeps_failures(tmp_path,
         det._common,
         "write_results",
         lambda out, name, payload, md: (
-            writes.append(len(payload["processes"])) or write(out, name, payload, md)
+            writes.append((len(payload["processes"]), md)) or write(out, name, payload, md)
         ),
     )
     argv = ["--out", str(tmp_path), "--settings", "default", "deterministic-ops"]
