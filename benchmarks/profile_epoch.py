@@ -180,6 +180,11 @@ def _markdown(payload: dict) -> str:
     return "\n".join(lines)
 
 
+def _say(message: str) -> None:
+    """Progress on stderr, at once (a run cut short shows where its time went)."""
+    print(f"profile_epoch: {message}", file=sys.stderr, flush=True)
+
+
 def run(argv=None) -> tuple[dict, Path]:
     args = _args(argv)
     plan = _common.run_plan(args, sampler=args.sampler)  # validated before JAX compiles
@@ -197,6 +202,7 @@ def run(argv=None) -> tuple[dict, Path]:
     epoch, compile_s = 0, time.perf_counter()
     compiled = program.epoch.lower(state, runner.epoch_keys(k_run, 0)).compile()
     compile_s = time.perf_counter() - compile_s
+    _say(f"lowered and compiled the epoch program in {compile_s:.1f} s")
 
     def one():
         nonlocal state, epoch
@@ -207,12 +213,17 @@ def run(argv=None) -> tuple[dict, Path]:
         return time.perf_counter() - t0
 
     warm = [one() for _ in range(args.warmup)]
+    _say(f"warm-up epoch(s): {', '.join(f'{t:.2f}' for t in warm)} s")
     timed = [one() for _ in range(args.epochs)]
+    _say(f"timed epoch(s): {', '.join(f'{t:.2f}' for t in timed)} s; tracing {args.epochs} more")
     with tempfile.TemporaryDirectory() as tmp:
         trace_dir = Path(args.trace_dir or tmp)
         with jax.profiler.trace(str(trace_dir), create_perfetto_trace=True):
             traced_s = sum(one() for _ in range(args.epochs))  # the trace's writing left out
-        summary = summarise(_read_trace(trace_dir), args.epochs, traced_s, args.top)
+        t0 = time.perf_counter()
+        trace = _read_trace(trace_dir)
+        _say(f"traced {traced_s:.2f} s; trace written and read in {time.perf_counter() - t0:.1f} s")
+        summary = summarise(trace, args.epochs, traced_s, args.top)
     payload = _common.metadata(
         benchmark="profile",
         env=plan.config.train.env,
