@@ -124,9 +124,19 @@ def test_the_scripted_push_states_have_the_fingers_moving_the_block():
     assert picked[0] is not None and touching({f: v[0] for f, v in start.items()}), picked
     substeps = env.config.n_substeps
     ref = warp_physics.c_reference(env.mj_model, start, worlds=1, env_steps=1, substeps=substeps)
-    # The check's env step starts with a finger on the block in C too.
+    # The check's env step starts with a finger on the block in C too, the block on the table
+    # (flat: 4 contacts, or tipped onto an edge by the push: 2)
     assert ref["object_touch_steps"][0] > 0, ref["object_touch_steps"]
-    assert ref["max_ncon"] > 4  # block on the table (4) and a finger on the block
+    import mujoco
+
+    m, (obj, table) = env.mj_model, warp_physics._object_and_table(env.mj_model)
+    d = warp_physics._c_data(m, start, 0)
+    mujoco.mj_forward(m, d)
+    others = [c.geom2 if c.geom1 == obj else c.geom1 for c in d.contact[: d.ncon]
+              if obj in (c.geom1, c.geom2)]  # fmt: skip
+    assert any(m.geom_bodyid[g] == table for g in others), others
+    assert warp_physics._touches(m, d, obj, table)
+    assert ref["max_ncon"] >= 3  # at least one table contact and a finger's
 
 
 @pytest.mark.slow
