@@ -3,8 +3,11 @@
     python benchmarks/determinism.py --env FetchPickAndPlace --env-option physics=fast \\
         --env-option impl=warp [--seeds 3] [--epochs 2] [--steps 50] [--set k=v ...] \\
         [--settings default exclude-nondeterministic-ops deterministic-ops] [--processes 2]
+    python benchmarks/determinism.py --env FetchPush --preset fast \
+        --settings default warp-run-to-run deterministic-ops deterministic
 
-For each XLA setting (``XLA_FLAGS`` of the process; see ``SETTINGS``), ``--processes`` fresh
+For each setting (``XLA_FLAGS`` of the process and MuJoCo Warp's determinism,
+:func:`envs.impl.set_warp_determinism`; see ``SETTINGS``), ``--processes`` fresh
 processes each, one after the other. Every process compiles its XLA programs from scratch
 (the persistent compilation cache is off, so XLA's GPU autotuning runs again in each, as on
 a new machine; MuJoCo Warp's kernels still load from its own cache, ``~/.cache/warp``) and
@@ -47,15 +50,22 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from benchmarks import _common
 
-# XLA_FLAGS of each setting (appended to the caller's XLA_FLAGS). XLA's GPU flags parse on any
-# backend, so a CPU run takes every setting too (they change nothing there).
+_DETERMINISTIC_OPS = "--xla_gpu_deterministic_ops=true"
+# Each setting's XLA_FLAGS (appended to the caller's) and MuJoCo Warp determinism. XLA's GPU
+# flags parse on any backend, so a CPU run takes every setting too (they change nothing there).
 SETTINGS = {
-    "default": "",
+    "default": ("", "off"),
     # deterministic implementations of scatter and the other ops that use atomics; autotuning on
-    "exclude-nondeterministic-ops": "--xla_gpu_exclude_nondeterministic_ops=true",
+    "exclude-nondeterministic-ops": ("--xla_gpu_exclude_nondeterministic_ops=true", "off"),
     # the above, and autotuning off (the same kernels in every process)
-    "deterministic-ops": "--xla_gpu_deterministic_ops=true",
+    "deterministic-ops": (_DETERMINISTIC_OPS, "off"),
+    # warp-lang's deterministic atomics in MuJoCo Warp's kernels, XLA's defaults
+    "warp-run-to-run": ("", "run-to-run"),
+    # both: XLA's deterministic ops and Warp's deterministic atomics
+    "deterministic": (_DETERMINISTIC_OPS, "run-to-run"),
 }
+XLA_SETTINGS = ("default", "exclude-nondeterministic-ops", "deterministic-ops")
+"""``--settings``' default: XLA's alone (the Warp ones need warp-lang >= 1.15)."""
 PARTS = ("learner", "stats", "buffer", "sampler", "metrics")
 _RESULT = "DETERMINISM-RESULT "
 
@@ -71,9 +81,9 @@ def _args(argv=None):
     p.add_argument(
         "--settings",
         nargs="+",
-        default=list(SETTINGS),
+        default=list(XLA_SETTINGS),
         metavar="SETTING",
-        help=f"XLA settings, one or more of: {', '.join(SETTINGS)}",
+        help=f"settings, one or more of: {', '.join(SETTINGS)} (default: the first three)",
     )
     p.add_argument("--processes", type=int, default=2, help="fresh processes per setting")
     _common.add_tag_argument(p)
@@ -95,6 +105,14 @@ def _args(argv=None):
         p.error(f"--settings: unknown {', '.join(map(repr, bad))}; allowed: {', '.join(SETTINGS)}")
     if len(set(args.settings)) != len(args.settings):
         p.error(f"--settings: each at most once, got {' '.join(args.settings)}")
+    warp = [s for s in args.settings if SETTINGS[s][1] != "off"]
+    if warp and args.child is None:
+        from envs import impl
+
+        try:  # warp-lang missing or too old: said before any process starts (then undone)
+            impl.set_warp_determinism(impl.set_warp_determinism(SETTINGS[warp[0]][1]))
+        except ValueError as err:
+            p.error(f"--settings {warp[0]}: {err}")
     _common.check_tag(p, args.tag)
     return args
 
@@ -232,12 +250,15 @@ def _train_runs(cfg, env, seeds: int, epochs: int) -> dict:
 
 
 def child(args) -> dict:
-    """One process: the env and train runs under the setting in ``XLA_FLAGS``."""
+    """One process: the env and train runs under its setting (``XLA_FLAGS``, set by the
+    parent, and MuJoCo Warp's determinism, set here)."""
     import jax
 
     import envs
+    from envs import impl
 
     jax.config.update("jax_enable_compilation_cache", False)  # a fresh compile per process
+    impl.set_warp_determinism(SETTINGS[args.child][1])  # before any Warp kernel is built
     plan = _common.run_plan(args)
     cfg, env_options = plan.config, dict(plan.env_options)
     env = envs.make(args.env, **env_options)
@@ -246,6 +267,7 @@ def child(args) -> dict:
     return {
         "setting": args.child,
         "xla_flags": os.environ.get("XLA_FLAGS", ""),
+        "warp_determinism": impl.warp_determinism(),
         "pid": os.getpid(),
         "device": _common.device_info(),
         "env_options": env_options,
@@ -263,7 +285,7 @@ def child(args) -> dict:
 
 
 def _xla_flags(setting: str) -> str:
-    return " ".join(f for f in (os.environ.get("XLA_FLAGS", ""), SETTINGS[setting]) if f)
+    return " ".join(f for f in (os.environ.get("XLA_FLAGS", ""), SETTINGS[setting][0]) if f)
 
 
 def _run_child(argv: list[str], setting: str) -> dict:
@@ -389,9 +411,13 @@ def _markdown(payload) -> str:
             f"steps (batch {c['batch_size']}). Each process compiles afresh (no persistent cache) "
             "and runs each twice from the same keys.",
             "",
+            "Settings: "
+            + "; ".join(f"{name}: {_setting_words(name)}" for name in payload["summary"])
+            + ".",
+            "",
             _common.markdown_table(
                 [
-                    "XLA setting",
+                    "setting",
                     "env: same in a process",
                     "env: same across processes",
                     "train: same in a process",
@@ -403,7 +429,7 @@ def _markdown(payload) -> str:
             "",
             _common.markdown_table(
                 [
-                    "XLA setting",
+                    "setting",
                     "process",
                     "env digests (run 1 / 2)",
                     "env max abs diff",
@@ -425,6 +451,13 @@ def _markdown(payload) -> str:
             ),
         ]
     )
+
+
+def _setting_words(name: str) -> str:
+    """A setting in words: its XLA flags and MuJoCo Warp's determinism."""
+    flags, warp = SETTINGS[name]
+    xla = f"XLA_FLAGS {flags}" if flags else "XLA's defaults"
+    return xla + ("" if warp == "off" else f", Warp's deterministic atomics ({warp})")
 
 
 def _check(args) -> None:

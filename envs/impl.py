@@ -25,6 +25,11 @@ The Fetch and Hand tasks take ``impl``. A vmapped ``lax.while_loop`` must not ca
 ``Data`` (MJX 3.11 leaks tracers of its empty buffers out of the loop: an
 ``UnexpectedTracerError`` when the program runs); the Hand reset's loop of settle attempts
 carries the integration variables instead (:meth:`envs.hand.base.HandManipulateEnv.reset`).
+
+Warp's kernels sum forces and hand out contact and constraint rows with atomic operations,
+whose order on a GPU varies from launch to launch, so by default a Warp run does not repeat
+itself bit for bit (``docs/reproducibility.md``). :func:`set_warp_determinism` turns on
+warp-lang's deterministic atomics (1.15 and later) for the whole process.
 """
 
 from __future__ import annotations
@@ -41,16 +46,30 @@ from envs._checks import is_int
 
 __all__ = [
     "IMPLS",
+    "WARP_DETERMINISM",
     "check_options",
     "forward_kinematics",
     "impl_model",
     "make_data",
     "overflow",
     "overflow_info",
+    "set_warp_determinism",
+    "warp_determinism",
     "with_naconmax",
 ]
 
 IMPLS = ("jax", "warp")
+
+WARP_DETERMINISM = ("off", "run-to-run", "gpu-to-gpu")
+"""The modes of :func:`set_warp_determinism`: warp-lang's ``DeterministicMode`` members
+``NOT_GUARANTEED``, ``RUN_TO_RUN`` (bit-exact repeats on one GPU architecture) and
+``GPU_TO_GPU`` (also across architectures)."""
+_WARP_MODE_NAMES = ("NOT_GUARANTEED", "RUN_TO_RUN", "GPU_TO_GPU")
+# MuJoCo Warp's sensor kernels, left as they are: the tactile sensor's kernel takes the max
+# and the sum of one array, a pattern warp-lang's deterministic mode rejects when it builds
+# the module; the envs' models have no sensors whose kernels use atomics (impl_model checks)
+_WARP_UNCOVERED_MODULES = ("mujoco.mjx.third_party.mujoco_warp._src.sensor",)
+_WARP_ATOMIC_SENSORS = ("mjSENS_TOUCH", "mjSENS_TACTILE", "mjSENS_CONTACT")
 
 
 def check_options(config: Any) -> None:
@@ -92,9 +111,98 @@ def impl_model(mj_model: mujoco.MjModel, impl: str) -> mujoco.MjModel:
     """
     if impl == "jax":
         return mj_model
+    if warp_determinism() != "off":
+        _check_covered(mj_model)
     m = copy.copy(mj_model)
     m.opt.disableflags |= int(mujoco.mjtDisableBit.mjDSBL_NATIVECCD)
     return m
+
+
+def set_warp_determinism(mode: str) -> str:
+    """Sets warp-lang's deterministic atomics for every MuJoCo Warp kernel of the process.
+
+    Warp rewrites a kernel's floating-point atomic sums into a sort and a fixed-order reduce
+    and its atomic counters (MuJoCo Warp's contact and constraint slots) into a count, a scan
+    and a replay (warp-lang 1.15's deterministic execution; on a CPU, where Warp's kernels run
+    serially and repeat anyway, the results are unchanged). The mode is set in
+    ``warp.config.deterministic`` (modules created later) and in the ``deterministic``
+    option of each module loaded already (MuJoCo Warp's, loaded with ``mujoco.mjx``), which
+    rebuilds their kernels at the next launch under the mode's own cache entries. Left out:
+    MuJoCo Warp's sensor kernels (the tactile sensor's mixes a max and a sum on one array,
+    which the mode rejects); a Warp env whose model has touch, tactile or contact sensors,
+    or energy on (the sensor kernels with atomics), is refused while a mode is on.
+
+    Process-wide, as XLA's flags are: call it before the envs are stepped, once per process.
+
+    Args:
+      mode: one of :data:`WARP_DETERMINISM`.
+
+    Returns:
+      The mode set before.
+
+    Raises:
+      ValueError: naming ``mode`` and the allowed ones; or, for a mode other than ``"off"``,
+        when warp-lang is missing or older than 1.15.
+    """
+    if mode not in WARP_DETERMINISM:
+        raise ValueError(
+            f"Warp determinism must be one of {', '.join(map(repr, WARP_DETERMINISM))}, "
+            f"got {mode!r}"
+        )
+    wp = _warp()
+    if wp is None or not hasattr(wp, "DeterministicMode"):
+        if mode == "off":
+            return "off"
+        found = "not installed" if wp is None else f"warp-lang {wp.__version__}"
+        raise ValueError(
+            f"Warp determinism {mode!r} needs warp-lang >= 1.15 ({found}): pip install -e '.[warp]'"
+        )
+    before = warp_determinism()
+    value = getattr(wp.DeterministicMode, _WARP_MODE_NAMES[WARP_DETERMINISM.index(mode)])
+    wp.config.deterministic = value
+    from warp._src import context  # the loaded modules: warp-lang has no public listing
+
+    for name, module in list(context.user_modules.items()):
+        if name in _WARP_UNCOVERED_MODULES:
+            continue
+        if module.options.get("deterministic") != value:
+            module.options["deterministic"] = value
+            module.mark_modified()
+    return before
+
+
+def warp_determinism() -> str:
+    """The process's :func:`set_warp_determinism` mode (``"off"`` without warp-lang >= 1.15)."""
+    wp = _warp()
+    if wp is None or not hasattr(wp, "DeterministicMode"):
+        return "off"
+    return WARP_DETERMINISM[_WARP_MODE_NAMES.index(wp.config.deterministic.name)]
+
+
+def _warp():
+    """warp-lang's module, or None where it is not installed."""
+    from mujoco.mjx import warp as mjx_warp
+
+    if not mjx_warp.WARP_INSTALLED:
+        return None
+    import warp
+
+    return warp
+
+
+def _check_covered(m: mujoco.MjModel) -> None:
+    """Raises ValueError when ``m`` needs a kernel that :func:`set_warp_determinism` leaves
+    out (touch, tactile or contact sensors, energy)."""
+    names = [mujoco.mjtSensor(t).name for t in m.sensor_type]
+    found = sorted({n for n in names if n in _WARP_ATOMIC_SENSORS})
+    if m.opt.enableflags & int(mujoco.mjtEnableBit.mjENBL_ENERGY):
+        found.append("energy")
+    if found:
+        raise ValueError(
+            f"Warp determinism {warp_determinism()!r} does not cover MuJoCo Warp's sensor "
+            f"kernels, which this model needs ({', '.join(found)}): set_warp_determinism('off')"
+            " or impl='jax'"
+        )
 
 
 def make_data(

@@ -127,6 +127,13 @@ def _add_common(p: argparse.ArgumentParser) -> None:
         help="MuJoCo Warp's kernel cache (default $JAXHER_KERNEL_CACHE or Warp's own, "
         "~/.cache/warp): ship it with a run to skip Warp's kernel builds elsewhere",
     )
+    p.add_argument(
+        "--warp-deterministic",
+        default="off",
+        choices=("off", "run-to-run", "gpu-to-gpu"),
+        help="warp-lang's deterministic atomics for MuJoCo Warp's kernels (warp-lang >= "
+        "1.15), for a seed's run to repeat on a GPU (default off; docs/reproducibility.md)",
+    )
 
 
 def _add_run_options(p: argparse.ArgumentParser) -> None:
@@ -409,12 +416,16 @@ def _distributed(args) -> bool:
     return True
 
 
-def _cache(flag: str | None, kernel_flag: str | None = None) -> str | None:
+def _cache(args: argparse.Namespace) -> str | None:
+    """The caches and MuJoCo Warp's determinism of ``args``, set before anything compiles;
+    returns the compile cache directory."""
+    from envs import impl
     from jaxher import xla
 
     try:
-        xla.enable_kernel_cache(kernel_flag)
-        return xla.enable_compile_cache(flag)
+        xla.enable_kernel_cache(args.kernel_cache)
+        impl.set_warp_determinism(args.warp_deterministic)
+        return xla.enable_compile_cache(args.compile_cache)
     except ValueError as err:
         raise _fail(err) from None
 
@@ -425,7 +436,7 @@ def _train(args: argparse.Namespace) -> int:
 
     from jaxher import presets, runner
 
-    cache = _cache(args.compile_cache, args.kernel_cache)
+    cache = _cache(args)
     devices: Any = _num_devices(
         args.devices, jax.device_count() if multi else jax.local_device_count()
     )
@@ -511,7 +522,7 @@ def _eval(args: argparse.Namespace) -> int:
         return _eval_policy(args)
     _check_video_options(args, video=False)
     episodes = args.episodes or _SCORE_EPISODES
-    _cache(args.compile_cache, args.kernel_cache)
+    _cache(args)
     try:
         plan = runner.read_plan(args.run_dir)
         if args.gymnasium:
@@ -815,7 +826,7 @@ def _eval_policy(args: argparse.Namespace) -> int:
         _check_renderable(name, suffix)
     elif args.gymnasium:
         return _score_policy_gymnasium(args, name, policy)
-    _cache(args.compile_cache, args.kernel_cache)
+    _cache(args)
     try:
         env = envs.make(name, **options)
     except ValueError as err:
@@ -848,7 +859,7 @@ def _render(args: argparse.Namespace) -> int:
     _check_video_options(args, video=True)
     name, options, policy = _policy_source(args)
     _check_renderable(name, suffix if video else None)
-    _cache(args.compile_cache, args.kernel_cache)
+    _cache(args)
     try:
         env = envs.make(name, **options)
     except ValueError as err:
@@ -872,7 +883,7 @@ def _render(args: argparse.Namespace) -> int:
 def _reproduce(args: argparse.Namespace) -> int:
     from jaxher import reproduce
 
-    _cache(args.compile_cache, args.kernel_cache)
+    _cache(args)
     if args.gymnasium_eval < 0:
         raise SystemExit(f"jaxher: --gymnasium-eval must be >= 0, got {args.gymnasium_eval}")
     try:
@@ -915,7 +926,7 @@ def _heatmap(args: argparse.Namespace) -> int:
         taskmap.run_panels(args.run_dir, args.grid, seed=args.seed, **options)
     except (ValueError, FileNotFoundError) as err:
         raise _fail(err) from None
-    _cache(args.compile_cache, args.kernel_cache)
+    _cache(args)
     out = args.out or os.path.join(args.run_dir, "heatmap.png")
     summary = taskmap.write(args.run_dir, args.grid, seed=args.seed, out=out, **options)
     for panel in summary["panels"]:

@@ -192,8 +192,9 @@ def _preset_env_options(preset: str, env: str) -> tuple[dict[str, Any], dict[str
         if warp_installed():
             options["impl"] = "warp"
             notes["impl"] = (
-                "MuJoCo Warp: a seed's run is not repeated bit for bit (its kernels sum with "
-                "atomics; docs/reproducibility.md); --env-option impl=jax for MJX's JAX code"
+                "MuJoCo Warp: a seed's run is not repeated bit for bit, its atomics run in any "
+                "order (--warp-deterministic run-to-run orders them; docs/reproducibility.md); "
+                "--env-option impl=jax for MJX's JAX code"
             )
         else:
             notes["impl"] = (

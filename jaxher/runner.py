@@ -524,6 +524,23 @@ def _check_options(time_budget, target, checkpoint_every, plan: Plan) -> None:
         raise ValueError(f"checkpoint_every must be an int >= 1, got {checkpoint_every!r}")
 
 
+_WARP_WORDS = {
+    "off": "atomics in any order, so a seed's run is not repeated bit for bit "
+    "(--warp-deterministic run-to-run: docs/reproducibility.md)",
+    "run-to-run": "warp-lang's deterministic atomics, run-to-run (one GPU model)",
+    "gpu-to-gpu": "warp-lang's deterministic atomics, gpu-to-gpu (across GPU models)",
+}
+
+
+def _warp_determinism(env) -> str | None:
+    """The process's MuJoCo Warp determinism where ``env`` steps on Warp, else None."""
+    if getattr(env, "backend", None) != "warp":
+        return None
+    from envs import impl
+
+    return impl.warp_determinism()
+
+
 def _drive(
     plan: Plan,
     run: RunDir,
@@ -557,8 +574,11 @@ def _drive(
     k_init, k_run = seed_keys(plan.seeds)
     program = _program(trainer, n, options, k_init)
 
+    warp_mode = _warp_determinism(trainer.env)
     say(f"jaxher train: {plan.describe(trainer.derived)}")
     say(f"  run directory {run.path}; XLA: {xla.describe(options)}")
+    if warp_mode is not None:
+        say(f"  MuJoCo Warp: {_WARP_WORDS[warp_mode]}")
     store, skipped = None, []
     start_epoch, prior_epochs = 0, []
     if not fresh:
@@ -635,6 +655,7 @@ def _drive(
             **plan.to_dict(),
             "backend": backend,
             "xla_options": options,
+            "warp_determinism": warp_mode,
             "versions": _versions(),
         }
         run.write_config(record)
@@ -646,6 +667,7 @@ def _drive(
         "end_epoch": start_epoch,
         "compile_s": compile_s,
         "first_launch_s": first_launch_s,
+        "warp_determinism": warp_mode,
         "train_s": 0.0,
         "status": None,
         "device": _device(),

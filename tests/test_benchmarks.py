@@ -917,6 +917,10 @@ def test_determinism_main_writes_after_each_process_and_keeps_failures(tmp_path,
     assert payload["summary"]["deterministic-ops"]["env_across_processes"] is False
     md = path.with_suffix(".md").read_text()
     assert "| deterministic-ops | yes | **no** |" in md
+    assert (
+        "Settings: default: XLA's defaults; deterministic-ops: XLA_FLAGS "
+        "--xla_gpu_deterministic_ops=true." in md
+    )
     assert "| 2.0 s | 1.50 s |" in md  # compile and median epoch, side by side per setting
     assert "default failed (rc 1): `Unknown flag`" in md
     path.with_suffix(".md").write_text("stale")
@@ -950,6 +954,25 @@ def test_determinism_arguments_name_the_bad_value_and_the_allowed_ones(capsys):
             det._args(bad)
     with pytest.raises(SystemExit, match="NoSuchEnv"):
         det.main(["--env", "NoSuchEnv", "--processes", "1"])
+
+
+def test_determinism_warp_settings_need_warp_lang_and_say_so_before_any_process(
+    capsys, monkeypatch
+):
+    from mujoco.mjx import warp as mjx_warp
+
+    from benchmarks import determinism as det
+
+    assert det._setting_words("deterministic") == (
+        "XLA_FLAGS --xla_gpu_deterministic_ops=true, Warp's deterministic atomics (run-to-run)"
+    )
+    assert det._args([]).settings == list(det.XLA_SETTINGS)  # Warp's only when asked for
+    monkeypatch.setattr(mjx_warp, "WARP_INSTALLED", False)
+    monkeypatch.setattr(det, "_run_child", lambda *a: pytest.fail("a process was started"))
+    with pytest.raises(SystemExit):
+        det.main(["--settings", "default", "warp-run-to-run"])
+    err = capsys.readouterr().err
+    assert "--settings warp-run-to-run: Warp determinism 'run-to-run' needs warp-lang" in err
 
 
 def test_determinism_child_repeats_a_cpu_run_bit_for_bit():

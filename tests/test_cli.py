@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import argparse
 import csv
 import json
 import math
@@ -135,6 +136,7 @@ def test_train_and_eval_compile_with_the_cpu_options_when_xla_flags_leave_them(
         (["train", "--sampler", "dtgsh", "--batch-size", "100"], "multiple of k = 64"),
         (["train", "--set", 'train.sampler_options={"replay_k": 2}'], "replay.replay_k"),
         (["train", "--set", "ddpg.hidden_sizes=(64,64)"], "is not valid JSON"),
+        (["train", "--warp-deterministic", "on"], "invalid choice: 'on'"),
     ],
 )
 def test_bad_input_is_rejected_with_a_clear_message(tmp_path, argv, needle, capsys):
@@ -386,6 +388,25 @@ def test_an_unusable_compile_cache_is_rejected_before_anything_runs(tmp_path, mo
         monkeypatch.setenv("JAXHER_COMPILE_CACHE", str(blocker / "xla"))
         cli.main(["train", *TINY, "--run-dir", str(tmp_path / "run")])
     assert not (tmp_path / "run").exists()
+
+
+def test_warp_determinism_without_warp_lang_is_refused_before_anything_runs(tmp_path, monkeypatch):
+    from mujoco.mjx import warp as mjx_warp
+
+    from envs import impl
+
+    (commands,) = [a for a in cli._parser()._actions if isinstance(a, argparse._SubParsersAction)]
+    for name in ("train", "eval", "reproduce"):  # the CLI offers exactly the library's modes
+        (action,) = [a for a in commands.choices[name]._actions if a.dest == "warp_deterministic"]
+        assert tuple(action.choices) == impl.WARP_DETERMINISM and action.default == "off"
+    monkeypatch.setattr(mjx_warp, "WARP_INSTALLED", False)
+    with pytest.raises(SystemExit, match=r"'run-to-run' needs warp-lang >= 1\.15 \(not installed"):
+        cli.main(["train", *TINY, "--warp-deterministic", "run-to-run", "--run-dir",
+                  str(tmp_path / "run")])  # fmt: skip
+    assert not (tmp_path / "run").exists()
+    run = tmp_path / "off"  # the default: nothing to set, the env is not on Warp
+    assert cli.main(["train", *TINY, "--epochs", "1", "--run-dir", str(run)]) == 0
+    assert json.loads((run / "config.json").read_text())["warp_determinism"] is None
 
 
 def test_sigterm_saves_like_ctrl_c_with_its_own_exit_code(tmp_path):

@@ -5,6 +5,7 @@ gymnasium-robotics and against itself on MJX's JAX implementation."""
 from __future__ import annotations
 
 import functools
+import os
 import types
 
 import jax
@@ -296,3 +297,94 @@ def test_hand_resets_batch_on_warp_and_equal_the_integration_state_of_a_settle()
         np.testing.assert_array_equal(
             getattr(state.pipeline_state, field), getattr(settled, field), err_msg=field
         )
+
+
+def test_warp_determinism_modes_are_checked_and_need_warp_lang(monkeypatch):
+    from mujoco.mjx import warp as mjx_warp
+
+    with pytest.raises(ValueError, match=r"one of 'off', 'run-to-run', 'gpu-to-gpu', got 'on'"):
+        mjx_impl.set_warp_determinism("on")
+    monkeypatch.setattr(mjx_warp, "WARP_INSTALLED", False)
+    assert mjx_impl.warp_determinism() == "off"
+    assert mjx_impl.set_warp_determinism("off") == "off"  # nothing to turn off
+    with pytest.raises(ValueError, match=r"'run-to-run' needs warp-lang >= 1\.15 \(not installed"):
+        mjx_impl.set_warp_determinism("run-to-run")
+
+
+def test_a_model_with_sensor_kernels_left_out_is_refused_under_warp_determinism(monkeypatch):
+    """Touch, tactile and contact sensors and energy run MuJoCo Warp's sensor kernels, which
+    the deterministic mode leaves out; the ports' models have none of them."""
+    import mujoco
+
+    xml = """<mujoco><worldbody><body><joint/><geom size=".1"/><site name="s"/></body>
+      </worldbody><sensor>{}</sensor></mujoco>"""
+    touch = mujoco.MjModel.from_xml_string(xml.format('<touch site="s"/>'))
+    energy = mujoco.MjModel.from_xml_string(xml.format('<framepos objtype="site" objname="s"/>'))
+    energy.opt.enableflags |= int(mujoco.mjtEnableBit.mjENBL_ENERGY)
+    plain = mujoco.MjModel.from_xml_string(xml.format('<framepos objtype="site" objname="s"/>'))
+    monkeypatch.setattr(mjx_impl, "warp_determinism", lambda: "run-to-run")
+    for m, says in [(touch, r"needs \(mjSENS_TOUCH\)"), (energy, r"needs \(energy\)")]:
+        with pytest.raises(ValueError, match=says):
+            mjx_impl.impl_model(m, "warp")
+    assert mjx_impl.impl_model(plain, "warp") is not plain  # a copy, accepted
+    assert mjx_impl.impl_model(touch, "jax") is touch  # MJX's JAX code: not concerned
+    for name in [n for n in envs.registered() if not n.startswith("Point")]:
+        mjx_impl._check_covered(envs.make(name).mj_model)
+
+
+_DETERMINISM_CHILD = """
+import json, sys
+import jax, jax.numpy as jnp, numpy as np
+import envs
+from envs import impl
+from warp._src import context
+
+def qpos(name, n=4, steps=6):
+    env = envs.make(name, impl="warp", naconmax=n * 64)
+    a = jax.random.uniform(jax.random.key(1), (steps, env.action_size), minval=-1, maxval=1)
+    def body(s, x):
+        s = jax.vmap(env.step)(s, jnp.broadcast_to(x, (n, env.action_size)))
+        return s, s.pipeline_state.qpos
+    run = jax.jit(lambda k: jax.lax.scan(body, jax.vmap(env.reset)(k), a)[1])
+    return np.asarray(run(jax.random.split(jax.random.key(0), n)))
+
+out = {}
+for name in sys.argv[1:]:
+    off = qpos(name)
+    before = impl.set_warp_determinism("run-to-run")
+    modes = {k: int(m.options["deterministic"]) for k, m in context.user_modules.items()}
+    det = qpos(name)
+    impl.set_warp_determinism(before)
+    out[name] = {"diff": float(np.abs(off - det).max()), "before": before,
+                 "now": impl.warp_determinism(), "modes": modes}
+print("RESULT " + json.dumps(out))
+"""
+
+
+@pytest.mark.slow
+def test_warp_determinism_rebuilds_the_kernels_and_steps_the_same_physics_on_a_cpu():
+    """Warp's deterministic mode on every MuJoCo Warp module but the sensors' (a fresh
+    process: the mode is process-wide): the kernels rebuild under it and, Warp's CPU kernels
+    being serial, step the ports bit for bit as without it (Warp kernel builds: minutes)."""
+    import json
+    import subprocess
+    import sys
+
+    warp = pytest.importorskip("warp")
+    if not hasattr(warp, "DeterministicMode"):
+        pytest.skip(f"warp-lang {warp.__version__} has no deterministic mode (1.15 and later)")
+    tasks = ["FetchPush", "HandManipulateBlockRotateXYZ", "PandaPickAndPlace"]
+    proc = subprocess.run(
+        [sys.executable, "-c", _DETERMINISM_CHILD, *tasks],
+        capture_output=True, text=True, env={**os.environ, "JAX_PLATFORMS": "cpu"},
+    )  # fmt: skip
+    line = [x for x in proc.stdout.splitlines() if x.startswith("RESULT ")]
+    assert line, proc.stderr[-3000:]
+    got = json.loads(line[0][len("RESULT ") :])
+    for name in tasks:
+        r = got[name]
+        assert r["diff"] == 0.0 and (r["before"], r["now"]) == ("off", "off"), (name, r)
+        sensor = "mujoco.mjx.third_party.mujoco_warp._src.sensor"
+        mujoco_warp = {k: v for k, v in r["modes"].items() if "mujoco_warp" in k}
+        assert mujoco_warp[sensor] == 0
+        assert all(v == 1 for k, v in mujoco_warp.items() if k != sensor), mujoco_warp
