@@ -413,7 +413,7 @@ def _markdown(table: dict[str, Any], exp: experiments.Experiment) -> str:
         "",
         exp.title + ".",
         "",
-        _cell_legend(exp, tasks),
+        _cell_legend(table),
         "",
         _md_table(head, rows),
         "",
@@ -578,13 +578,14 @@ def _has_gymnasium_original(task: str) -> bool:
     return True
 
 
-def _cell_legend(exp: experiments.Experiment, tasks) -> str:
-    """What a cell of the table shows: the gymnasium-robotics score only where a task has an
-    original there, the paper's figure only where the experiment has one."""
+def _cell_legend(table: dict[str, Any]) -> str:
+    """What a cell of ``table`` shows: the gymnasium-robotics score only where a cell has
+    one, the paper's figure only where a cell has one."""
+    cells = [c for by_method in table["cells"].values() for c in by_method.values()]
     parts = ["our median of the seeds' final test success [min-max]"]
-    if any(_has_gymnasium_original(task) for task in tasks):
+    if any(c["gymnasium_success"] for c in cells):
         parts.append("the median gymnasium-robotics score of the final policies (gym)")
-    if exp.paper:
+    if any(c["paper_mean"] is not None for c in cells):
         parts.append("the paper's mean ± std")
     listed = " and ".join(parts) if len(parts) < 3 else f"{parts[0]}, {parts[1]}, and {parts[2]}"
     return f"Each cell: {listed}."

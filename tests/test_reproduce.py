@@ -437,12 +437,22 @@ def test_an_experiment_with_maps_draws_each_finished_cell_once(tmp_path, monkeyp
 
 
 def test_a_tables_legend_names_only_the_columns_its_cells_have():
-    legend = lambda name: reproduce._cell_legend(experiments.get(name), experiments.get(name).tasks)
-    assert legend("dtgsh-table1") == (
+    def table(gym, paper):
+        cell = {"gymnasium_success": gym, "paper_mean": paper}
+        return {"cells": {"A": {"her": cell, "dtgsh": {**cell, "gymnasium_success": None}}}}
+
+    assert reproduce._cell_legend(table([0.9, 1.0], 0.5)) == (
         "Each cell: our median of the seeds' final test success [min-max], the median "
         "gymnasium-robotics score of the final policies (gym), and the paper's mean ± std."
     )
-    assert legend("jaco-stitching").endswith("[min-max] and the paper's mean ± std.")
-    assert legend("panda-her") == (
+    assert reproduce._cell_legend(table(None, 0.5)).endswith(
+        "[min-max] and the paper's mean ± std."
+    )
+    assert reproduce._cell_legend(table(None, None)) == (
         "Each cell: our median of the seeds' final test success [min-max]."
     )
+    # the committed tables say what their cells show
+    for name in ("dtgsh-table1", "curriculum-thesis", "jaco-stitching"):
+        committed = reproduce.read_table(str(RESULTS / name))
+        md = (RESULTS / name / "table.md").read_text()
+        assert reproduce._cell_legend(committed) in md, name
