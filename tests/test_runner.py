@@ -275,6 +275,12 @@ def test_warps_first_launch_runs_beside_the_epoch_compile(tmp_path, monkeypatch)
     (call,) = got.summary["invocations"]
     assert call["first_launch_s"] > 0 and call["compile_s"] > 0
     assert any("first launch" in s and "beside the compile" in s for s in said)
+    # the run says and records MuJoCo Warp's determinism (off: no warp-lang here, or its
+    # default); an env not on Warp records none
+    assert any(s.startswith("  MuJoCo Warp: atomics in any order") for s in said), said
+    assert call["warp_determinism"] == "off" and got.summary["invocations"][0] is call
+    assert json.loads((tmp_path / "warp" / "config.json").read_text())["warp_determinism"] == "off"
+    assert ref.summary["invocations"][0]["warp_determinism"] is None
     untimed = lambda rows: [{k: v for k, v in r.items() if not k.endswith("_s")} for r in rows]
     assert untimed(_csv(tmp_path / "warp")) == untimed(_csv(tmp_path / "ref"))
     assert ref.summary["invocations"][0]["first_launch_s"] is None
