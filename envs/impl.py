@@ -155,7 +155,8 @@ def set_warp_determinism(mode: str) -> str:
             return "off"
         found = "not installed" if wp is None else f"warp-lang {wp.__version__}"
         raise ValueError(
-            f"Warp determinism {mode!r} needs warp-lang >= 1.15 ({found}): pip install -e '.[warp]'"
+            f"Warp determinism {mode!r} needs warp-lang >= 1.15 ({found}): "
+            "pip install 'warp-lang>=1.15,<1.16'"
         )
     before = warp_determinism()
     value = getattr(wp.DeterministicMode, _WARP_MODE_NAMES[WARP_DETERMINISM.index(mode)])

@@ -307,7 +307,8 @@ def test_warp_determinism_modes_are_checked_and_need_warp_lang(monkeypatch):
     monkeypatch.setattr(mjx_warp, "WARP_INSTALLED", False)
     assert mjx_impl.warp_determinism() == "off"
     assert mjx_impl.set_warp_determinism("off") == "off"  # nothing to turn off
-    with pytest.raises(ValueError, match=r"'run-to-run' needs warp-lang >= 1\.15 \(not installed"):
+    says = r"'run-to-run' needs warp-lang >= 1\.15 \(not installed\): pip install 'warp-lang>=1"
+    with pytest.raises(ValueError, match=says):
         mjx_impl.set_warp_determinism("run-to-run")
 
 
