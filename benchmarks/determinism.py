@@ -109,8 +109,8 @@ def _args(argv=None):
     if warp and args.child is None:
         from envs import impl
 
-        try:  # warp-lang missing or too old: said before any process starts (then undone)
-            impl.set_warp_determinism(impl.set_warp_determinism(SETTINGS[warp[0]][1]))
+        try:  # warp-lang missing or too old: said before any process starts
+            impl.check_warp_determinism(SETTINGS[warp[0]][1])
         except ValueError as err:
             p.error(f"--settings {warp[0]}: {err}")
     _common.check_tag(p, args.tag)

@@ -48,6 +48,7 @@ __all__ = [
     "IMPLS",
     "WARP_DETERMINISM",
     "check_options",
+    "check_warp_determinism",
     "forward_kinematics",
     "impl_model",
     "make_data",
@@ -144,20 +145,9 @@ def set_warp_determinism(mode: str) -> str:
       ValueError: naming ``mode`` and the allowed ones; or, for a mode other than ``"off"``,
         when warp-lang is missing or older than 1.15.
     """
-    if mode not in WARP_DETERMINISM:
-        raise ValueError(
-            f"Warp determinism must be one of {', '.join(map(repr, WARP_DETERMINISM))}, "
-            f"got {mode!r}"
-        )
-    wp = _warp()
-    if wp is None or not hasattr(wp, "DeterministicMode"):
-        if mode == "off":
-            return "off"
-        found = "not installed" if wp is None else f"warp-lang {wp.__version__}"
-        raise ValueError(
-            f"Warp determinism {mode!r} needs warp-lang >= 1.15 ({found}): "
-            "pip install 'warp-lang>=1.15,<1.16'"
-        )
+    wp = _warp_with_modes(mode)
+    if wp is None:
+        return "off"
     before = warp_determinism()
     value = getattr(wp.DeterministicMode, _WARP_MODE_NAMES[WARP_DETERMINISM.index(mode)])
     wp.config.deterministic = value
@@ -172,23 +162,43 @@ def set_warp_determinism(mode: str) -> str:
     return before
 
 
+def check_warp_determinism(mode: str) -> None:
+    """Raises ValueError unless :func:`set_warp_determinism` can set ``mode`` here: naming
+    ``mode`` and the allowed ones, or, for a mode other than ``"off"``, the warp-lang found."""
+    _warp_with_modes(mode)
+
+
 def warp_determinism() -> str:
     """The process's :func:`set_warp_determinism` mode (``"off"`` without warp-lang >= 1.15)."""
-    wp = _warp()
-    if wp is None or not hasattr(wp, "DeterministicMode"):
+    wp = _warp_with_modes("off")
+    if wp is None:
         return "off"
     return WARP_DETERMINISM[_WARP_MODE_NAMES.index(wp.config.deterministic.name)]
 
 
-def _warp():
-    """warp-lang's module, or None where it is not installed."""
+def _warp_with_modes(mode: str):
+    """warp-lang's module where it has deterministic modes (1.15 and later), else None;
+    ValueError for a ``mode`` not in :data:`WARP_DETERMINISM`, or other than ``"off"``
+    without such a warp-lang."""
+    if mode not in WARP_DETERMINISM:
+        raise ValueError(
+            f"Warp determinism must be one of {', '.join(map(repr, WARP_DETERMINISM))}, "
+            f"got {mode!r}"
+        )
     from mujoco.mjx import warp as mjx_warp
 
-    if not mjx_warp.WARP_INSTALLED:
-        return None
-    import warp
-
-    return warp
+    wp = None
+    if mjx_warp.WARP_INSTALLED:
+        import warp as wp
+    if wp is not None and hasattr(wp, "DeterministicMode"):
+        return wp
+    if mode != "off":
+        found = "not installed" if wp is None else f"warp-lang {wp.__version__}"
+        raise ValueError(
+            f"Warp determinism {mode!r} needs warp-lang >= 1.15 ({found}): "
+            "pip install 'warp-lang>=1.15,<1.16'"
+        )
+    return None
 
 
 def _check_covered(m: mujoco.MjModel) -> None:

@@ -416,7 +416,7 @@ def _distributed(args) -> bool:
     return True
 
 
-def _cache(args: argparse.Namespace) -> str | None:
+def _process_setup(args: argparse.Namespace) -> str | None:
     """The caches and MuJoCo Warp's determinism of ``args``, set before anything compiles;
     returns the compile cache directory."""
     from envs import impl
@@ -436,7 +436,7 @@ def _train(args: argparse.Namespace) -> int:
 
     from jaxher import presets, runner
 
-    cache = _cache(args)
+    cache = _process_setup(args)
     devices: Any = _num_devices(
         args.devices, jax.device_count() if multi else jax.local_device_count()
     )
@@ -522,7 +522,7 @@ def _eval(args: argparse.Namespace) -> int:
         return _eval_policy(args)
     _check_video_options(args, video=False)
     episodes = args.episodes or _SCORE_EPISODES
-    _cache(args)
+    _process_setup(args)
     try:
         plan = runner.read_plan(args.run_dir)
         if args.gymnasium:
@@ -826,7 +826,7 @@ def _eval_policy(args: argparse.Namespace) -> int:
         _check_renderable(name, suffix)
     elif args.gymnasium:
         return _score_policy_gymnasium(args, name, policy)
-    _cache(args)
+    _process_setup(args)
     try:
         env = envs.make(name, **options)
     except ValueError as err:
@@ -859,7 +859,7 @@ def _render(args: argparse.Namespace) -> int:
     _check_video_options(args, video=True)
     name, options, policy = _policy_source(args)
     _check_renderable(name, suffix if video else None)
-    _cache(args)
+    _process_setup(args)
     try:
         env = envs.make(name, **options)
     except ValueError as err:
@@ -883,7 +883,7 @@ def _render(args: argparse.Namespace) -> int:
 def _reproduce(args: argparse.Namespace) -> int:
     from jaxher import reproduce
 
-    _cache(args)
+    _process_setup(args)
     if args.gymnasium_eval < 0:
         raise SystemExit(f"jaxher: --gymnasium-eval must be >= 0, got {args.gymnasium_eval}")
     try:
@@ -926,7 +926,7 @@ def _heatmap(args: argparse.Namespace) -> int:
         taskmap.run_panels(args.run_dir, args.grid, seed=args.seed, **options)
     except (ValueError, FileNotFoundError) as err:
         raise _fail(err) from None
-    _cache(args)
+    _process_setup(args)
     out = args.out or os.path.join(args.run_dir, "heatmap.png")
     summary = taskmap.write(args.run_dir, args.grid, seed=args.seed, out=out, **options)
     for panel in summary["panels"]:

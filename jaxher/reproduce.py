@@ -159,13 +159,18 @@ def reproduce(
     with open(os.path.join(root, ROOT_FILE), "w") as f:
         json.dump({"experiment": exp.name, "smoke": smoke}, f, indent=2)
     say = log or (lambda _: None)
+    from envs import reference
+
     skipped, stopped = [], None
     for task in chosen_tasks:
         if stopped:
             break
         episodes = 0 if smoke else gymnasium_eval
-        if episodes and not _has_gymnasium_original(task):
-            episodes = 0  # a task of our own: nothing to score in gymnasium-robotics
+        if episodes:
+            try:
+                reference.check(task)
+            except ValueError:
+                episodes = 0  # a task of our own: nothing to score in gymnasium-robotics
         for method in chosen_methods:
             if not exp.has(task, method.name):
                 continue
@@ -565,17 +570,6 @@ def _stitch_cell(exp, task, method, plan, root, smoke, say) -> str | None:
         }
     )
     return None
-
-
-def _has_gymnasium_original(task: str) -> bool:
-    """Whether ``task`` ports a gymnasium-robotics env whose own physics can score it."""
-    from envs import reference
-
-    try:
-        reference.check(task)
-    except ValueError:
-        return False
-    return True
 
 
 def _cell_legend(table: dict[str, Any]) -> str:

@@ -629,7 +629,7 @@ def _drive(
     first_launch_s = compile_s = None
     if train_now:
         env, launch = trainer.env, None
-        if getattr(env, "backend", None) == "warp":
+        if warp_mode is not None:  # the env steps on MuJoCo Warp
             from concurrent.futures import ThreadPoolExecutor
 
             from jaxher.config import largest_env_batch

@@ -310,6 +310,9 @@ def test_warp_determinism_modes_are_checked_and_need_warp_lang(monkeypatch):
     says = r"'run-to-run' needs warp-lang >= 1\.15 \(not installed\): pip install 'warp-lang>=1"
     with pytest.raises(ValueError, match=says):
         mjx_impl.set_warp_determinism("run-to-run")
+    with pytest.raises(ValueError, match=says):  # the check alone, nothing set
+        mjx_impl.check_warp_determinism("run-to-run")
+    mjx_impl.check_warp_determinism("off")
 
 
 def test_a_model_with_sensor_kernels_left_out_is_refused_under_warp_determinism(monkeypatch):
