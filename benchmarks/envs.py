@@ -278,10 +278,13 @@ def render(payload: dict) -> str:
         rows,
     )
     info = payload["device"]
+    warp_lang = payload["versions"].get("warp-lang")  # rows of earlier runs: their JSON "run"
+    warp = f", warp-lang {warp_lang}" if warp_lang else ""
     md = (
         f"# MJX env throughput on {info['device_kind']}\n\n"
+        f"Latest run's versions (each row's own are in the JSON): "
         f"jax {payload['versions']['jax']}, mujoco {payload['versions']['mujoco']}, "
-        f"mujoco-mjx {payload['mjx_version']}. Physics: the row's env options; 'default' "
+        f"mujoco-mjx {payload['mjx_version']}{warp}. Physics: the row's env options; 'default' "
         f"or physics=reference = gymnasium-robotics' settings (implicitfast, 20 x 0.002 s, "
         f"the XML's solver: Newton, at most 100 (Fetch) or 20 (Hand) iterations, 50 "
         f"line-search); each row's resolved "
@@ -497,6 +500,7 @@ def _write(args, results: list[dict]):
         memory=_common.device_memory(),
         results=results,
     )
+    payload["versions"]["warp-lang"] = _common._version("warp-lang")
     # --append keeps earlier runs' rows (other tasks / sizes) from the same device's JSON.
     before = _earlier(args.out, payload["device"]["slug"]) if args.append else None
     return _save(args.out, merge_results(before, payload))

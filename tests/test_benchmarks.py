@@ -458,6 +458,7 @@ def test_envs_append_keeps_each_rows_own_command_and_date(tmp_path):
     assert got[2]["run"]["command"] == "old command"
     assert got[2]["run"]["date"] == "2026-01-01T00:00:00+00:00"
     assert got[4]["run"]["command"] != "old command"
+    assert "warp-lang" in got[4]["run"]["versions"]  # None where it is not installed
 
 
 def test_envs_merge_puts_a_device_calls_rows_into_that_devices_file(tmp_path):
@@ -491,7 +492,9 @@ def test_envs_merge_puts_a_device_calls_rows_into_that_devices_file(tmp_path):
     assert (
         impls["jax"]["env_steps_per_s"] == 2.0 and impls["jax"]["run"]["command"] == "new command"
     )
-    assert "warp" in impls and (tmp_path / "envs-nvidia-h200.md").read_text().count("FetchPush")
+    md = (tmp_path / "envs-nvidia-h200.md").read_text()
+    assert "warp" in impls and md.count("FetchPush")
+    assert "warp-lang 1.15.0" in md  # the latest run's, which measured the Panda ports on Warp
 
 
 def test_samplers_benchmark_keeps_what_it_finished_when_cut_short(tmp_path, monkeypatch, capsys):
