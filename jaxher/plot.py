@@ -10,12 +10,13 @@ from __future__ import annotations
 
 import os
 from collections.abc import Mapping, Sequence
+from typing import Any
 
 import numpy as np
 
 from jaxher.rundir import RunDir
 
-__all__ = ["curve", "plot_grid", "plot_runs"]
+__all__ = ["curve", "grid_title", "plot_grid", "plot_runs"]
 
 
 def curve(run_dir: str | os.PathLike) -> dict[str, np.ndarray]:
@@ -63,6 +64,10 @@ def _draw(ax_steps, ax_seconds, c, label: str, color=None):
 
 def _style(ax, xlabel: str) -> None:
     ax.set_xlabel(xlabel)
+    if xlabel.startswith("env steps"):  # 400k, 2.5M: readable where a panel's range is short
+        from matplotlib.ticker import EngFormatter
+
+        ax.xaxis.set_major_formatter(EngFormatter(sep=""))
     ax.set_ylabel("test success rate")
     ax.set_ylim(-0.02, 1.02)
     ax.grid(alpha=0.3)
@@ -97,6 +102,13 @@ def plot_runs(
     return os.fspath(out)
 
 
+def grid_title(title: str, paper: Mapping[str, Mapping[str, Any]] | None) -> str:
+    """:func:`plot_grid`'s title: ``title``, naming the dashed lines where some task has a
+    published figure to draw."""
+    dashed = any(v is not None for figures in (paper or {}).values() for v in figures.values())
+    return title + (" (dashed: published mean)" if dashed else "")
+
+
 def plot_grid(
     runs: Mapping[str, Sequence[tuple[str, str]]],
     out: str | os.PathLike,
@@ -122,7 +134,7 @@ def plot_grid(
         _style(ax, "env steps per seed")
     fig.legend(list(legend.values()), list(legend), loc="center right", fontsize="small")
     if title:
-        fig.suptitle(title + (" (dashed: published mean)" if paper else ""))
+        fig.suptitle(grid_title(title, paper))
     fig.tight_layout(rect=(0, 0, 1 - 1.4 / fig.get_figwidth(), 1))
     fig.savefig(out, dpi=100)
     plt.close(fig)

@@ -145,6 +145,16 @@ def test_every_committed_cell_is_the_run_the_command_trains(cell, monkeypatch):
     assert held.config.train.epochs == plan.config.train.epochs
 
 
+def test_a_tables_figure_names_dashed_lines_only_where_it_draws_them():
+    from jaxher import plot
+
+    assert plot.grid_title("t", None) == "t"
+    assert plot.grid_title("t", {"PandaPush": {"DDPG+HER": None}}) == "t"
+    assert plot.grid_title("t", {"A": {"x": None}, "B": {"x": (0.5, 0.1)}}) == (
+        "t (dashed: published mean)"
+    )
+
+
 @pytest.mark.parametrize(
     ("kwargs", "needle"),
     [
