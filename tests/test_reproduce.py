@@ -129,6 +129,7 @@ def test_the_committed_tables_have_cells():
         "dtgsh-table1",
         "jaco-stitching",
         "curriculum-thesis",
+        "panda-her",
     }
 
 
@@ -462,7 +463,7 @@ def test_a_tables_legend_names_only_the_columns_its_cells_have():
         "Each cell: our median of the seeds' final test success [min-max]."
     )
     # the committed tables say what their cells show
-    for name in ("dtgsh-table1", "curriculum-thesis", "jaco-stitching"):
+    for name in ("dtgsh-table1", "curriculum-thesis", "jaco-stitching", "panda-her"):
         committed = reproduce.read_table(str(RESULTS / name))
         md = (RESULTS / name / "table.md").read_text()
         assert reproduce._cell_legend(committed) in md, name
