@@ -43,6 +43,7 @@ import os
 import statistics
 import subprocess
 import sys
+import threading
 import time
 from pathlib import Path
 
@@ -162,8 +163,13 @@ def max_abs_diff(a, b) -> float:
     return worst
 
 
-def _env_runs(env, n: int, steps: int) -> dict:
-    """Two runs of one compiled reset + ``steps`` random-action env steps of ``n`` envs."""
+def _quiet(msg: str) -> None:
+    pass
+
+
+def _env_runs(env, n: int, steps: int, log=_quiet) -> dict:
+    """Two runs of one compiled reset + ``steps`` random-action env steps of ``n`` envs;
+    ``log`` gets a line after each phase."""
     import jax
 
     from envs.base import default_batching, over_envs
@@ -185,7 +191,14 @@ def _env_runs(env, n: int, steps: int) -> dict:
     t0 = time.perf_counter()
     fn = jax.jit(rollout).lower(jax.random.key(0)).compile()
     compile_s = time.perf_counter() - t0
-    runs = [host_arrays(fn(jax.random.key(0))) for _ in range(2)]
+    log(f"env rollout compiled in {compile_s:.1f} s")
+    warp = getattr(getattr(env, "config", None), "impl", "jax") == "warp"
+    runs = []
+    for i in range(2):
+        t0 = time.perf_counter()
+        runs.append(host_arrays(fn(jax.random.key(0))))
+        first = " (with MuJoCo Warp's kernel builds)" if i == 0 and warp else ""
+        log(f"env rollout {i + 1} of 2 in {time.perf_counter() - t0:.1f} s{first}")
     return {
         "n_envs": n,
         "steps": steps,
@@ -196,8 +209,9 @@ def _env_runs(env, n: int, steps: int) -> dict:
     }
 
 
-def _train_runs(cfg, env, seeds: int, epochs: int) -> dict:
-    """Two runs of ``epochs`` epochs of one compiled, seed-vmapped epoch program."""
+def _train_runs(cfg, env, seeds: int, epochs: int, log=_quiet) -> dict:
+    """Two runs of ``epochs`` epochs of one compiled, seed-vmapped epoch program; ``log``
+    gets a line after the compile and each epoch."""
     import jax
 
     from jaxher.train import make_train
@@ -208,14 +222,16 @@ def _train_runs(cfg, env, seeds: int, epochs: int) -> dict:
     t0 = time.perf_counter()
     epoch = jax.jit(jax.vmap(trainer.run_epoch)).lower(init(keys), keys).compile()
     compile_s = time.perf_counter() - t0
+    log(f"train epoch compiled in {compile_s:.1f} s")
     runs = []
-    for _ in range(2):
+    for run in range(2):
         state, per_epoch = init(keys), []
         for e in range(epochs):
             epoch_keys = jax.vmap(lambda k, e=e: jax.random.fold_in(k, e))(keys)
             t0 = time.perf_counter()
             state, metrics = jax.block_until_ready(epoch(state, epoch_keys))
             epoch_s = time.perf_counter() - t0
+            log(f"train run {run + 1} of 2, epoch {e + 1} of {epochs} in {epoch_s:.1f} s")
             parts = (state.learner, state.stats, state.buffer, state.sampler, metrics)
             arrays = {k: host_arrays(v) for k, v in zip(PARTS, parts, strict=True)}
             success = metrics.get("test_success_rate")
@@ -264,6 +280,16 @@ def child(args) -> dict:
     env = envs.make(args.env, **env_options)
     t = cfg.train
     n_envs = args.seeds * t.num_envs  # the env rollout steps every seed's envs at once
+    start = time.perf_counter()
+
+    def log(msg: str) -> None:  # stderr: the parent shows it as it comes
+        print(
+            f"determinism [{args.child}, pid {os.getpid()}, {time.perf_counter() - start:.0f} s]: "
+            f"{msg}",
+            file=sys.stderr,
+            flush=True,
+        )
+
     return {
         "setting": args.child,
         "xla_flags": os.environ.get("XLA_FLAGS", ""),
@@ -279,8 +305,8 @@ def child(args) -> dict:
                 for k in ("num_envs", "cycles_per_epoch", "grad_steps_per_cycle", "batch_size")
             },
         },
-        "env": _env_runs(env, n_envs, args.steps),
-        "train": _train_runs(cfg, env, args.seeds, args.epochs),
+        "env": _env_runs(env, n_envs, args.steps, log),
+        "train": _train_runs(cfg, env, args.seeds, args.epochs, log),
     }
 
 
@@ -289,19 +315,32 @@ def _xla_flags(setting: str) -> str:
 
 
 def _run_child(argv: list[str], setting: str) -> dict:
+    """Runs one process of ``setting``; its stderr (the phase lines of :func:`child`, or a
+    traceback) is passed through as it comes, so that a run cut short shows where it was."""
     env = {**os.environ, "XLA_FLAGS": _xla_flags(setting)}
     t0 = time.perf_counter()
-    proc = subprocess.run(
+    proc = subprocess.Popen(
         [sys.executable, str(Path(__file__).resolve()), *argv, "--child", setting],
         env=env,
-        capture_output=True,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
         text=True,
     )
+    stdout: list[str] = []  # read beside stderr: a full pipe would stall the process
+    reader = threading.Thread(target=lambda: stdout.extend(proc.stdout), daemon=True)
+    reader.start()
+    err_tail: collections.deque[str] = collections.deque(maxlen=8)
+    for line in proc.stderr:
+        sys.stderr.write(line)
+        sys.stderr.flush()
+        err_tail.append(line.rstrip("\n"))
+    proc.wait()
+    reader.join()
     seconds = time.perf_counter() - t0
-    for line in proc.stdout.splitlines():
+    for line in stdout:
         if line.startswith(_RESULT):
             return {**json.loads(line[len(_RESULT) :]), "seconds": seconds, "ok": True}
-    tail = (proc.stderr or proc.stdout).strip().splitlines()[-8:]
+    tail = list(err_tail) or "".join(stdout).strip().splitlines()[-8:]
     return {
         "setting": setting,
         "ok": False,

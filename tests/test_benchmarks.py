@@ -978,7 +978,7 @@ def test_determinism_warp_settings_need_warp_lang_and_say_so_before_any_process(
     assert "--settings warp-run-to-run: Warp determinism 'run-to-run' needs warp-lang" in err
 
 
-def test_determinism_child_repeats_a_cpu_run_bit_for_bit():
+def test_determinism_child_repeats_a_cpu_run_bit_for_bit(capsys):
     import jax
 
     from benchmarks import determinism as det
@@ -1002,9 +1002,15 @@ def test_determinism_child_repeats_a_cpu_run_bit_for_bit():
     # the epochs did change the state: equal digests are not of an untouched state
     assert t["runs"][0][0]["digests"]["learner"] != t["runs"][0][1]["digests"]["learner"]
     assert r["sizes"]["n_envs"] == 2 * 4
+    phases = capsys.readouterr().err  # what the parent passes through as the process runs
+    for line in ("env rollout compiled in", "env rollout 2 of 2 in", "train epoch compiled in"):
+        assert "determinism [default, pid " in phases and line in phases, line
+    assert "train run 2 of 2, epoch 2 of 2 in" in phases
 
 
-def test_determinism_child_processes_get_their_setting_and_report_back(tmp_path, monkeypatch):
+def test_determinism_child_processes_get_their_setting_and_report_back(
+    tmp_path, monkeypatch, capsys
+):
     from benchmarks import determinism as det
 
     # A stand-in child: echoes its argv and XLA_FLAGS as the result line, or fails.
@@ -1012,7 +1018,8 @@ def test_determinism_child_processes_get_their_setting_and_report_back(tmp_path,
     fake.write_text(
         "import json, os, sys\n"
         "if '--fail' in sys.argv: sys.exit('no such flag')\n"
-        "print('noise'); print('DETERMINISM-RESULT ' + json.dumps("
+        "print('compiled', file=sys.stderr)\n"
+        "print('noise\\n' * 20000); print('DETERMINISM-RESULT ' + json.dumps("
         "{'argv': sys.argv[1:], 'flags': os.environ['XLA_FLAGS']}))\n"
     )
     monkeypatch.setattr(det, "__file__", str(fake))
@@ -1024,6 +1031,7 @@ def test_determinism_child_processes_get_their_setting_and_report_back(tmp_path,
     )
     bad = det._run_child(["--fail"], "default")
     assert not bad["ok"] and bad["returncode"] == 1 and "no such flag" in bad["error"]
+    assert capsys.readouterr().err.splitlines() == ["compiled", "no such flag"]  # as it came
 
 
 def test_determinism_parent_leaves_the_device_to_its_processes(tmp_path):
