@@ -325,6 +325,13 @@ def _overflow_note(results: list[dict]) -> str:
     )
 
 
+def series(row: dict) -> str:
+    """A row's line in the plot: its task and env options, less MuJoCo Warp's ``naconmax``
+    (sized from N, so one setting's rows at several N share a line)."""
+    options = {k: v for k, v in row.get("overrides", {}).items() if k != "naconmax"}
+    return f"{row['task']} [{', '.join(f'{k}={v}' for k, v in options.items()) or 'default'}]"
+
+
 def plot(payload: dict, path: pathlib.Path) -> bool:
     """Env steps/s against N, one line per task and physics setting (False: no matplotlib)."""
     try:
@@ -336,8 +343,7 @@ def plot(payload: dict, path: pathlib.Path) -> bool:
 
     lines: dict[str, list[tuple[int, float]]] = {}
     for r in payload["results"]:
-        physics = ", ".join(f"{k}={v}" for k, v in r.get("overrides", {}).items()) or "default"
-        lines.setdefault(f"{r['task']} [{physics}]", []).append((r["n"], r["env_steps_per_s"]))
+        lines.setdefault(series(r), []).append((r["n"], r["env_steps_per_s"]))
     fig, ax = plt.subplots(figsize=(11, 4.5))
     for label, points in sorted(lines.items()):
         points = sorted(dict(points).items())  # the latest row of a repeated (task, N) wins

@@ -461,6 +461,20 @@ def test_envs_append_keeps_each_rows_own_command_and_date(tmp_path):
     assert "warp-lang" in got[4]["run"]["versions"]  # None where it is not installed
 
 
+def test_envs_plot_draws_one_line_a_setting_across_n():
+    from benchmarks import envs as envs_bench
+
+    def row(n, **overrides):
+        return {"task": "PandaPush", "n": n, "overrides": overrides}
+
+    warp = {"physics": "reference", "impl": "warp"}
+    assert envs_bench.series(row(4096, **warp, naconmax=196608)) == envs_bench.series(
+        row(16384, **warp, naconmax=786432)
+    )  # naconmax follows N
+    assert envs_bench.series(row(4096, physics="reference")) == "PandaPush [physics=reference]"
+    assert envs_bench.series(row(4096)) == "PandaPush [default]"
+
+
 def test_envs_merge_puts_a_device_calls_rows_into_that_devices_file(tmp_path):
     import copy
     import shutil
