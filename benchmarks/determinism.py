@@ -192,7 +192,7 @@ def _env_runs(env, n: int, steps: int, log=_quiet) -> dict:
     fn = jax.jit(rollout).lower(jax.random.key(0)).compile()
     compile_s = time.perf_counter() - t0
     log(f"env rollout compiled in {compile_s:.1f} s")
-    warp = getattr(getattr(env, "config", None), "impl", "jax") == "warp"
+    warp = getattr(env, "backend", None) == "warp"  # as envs.base and the runner ask
     runs = []
     for i in range(2):
         t0 = time.perf_counter()
