@@ -31,8 +31,9 @@ class EnvSpec:
         (resolved lazily so that importing :mod:`envs` loads no simulator).
       defaults: config field values this name sets on top of ``Class.Config()``.
       description: one line for listings.
-      reference: the gymnasium id of the env this one ports (e.g. ``"FetchPush-v4"``), for
-        :mod:`envs.reference`; None for envs of our own.
+      reference: the gymnasium id of the env this one ports (e.g. ``"FetchPush-v4"``;
+        ``"module:id"`` when a package other than gymnasium-robotics registers it, e.g.
+        ``"panda_gym:PandaPush-v3"``), for :mod:`envs.reference`; None for envs of our own.
     """
 
     name: str

@@ -93,7 +93,8 @@ _PANDA = {
 }
 for _name, _what in _PANDA.items():
     register(_name, f"envs.panda.tasks:{_name}",
-             description=f"panda-gym {_name}-v3 on MJX: {_what} (sparse reward)")  # fmt: skip
+             description=f"panda-gym {_name}-v3 on MJX: {_what} (sparse reward)",
+             reference=f"panda_gym:{_name}-v3")  # fmt: skip
     register(f"{_name}Dense", f"envs.panda.tasks:{_name}",
              description=f"panda-gym {_name}Dense-v3 on MJX: {_what} (dense reward)",
-             dense=True)  # fmt: skip
+             reference=f"panda_gym:{_name}Dense-v3", dense=True)  # fmt: skip

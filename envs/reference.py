@@ -1,8 +1,12 @@
-"""gymnasium-robotics' own env of a ported task (C MuJoCo, CPU), and policies evaluated in it.
+"""The original env of a ported task (gymnasium-robotics on C MuJoCo, panda-gym on PyBullet;
+CPU), and policies evaluated in it.
 
 The parity tests compare the MJX ports with these envs step by step; this module runs a whole
 policy in them, so that a policy trained on a port can be checked where the published results
-were obtained: ``jaxher eval RUN --gymnasium`` (the CLI) or :func:`evaluate_policy`.
+were obtained: ``jaxher eval RUN --gymnasium`` (the CLI) or :func:`evaluate_policy`. A port
+names its original by gymnasium id, ``"FetchPush-v4"``, or as ``"module:id"`` when another
+package than gymnasium-robotics registers it (``"panda_gym:PandaPush-v3"``, gymnasium's own
+convention for ``gymnasium.make``).
 
 A physics preset of the port (``"fast"``, ...) can be applied to the reference model itself
 (:func:`set_physics`): the same policy's success under the reference physics and under the
@@ -12,6 +16,9 @@ preset, both in C MuJoCo on gymnasium-robotics' model, is a task-level check of 
 
 from __future__ import annotations
 
+import contextlib
+import importlib
+import os
 from collections.abc import Callable, Iterator
 from typing import Any
 
@@ -28,9 +35,24 @@ __all__ = [
     "reference_id",
     "require",
     "set_physics",
+    "source",
 ]
 
 PolicyFn = Callable[[np.ndarray, np.ndarray], np.ndarray]  # (obs, goal) -> action, one env
+
+_DEFAULT_MODULE = "gymnasium_robotics"
+_DISTRIBUTIONS = {"gymnasium_robotics": "gymnasium-robotics", "panda_gym": "panda-gym"}
+
+
+def _split(name: str) -> tuple[str, str]:
+    """(module that registers the original, its gymnasium id) of the registered env ``name``."""
+    ref = envs.spec(name).reference
+    if ref is None:
+        ported = ", ".join(n for n in envs.registered() if envs.spec(n).reference)
+        packages = " or ".join(_DISTRIBUTIONS.values())
+        raise ValueError(f"env {name!r} ports no env of {packages}; ported envs: {ported}")
+    module, _, ref_id = ref.rpartition(":")
+    return module or _DEFAULT_MODULE, ref_id
 
 
 def reference_id(name: str) -> str:
@@ -40,15 +62,22 @@ def reference_id(name: str) -> str:
       ValueError: for an unknown name or an env of our own (no reference), naming the ones
         that have one.
     """
-    ref = envs.spec(name).reference
-    if ref is None:
-        ported = ", ".join(n for n in envs.registered() if envs.spec(n).reference)
-        raise ValueError(f"env {name!r} ports no gymnasium-robotics env; ported envs: {ported}")
-    return ref
+    return _split(name)[1]
+
+
+def source(name: str) -> str:
+    """The package whose env ``name`` ports, as pip names it: ``"gymnasium-robotics"`` or
+    ``"panda-gym"``.
+
+    Raises:
+      ValueError: as :func:`reference_id`.
+    """
+    module = _split(name)[0]
+    return _DISTRIBUTIONS.get(module, module)
 
 
 def check(name: str, physics: str = "reference") -> dict[str, Any] | None:
-    """Checks that ``name`` ports a gymnasium-robotics env and defines the preset
+    """Checks that ``name`` ports a published env and defines the preset
     ``physics``; returns the preset's values (None for ``"reference"``). Builds nothing.
 
     Raises:
@@ -76,33 +105,63 @@ def set_physics(env: Any, values: dict[str, Any]) -> None:
     env.model.opt.jacobian = JACOBIANS[values.get("jacobian", "auto")]
 
 
-def require() -> Any:
-    """Imports what :func:`make_reference` builds on and returns ``gymnasium``.
+def require(name: str | None = None) -> Any:
+    """Imports what :func:`make_reference` builds on for the env ``name`` (default:
+    gymnasium-robotics') and returns ``gymnasium``.
 
     For a check before long work (a training run that ends with a gymnasium evaluation):
     gymnasium-robotics imports all its envs at its own import, its multi-agent MuJoCo ones
     included, so a machine without ``pettingzoo`` (one its wheels were shipped to without their
-    dependencies) fails only there, after the training.
+    dependencies) fails only there, after the training; panda-gym (with PyBullet) is an
+    optional dependency of jaxher (the ``test`` extra).
 
     Raises:
       ModuleNotFoundError: naming the module that is missing.
+      ValueError: as :func:`reference_id`, for a ``name`` without an original.
     """
     import gymnasium
-    import gymnasium_robotics
 
-    gymnasium.register_envs(gymnasium_robotics)
+    module = importlib.import_module(_DEFAULT_MODULE if name is None else _split(name)[0])
+    gymnasium.register_envs(module)  # panda_gym registers at import; gymnasium_robotics here
     return gymnasium
 
 
+@contextlib.contextmanager
+def _panda_gym_textures() -> Iterator[None]:
+    """panda-gym 3.0.7's wheel lacks ``colored_cube.png``, the PandaFlip cube's texture (a
+    visual only): boxes whose texture file is missing are built untextured."""
+    import panda_gym.assets
+    from panda_gym.pybullet import PyBullet
+
+    create_box = PyBullet.create_box
+
+    def create(self, *args, texture=None, **kwargs):
+        path = None if texture is None else os.path.join(panda_gym.assets.get_data_path(), texture)
+        kept = texture if path is not None and os.path.exists(path) else None
+        return create_box(self, *args, texture=kept, **kwargs)
+
+    PyBullet.create_box = create
+    try:
+        yield
+    finally:
+        PyBullet.create_box = create_box
+
+
 def make_reference(name: str, physics: str = "reference") -> Any:
-    """gymnasium-robotics' env for ``name`` (``gymnasium.make``: time limit included) with the
-    port's physics preset ``physics`` applied to its model (``"reference"``: unchanged).
+    """The original env of ``name`` (``gymnasium.make``: time limit included); for
+    gymnasium-robotics' envs with the port's physics preset ``physics`` applied to its model
+    (``"reference"``: unchanged; the Panda ports define no other).
 
     Raises:
       ValueError: for an env without a reference, or a preset ``name`` does not define.
+      ModuleNotFoundError: when the original's package does not import.
     """
     values = check(name, physics)
-    env = require().make(reference_id(name))
+    gymnasium = require(name)
+    module, ref_id = _split(name)
+    textures = _panda_gym_textures() if module == "panda_gym" else contextlib.nullcontext()
+    with textures:
+        env = gymnasium.make(ref_id)
     if values is not None:
         set_physics(env.unwrapped, values)
     return env
@@ -111,15 +170,17 @@ def make_reference(name: str, physics: str = "reference") -> Any:
 def evaluate_policy(
     policy: PolicyFn, name: str, *, episodes: int, seed: int = 0, physics: str = "reference"
 ) -> dict[str, Any]:
-    """Success rate of a deterministic ``policy`` in gymnasium-robotics' env of ``name``.
+    """Success rate of a deterministic ``policy`` in the original env of ``name``
+    (gymnasium-robotics' or panda-gym's, :func:`source`).
 
     Episode ``i`` starts from ``reset(seed=seed + i)`` and runs to the time limit;
     its success is ``info["is_success"]`` after the last step, as the learner's test
-    episodes count it.
+    episodes count it. panda-gym ends an episode at its first success (``terminated``);
+    here it runs on, as in the port.
 
     Args:
       policy: ``(observation, desired_goal) -> action`` for one env, float32 arrays.
-      name: a registered env that ports a gymnasium-robotics env.
+      name: a registered env that ports a published env.
       episodes: number of episodes (>= 1).
       seed: reset seed of the first episode.
       physics: a physics preset of the port applied to the reference model.
@@ -132,14 +193,13 @@ def evaluate_policy(
     successes = []
     for i in range(episodes):
         obs, _ = env.reset(seed=seed + i)
-        done, info = False, {}
-        while not done:
+        truncated, info = False, {}
+        while not truncated:  # the time limit alone ends an episode
             action = policy(
                 np.asarray(obs["observation"], np.float32),
                 np.asarray(obs["desired_goal"], np.float32),
             )
-            obs, _, terminated, truncated, info = env.step(np.asarray(action, np.float32))
-            done = terminated or truncated
+            obs, _, _, truncated, info = env.step(np.asarray(action, np.float32))
         successes.append(float(info["is_success"]))
     env.close()
     return {

@@ -150,7 +150,8 @@ def _add_run_options(p: argparse.ArgumentParser) -> None:
         default=0,
         metavar="EPISODES",
         help="after training, score each seed's policy over EPISODES episodes in "
-        "gymnasium-robotics' own env, under its physics and the run's preset (0: off)",
+        "the original env (gymnasium-robotics', panda-gym's), under its physics and the "
+        "run's preset (0: off)",
     )
     p.add_argument(
         "--checkpoint-every", type=_positive_int, default=5, metavar="EPOCHS",
@@ -280,8 +281,8 @@ def _parser() -> argparse.ArgumentParser:
     e.add_argument(
         "--gymnasium",
         action="store_true",
-        help="evaluate in gymnasium-robotics' own env of the task (C MuJoCo on the CPU) "
-        "instead of the run's MJX env",
+        help="evaluate in the task's original env on the CPU (gymnasium-robotics' on C "
+        "MuJoCo, panda-gym's on PyBullet) instead of the run's MJX env",
     )
     e.add_argument(
         "--physics",
@@ -528,12 +529,14 @@ def _eval(args: argparse.Namespace) -> int:
         if args.gymnasium:
             from envs import reference
 
-            physics = args.physics or "reference"
-            reference.check(plan.config.train.env, physics)  # before anything is restored
+            physics, name = args.physics or "reference", plan.config.train.env
+            reference.check(name, physics)  # before anything is restored
             try:
-                reference.require()
+                reference.require(name)
             except ImportError as err:
-                raise ValueError(f"--gymnasium needs gymnasium-robotics' envs ({err})") from None
+                raise ValueError(
+                    f"--gymnasium needs {reference.source(name)}'s envs ({err})"
+                ) from None
         plan, trainer, state = runner.load(args.run_dir)
     except (ValueError, FileNotFoundError) as err:
         raise _fail(err) from None
@@ -555,7 +558,7 @@ def _eval(args: argparse.Namespace) -> int:
             "success_rate": float(np.median(rates)),
         }
         name = f"eval-gymnasium-{physics}.json"
-        where = f"{scored['reference_id']} (gymnasium-robotics, {physics} physics)"
+        where = f"{scored['reference_id']} ({scored['source']}, {physics} physics)"
     else:
         # evaluation reads only the policy and statistics: unsharded, so that any --episodes
         # fits; alone, a shared rollout would step only num_envs envs for --episodes of them
@@ -780,7 +783,7 @@ def _score_policy(args, env, policy) -> int:
 
 
 def _score_policy_gymnasium(args, name: str, policy) -> int:
-    """Success rate of a packaged policy in gymnasium-robotics' own env of its task."""
+    """Success rate of a packaged policy in the original env of its task."""
     import numpy as np
 
     from envs import reference
@@ -789,9 +792,11 @@ def _score_policy_gymnasium(args, name: str, policy) -> int:
     physics = args.physics or "reference"
     try:
         reference.check(name, physics)
-        reference.require()
+        reference.require(name)
     except ImportError as err:
-        raise SystemExit(f"jaxher: --gymnasium needs gymnasium-robotics' envs ({err})") from None
+        raise SystemExit(
+            f"jaxher: --gymnasium needs {reference.source(name)}'s envs ({err})"
+        ) from None
     except ValueError as err:
         raise _fail(err) from None
     act = pretrained.actor_fn(policy)
@@ -804,7 +809,7 @@ def _score_policy_gymnasium(args, name: str, policy) -> int:
         physics=physics,
     )
     print(
-        f"{result['reference']} (gymnasium-robotics, {physics} physics; policy "
+        f"{result['reference']} ({reference.source(name)}, {physics} physics; policy "
         f"{args.pretrained}): success rate {result['success_rate']:.3f} over {episodes} episodes"
     )
     return 0

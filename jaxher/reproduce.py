@@ -133,8 +133,9 @@ def reproduce(
       seeds: seeds a cell, vmapped (default the experiment's for each task, else 3).
       preset: sizes of the cells (:data:`jaxher.presets.PRESETS`).
       smoke: every cell for one epoch of the ``smoke`` preset (toy sizes, e.g. on a CPU).
-      gymnasium_eval: episodes a seed in gymnasium-robotics' own env for each finished cell
-        whose task has one (0: off; never with ``smoke``).
+      gymnasium_eval: episodes a seed in the original env (gymnasium-robotics', panda-gym's)
+        for each finished cell whose task has one (0: off; never with ``smoke``; left out,
+        with a log line, where the original's package does not import).
       time_budget: training seconds a cell may take in this call (then it is saved and the
         next cell starts; a rerun continues it).
       checkpoint_every: epochs between a cell's checkpoints.
@@ -159,18 +160,11 @@ def reproduce(
     with open(os.path.join(root, ROOT_FILE), "w") as f:
         json.dump({"experiment": exp.name, "smoke": smoke}, f, indent=2)
     say = log or (lambda _: None)
-    from envs import reference
-
     skipped, stopped = [], None
     for task in chosen_tasks:
         if stopped:
             break
-        episodes = 0 if smoke else gymnasium_eval
-        if episodes:
-            try:
-                reference.check(task)
-            except ValueError:
-                episodes = 0  # a task of our own: nothing to score in gymnasium-robotics
+        episodes = _scoring_episodes(task, 0 if smoke else gymnasium_eval, say)
         for method in chosen_methods:
             if not exp.has(task, method.name):
                 continue
@@ -572,13 +566,41 @@ def _stitch_cell(exp, task, method, plan, root, smoke, say) -> str | None:
     return None
 
 
+def _scoring_episodes(task: str, episodes: int, say: Callable[[str], None]) -> int:
+    """Episodes a seed that ``task``'s finished cells are scored in its original env: 0 for a
+    task of our own, and (said) where the original's package does not import."""
+    from envs import reference
+
+    if not episodes:
+        return 0
+    try:
+        reference.check(task)
+    except ValueError:
+        return 0  # a task of our own: no original env to score in
+    try:
+        reference.require(task)
+    except ImportError as err:  # an optional package (panda-gym): train, say so
+        say(f"jaxher: {task}'s cells are not scored in {reference.source(task)} ({err})")
+        return 0
+    return episodes
+
+
 def _cell_legend(table: dict[str, Any]) -> str:
-    """What a cell of ``table`` shows: the gymnasium-robotics score only where a cell has
+    """What a cell of ``table`` shows: the score in the original env only where a cell has
     one, the paper's figure only where a cell has one."""
+    from envs import reference
+
     cells = [c for by_method in table["cells"].values() for c in by_method.values()]
     parts = ["our median of the seeds' final test success [min-max]"]
-    if any(c["gymnasium_success"] for c in cells):
-        parts.append("the median gymnasium-robotics score of the final policies (gym)")
+    scored = [
+        task
+        for task, by_method in table["cells"].items()
+        if any(c["gymnasium_success"] for c in by_method.values())
+    ]
+    if scored:
+        owners = sorted({reference.source(t) for t in scored})
+        where = " and ".join(o + ("'" if o.endswith("s") else "'s") for o in owners)
+        parts.append(f"the median score of the final policies in {where} own env (gym)")
     if any(c["paper_mean"] is not None for c in cells):
         parts.append("the paper's mean ± std")
     listed = " and ".join(parts) if len(parts) < 3 else f"{parts[0]}, {parts[1]}, and {parts[2]}"

@@ -85,6 +85,8 @@ def versions() -> dict[str, str]:
         "warp-lang",
         "brax",
         "gymnasium-robotics",
+        "panda-gym",
+        "pybullet",
     ):
         try:
             out[dist] = metadata.version(dist)

@@ -8,7 +8,7 @@
 :func:`start` and :func:`resume`. One run:
 
 1. builds the env and the :class:`~jaxher.train.Trainer` of the plan (everything validated,
-   nothing compiled yet), and checks the run directory and the gymnasium-robotics install;
+   nothing compiled yet), and checks the run directory and the original env's install;
 2. on MuJoCo Warp, launches a reset and a step once, timed apart: Warp builds its kernels at
    their first launch, which XLA's compile does not reach;
 3. compiles the epoch program of all seeds ahead of time (timed apart), then writes
@@ -20,7 +20,8 @@
    seconds of training are spent, when a callback says so, at Ctrl-C or SIGTERM (both: the
    epoch in flight finishes and is saved; a second signal aborts at once, the last
    committed checkpoint intact), or at a non-finite loss (nothing saved from that epoch);
-6. optionally scores each seed's final policy in gymnasium-robotics' own env.
+6. optionally scores each seed's final policy in the original env (gymnasium-robotics',
+   panda-gym's).
 
 Seeds. Seed ``s`` trains from ``jax.random.key(s)``: ``k_init, k_run = split(key)``, epoch
 ``e`` gets ``fold_in(k_run, e)`` (:func:`seed_keys`), so a seed's run is the same alone or
@@ -224,7 +225,7 @@ def _gymnasium_physics(plan: Plan) -> tuple[str, ...]:
 
 
 def _check_gymnasium(plan: Plan, episodes: int) -> None:
-    """Before anything compiles: the run's env has a gymnasium-robotics original that imports."""
+    """Before anything compiles: the run's env has an original that imports."""
     if episodes < 0:
         raise ValueError(f"gymnasium_eval must be >= 0 episodes, got {episodes}")
     if not episodes:
@@ -238,13 +239,15 @@ def _check_gymnasium(plan: Plan, episodes: int) -> None:
         )
     from envs import reference
 
+    name = plan.config.train.env
     for physics in _gymnasium_physics(plan):
-        reference.check(plan.config.train.env, physics)
+        reference.check(name, physics)
     try:
-        reference.require()
+        reference.require(name)
     except ImportError as err:
         raise ValueError(
-            f"gymnasium_eval needs gymnasium-robotics' envs, which do not import here ({err})"
+            f"gymnasium_eval needs {reference.source(name)}'s envs, which do not import here "
+            f"({err})"
         ) from None
 
 
@@ -257,9 +260,10 @@ def score_gymnasium(
     physics: Sequence[str] | None = None,
     log=None,
 ) -> dict[str, Any]:
-    """Each seed's deterministic policy in gymnasium-robotics' own env (C MuJoCo on the host),
-    under the ``physics`` presets of the port applied to its model (default: the reference
-    physics, and the run's own preset if it trained on another).
+    """Each seed's deterministic policy in the original env on the host (gymnasium-robotics'
+    on C MuJoCo, panda-gym's on PyBullet), under the ``physics`` presets of the port applied
+    to its model (default: the reference physics, and the run's own preset if it trained on
+    another).
 
     Returns:
       ``{"episodes", "reference_id", "epoch", "physics": {name: {"success_per_seed",
@@ -275,6 +279,7 @@ def score_gymnasium(
     out = {
         "episodes": episodes,
         "reference_id": reference.reference_id(name),
+        "source": reference.source(name),
         "epoch": int(np.asarray(state.epoch)[0]),
         "physics": {},
     }
@@ -289,7 +294,7 @@ def score_gymnasium(
         out["physics"][preset] = {"success_per_seed": rates, "median": _median(rates)}
         if log:
             log(
-                f"  gymnasium-robotics {out['reference_id']}, {preset} physics: success "
+                f"  {out['source']} {out['reference_id']}, {preset} physics: success "
                 f"{_median(rates):.3f} (median; seeds {', '.join(f'{r:.2f}' for r in rates)})"
             )
     return out
@@ -440,7 +445,8 @@ def resume(
         seconds (compile and first launch excluded).
       target: stop once the median over the seeds of the test success rate reaches it.
       checkpoint_every: epochs between checkpoints (the last epoch is always saved).
-      gymnasium_eval: episodes a seed in gymnasium-robotics' own env after training (0: off).
+      gymnasium_eval: episodes a seed in the original env after training (gymnasium-robotics',
+        panda-gym's; 0: off).
       callbacks: called with an :class:`EpochReport` after each epoch; a truthy return stops.
       devices: where the shards run (``make_train``'s ``devices``; default 1 device).
       progress: a tqdm progress bar.

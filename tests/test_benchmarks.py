@@ -218,7 +218,7 @@ def test_train_benchmark_puts_samplers_side_by_side_with_the_runners_gymnasium_s
     from jaxher import runner
 
     monkeypatch.setattr(reference, "check", lambda env, physics: None)
-    monkeypatch.setattr(reference, "require", lambda: None)
+    monkeypatch.setattr(reference, "require", lambda name=None: None)
 
     def score(trainer, state, plan, episodes, **kw):
         rates = [0.5 + 0.25 * i for i in range(len(plan.seeds))]
@@ -296,7 +296,9 @@ def test_train_benchmark_refuses_a_gymnasium_eval_before_anything_compiles(tmp_p
 
     monkeypatch.setattr(runner, "_program", lambda *a, **k: pytest.fail("jitted a program"))
     argv = ["--env", "PointReach", "--gymnasium-eval", "1", "--runs", str(tmp_path / "runs")]
-    with pytest.raises(SystemExit, match="'PointReach' ports no gymnasium-robotics env"):
+    with pytest.raises(
+        SystemExit, match="'PointReach' ports no env of gymnasium-robotics or panda-gym"
+    ):
         train_bench.run([*argv, "--out", str(tmp_path)])
     assert not list(tmp_path.iterdir())  # no run directory, no results file
     with pytest.raises(SystemExit, match="unknown preset 'quick'"):

@@ -72,7 +72,9 @@ def test_train_writes_run_directory_and_resume_matches_uninterrupted(tmp_path):
     assert 0.0 <= result["success_rate"] <= 1.0 and len(result["success_per_seed"]) == 1
 
     # PointReach is ours: no gymnasium-robotics env to evaluate in (rejected before restoring).
-    with pytest.raises(SystemExit, match="ports no gymnasium-robotics env; ported envs: Fetch"):
+    with pytest.raises(
+        SystemExit, match="ports no env of gymnasium-robotics or panda-gym; ported envs: Fetch"
+    ):
         cli.main(["eval", str(straight), "--gymnasium"])
     with pytest.raises(SystemExit, match="--physics applies to --gymnasium"):
         cli.main(["eval", str(straight), "--physics", "fast"])
@@ -122,7 +124,7 @@ def test_train_and_eval_compile_with_the_cpu_options_when_xla_flags_leave_them(
         (["train", "--seeds", "0"], "--seeds"),
         (["train", "--target", "1.5"], "--target"),
         (["train", "--time-budget", "-1"], "--time-budget"),
-        (["train", "--gymnasium-eval", "2"], "ports no gymnasium-robotics env"),
+        (["train", "--gymnasium-eval", "2"], "ports no env of gymnasium-robotics or panda-gym"),
         (["train", "--num-processes", "2"], "need --coordinator"),
         (["train", "--devices", "two"], "--devices must be 'all' or a positive int"),
         (["train", "--devices", "1", "--set", "train.shards=3"], "train.shards = 3"),

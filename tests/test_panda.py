@@ -18,6 +18,7 @@ import pytest
 from scipy import linalg, optimize, stats
 
 import envs
+from envs import reference as reference_envs
 from envs.panda import base as panda
 from envs.panda import ik
 
@@ -31,20 +32,7 @@ FINGERS = [9, 10]
 
 
 def _make_reference(name):
-    if name != "Flip":
-        return gym.make(f"Panda{name}-v3").unwrapped
-    from unittest import mock
-
-    from panda_gym.pybullet import PyBullet
-
-    create_box = PyBullet.create_box
-
-    def untextured(self, *args, texture=None, **kwargs):
-        return create_box(self, *args, **kwargs)
-
-    # panda-gym 3.0.7's wheel lacks colored_cube.png, the Flip cube's (visual) texture
-    with mock.patch.object(PyBullet, "create_box", untextured):
-        return gym.make("PandaFlip-v3").unwrapped
+    return reference_envs.make_reference(f"Panda{name}").unwrapped
 
 
 @pytest.fixture(scope="module")

@@ -448,14 +448,21 @@ def test_an_experiment_with_maps_draws_each_finished_cell_once(tmp_path, monkeyp
 
 
 def test_a_tables_legend_names_only_the_columns_its_cells_have():
-    def table(gym, paper):
+    def table(gym, paper, task="FetchPush"):
         cell = {"gymnasium_success": gym, "paper_mean": paper}
-        return {"cells": {"A": {"her": cell, "dtgsh": {**cell, "gymnasium_success": None}}}}
+        return {"cells": {task: {"her": cell, "dtgsh": {**cell, "gymnasium_success": None}}}}
 
     assert reproduce._cell_legend(table([0.9, 1.0], 0.5)) == (
-        "Each cell: our median of the seeds' final test success [min-max], the median "
-        "gymnasium-robotics score of the final policies (gym), and the paper's mean ± std."
+        "Each cell: our median of the seeds' final test success [min-max], the median score "
+        "of the final policies in gymnasium-robotics' own env (gym), and the paper's mean ± std."
     )
+    assert reproduce._cell_legend(table([0.9], None, "PandaPush")) == (
+        "Each cell: our median of the seeds' final test success [min-max] and the median "
+        "score of the final policies in panda-gym's own env (gym)."
+    )
+    both = table([0.9], None)
+    both["cells"].update(table([0.8], None, "PandaPush")["cells"])
+    assert "in gymnasium-robotics' and panda-gym's own env (gym)" in reproduce._cell_legend(both)
     assert reproduce._cell_legend(table(None, 0.5)).endswith(
         "[min-max] and the paper's mean ± std."
     )
@@ -467,3 +474,23 @@ def test_a_tables_legend_names_only_the_columns_its_cells_have():
         committed = reproduce.read_table(str(RESULTS / name))
         md = (RESULTS / name / "table.md").read_text()
         assert reproduce._cell_legend(committed) in md, name
+
+
+def test_cells_whose_original_package_is_missing_train_unscored_and_say_so(monkeypatch):
+    from envs import reference
+
+    said = []
+    monkeypatch.setattr(reference, "require", lambda name=None: None)  # as where it imports
+    assert reproduce._scoring_episodes("PandaPush", 20, said.append) == 20
+    assert reproduce._scoring_episodes("PointReach", 20, said.append) == 0  # a task of our own
+    assert reproduce._scoring_episodes("PandaPush", 0, said.append) == 0
+    assert said == []
+
+    def missing(name=None):
+        raise ImportError("No module named 'panda_gym'")
+
+    monkeypatch.setattr(reference, "require", missing)
+    assert reproduce._scoring_episodes("PandaPush", 20, said.append) == 0
+    assert said == [
+        "jaxher: PandaPush's cells are not scored in panda-gym (No module named 'panda_gym')"
+    ]
