@@ -335,6 +335,11 @@ def _parser() -> argparse.ArgumentParser:
         "--smoke", action="store_true",
         help="every cell for one epoch at toy sizes (e.g. on a CPU): checks the grid runs",
     )  # fmt: skip
+    r.add_argument(
+        "--jobs", type=_positive_int, default=1, metavar="N",
+        help="cells trained at once, a process each on the same accelerator, which one small "
+        "cell leaves partly idle (each gets 0.9/N of the GPU's memory; default 1)",
+    )  # fmt: skip
     _add_run_options(r)
     r.set_defaults(gymnasium_eval=20)
     _add_common(r)
@@ -903,13 +908,28 @@ def _reproduce(args: argparse.Namespace) -> int:
             gymnasium_eval=args.gymnasium_eval,
             time_budget=args.time_budget,
             checkpoint_every=args.checkpoint_every,
+            jobs=args.jobs,
+            cell_args=_process_args(args),
         )
     except (ValueError, FileNotFoundError) as err:
         raise _fail(err) from None
     print(f"table: {os.path.join(table['root'], 'table.md')}")
     if table["stopped"]:
         return _EXIT[table["stopped"]]
+    if table["failed"]:
+        print(f"jaxher: {len(table['failed'])} cell(s) failed: {', '.join(table['failed'])}")
+        return 1
     return EXIT_CELLS_SKIPPED if table["skipped"] else 0
+
+
+def _process_args(args: argparse.Namespace) -> list[str]:
+    """The options of :func:`_add_common` as given, for a child ``jaxher`` process."""
+    out = ["--warp-deterministic", args.warp_deterministic]
+    for flag, value in (("--compile-cache", args.compile_cache),
+                        ("--kernel-cache", args.kernel_cache)):  # fmt: skip
+        if value is not None:
+            out += [flag, value]
+    return out
 
 
 def _plot(args: argparse.Namespace) -> int:

@@ -11,7 +11,9 @@ alone. A stitched cell (a method with ``stitch``, e.g. ``jaco-stitching``'s) tra
 policy of its own task: once the cells of its skills are finished, it chains their policies
 seed by seed (:mod:`jaxher.skills`), trains transition policies where the method asks for
 them, and scores the chain in its task's env. After each cell ``<root>/table.md``,
-``table.json`` and ``table.png`` are rewritten from every cell under the root.
+``table.json`` and ``table.png`` are rewritten from every cell under the root. With
+``jobs=N`` the cells train N at a time, each in a process of its own on the same
+accelerator (:func:`run_processes`).
 """
 
 from __future__ import annotations
@@ -19,15 +21,20 @@ from __future__ import annotations
 import functools
 import json
 import os
-from collections.abc import Callable, Sequence
+import signal
+import subprocess
+import sys
+import threading
+import time
+from collections.abc import Callable, Mapping, Sequence
 from typing import Any
 
 import numpy as np
 
 from jaxher import experiments, presets, runner
-from jaxher.rundir import RunDir, read_json
+from jaxher.rundir import RunDir, read_json, write_json
 
-__all__ = ["cell_plan", "read_table", "reproduce", "write_table"]
+__all__ = ["cell_plan", "read_table", "reproduce", "run_processes", "write_table"]
 
 ROOT_FILE = "experiment.json"
 
@@ -122,6 +129,8 @@ def reproduce(
     gymnasium_eval: int = 20,
     time_budget: float | None = None,
     checkpoint_every: int = 5,
+    jobs: int = 1,
+    cell_args: Sequence[str] = (),
     log: Callable[[str], None] | None = print,
 ) -> dict[str, Any]:
     """Runs (or continues) the cells of experiment ``name``; returns the table (``table.json``).
@@ -139,6 +148,18 @@ def reproduce(
       time_budget: training seconds a cell may take in this call (then it is saved and the
         next cell starts; a rerun continues it).
       checkpoint_every: epochs between a cell's checkpoints.
+      jobs: cells trained at once, each in a process of its own (``jaxher reproduce`` of that
+        cell) on the same accelerator, which one small cell leaves partly idle; each process
+        gets ``0.9 / jobs`` of the GPU's memory (``XLA_PYTHON_CLIENT_MEM_FRACTION``, unless
+        set) and its output lines are prefixed with its cell. Stitched cells run here once
+        the others are finished. 1: every cell in this process, one after another.
+      cell_args: further ``jaxher reproduce`` arguments for the processes of ``jobs`` (the
+        CLI passes its caches and Warp mode).
+
+    Returns:
+      The table, with ``root``, ``skipped`` (cells left alone), ``failed`` (cells whose
+      process failed, with ``jobs``) and ``stopped`` (``"interrupted"`` or ``"terminated"``
+      where a signal stopped the grid, else None).
 
     Raises:
       ValueError: for an unknown experiment, task, method or preset, or a root that holds
@@ -153,23 +174,42 @@ def reproduce(
         raise ValueError(f"seeds must be >= 1, got {seeds}")
     if time_budget is not None and time_budget <= 0:
         raise ValueError(f"time_budget must be > 0 seconds a cell, got {time_budget}")
+    if isinstance(jobs, bool) or not isinstance(jobs, int) or jobs < 1:
+        raise ValueError(f"jobs must be an int >= 1 (cells trained at once), got {jobs!r}")
     root = root or os.path.join("runs", "reproduce", name + ("-smoke" if smoke else ""))
     _check_root(root, exp, smoke)
+    child_env = dict(os.environ, PYTHONUNBUFFERED="1")
+    if jobs > 1:
+        child_env.setdefault("XLA_PYTHON_CLIENT_MEM_FRACTION", f"{0.9 / jobs:.3f}")
+        # this process only builds the cells' envs (and runs stitched cells): on a GPU it
+        # holds no memory ahead of time, where the cells' processes take their shares
+        os.environ.setdefault("XLA_PYTHON_CLIENT_PREALLOCATE", "false")
     plans = _check_cells(exp, chosen_tasks, chosen_methods, seeds, preset, smoke)
     os.makedirs(root, exist_ok=True)
-    with open(os.path.join(root, ROOT_FILE), "w") as f:
-        json.dump({"experiment": exp.name, "smoke": smoke}, f, indent=2)
+    write_json(os.path.join(root, ROOT_FILE), {"experiment": exp.name, "smoke": smoke})
     say = log or (lambda _: None)
-    skipped, stopped = [], None
+    skipped, failed, stopped = [], [], None
+    in_processes: set[tuple[str, str]] = set()
+    if jobs > 1:
+        in_processes, (skipped, failed, stopped) = _train_in_processes(
+            exp, plans, root, jobs, child_env, say,
+            ["--root", root, "--preset", preset, "--gymnasium-eval", str(gymnasium_eval),
+             "--checkpoint-every", str(checkpoint_every),
+             *(["--seeds", str(seeds)] if seeds is not None else []),
+             *(["--time-budget", repr(float(time_budget))] if time_budget is not None else []),
+             *(["--smoke"] if smoke else []), *cell_args],
+        )  # fmt: skip
     for task in chosen_tasks:
         if stopped:
             break
-        episodes = _scoring_episodes(task, 0 if smoke else gymnasium_eval, say)
+        episodes = None  # looked up once a cell of the task trains here
         for method in chosen_methods:
             if not exp.has(task, method.name):
                 continue
             plan = plans[task, method.name]
             run = RunDir(os.path.join(root, task, method.name))
+            if (task, method.name) in in_processes:
+                continue  # trained (and mapped) by its own process
             if method.stitch:
                 say(f"== {exp.name}: {task} / {method.label}")
                 reason = _stitch_cell(exp, task, method, plan, root, smoke, say)
@@ -188,6 +228,8 @@ def reproduce(
                 say(f"jaxher: skipped: {state}; remove it to run this cell")
                 skipped.append(run.path)
                 continue
+            if episodes is None:
+                episodes = _scoring_episodes(task, 0 if smoke else gymnasium_eval, say)
             common = dict(
                 time_budget=time_budget,
                 checkpoint_every=checkpoint_every,
@@ -205,7 +247,111 @@ def reproduce(
                 stopped = result.status
                 break
     table = write_table(root)
-    return {**table, "root": root, "skipped": skipped, "stopped": stopped}
+    return {**table, "root": root, "skipped": skipped, "failed": failed, "stopped": stopped}
+
+
+# exit codes of a cell's `jaxher reproduce` process (jaxher.cli's)
+_CHILD_SKIPPED = 4
+_CHILD_STOPPED = {130: "interrupted", 143: "terminated"}
+
+
+def run_processes(
+    commands: Sequence[tuple[str, Sequence[str]]],
+    jobs: int,
+    *,
+    env: Mapping[str, str] | None = None,
+    log: Callable[[str], None] | None = print,
+) -> tuple[list[int | None], str | None]:
+    """Runs ``commands`` (``(prefix, argv)``), at most ``jobs`` at a time in the given order,
+    each output line (stdout and stderr) passed to ``log`` behind its prefix.
+
+    Signals (the main thread only): SIGTERM is passed on to the running processes; SIGINT
+    is not, as a terminal's Ctrl-C reaches the whole process group already (each jaxher
+    process then finishes and saves its epoch; a second one aborts). After either, no further
+    command starts and the running ones are waited for.
+
+    Returns:
+      Each command's exit code (None where it never started), and ``"interrupted"`` or
+      ``"terminated"`` where a signal stopped the queue, else None.
+    """
+    if jobs < 1:
+        raise ValueError(f"jobs must be >= 1, got {jobs}")
+    say = log or (lambda _: None)
+    lock = threading.Lock()
+    codes: list[int | None] = [None] * len(commands)
+    running: dict[int, tuple[subprocess.Popen, threading.Thread]] = {}
+    got: list[int] = []
+
+    def pump(proc: subprocess.Popen, prefix: str) -> None:
+        for line in proc.stdout:  # type: ignore[union-attr]
+            with lock:
+                say(prefix + line.rstrip("\n"))
+
+    def on_signal(signum, _frame) -> None:
+        got.append(signum)
+        if signum == signal.SIGTERM:
+            for proc, _ in list(running.values()):
+                proc.send_signal(signum)
+
+    handlers = {}
+    if threading.current_thread() is threading.main_thread():
+        handlers = {sig: signal.signal(sig, on_signal) for sig in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        queue = list(enumerate(commands))
+        while queue or running:
+            while queue and len(running) < jobs and not got:
+                i, (prefix, argv) = queue.pop(0)
+                proc = subprocess.Popen(
+                    list(argv), env=None if env is None else dict(env), text=True, bufsize=1,
+                    stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+                )  # fmt: skip
+                thread = threading.Thread(target=pump, args=(proc, prefix), daemon=True)
+                thread.start()
+                running[i] = (proc, thread)
+            if got:
+                queue.clear()
+            for i, (proc, thread) in list(running.items()):
+                if proc.poll() is not None:
+                    thread.join()
+                    codes[i] = proc.returncode
+                    del running[i]
+            time.sleep(0.05)
+    finally:
+        for sig, handler in handlers.items():
+            signal.signal(sig, handler)
+    stopped = None
+    if got:
+        stopped = "terminated" if signal.SIGTERM in got else "interrupted"
+    return codes, stopped
+
+
+def _train_in_processes(exp, plans, root, jobs, env, say, options):
+    """Trains the grid's new and unfinished cells (stitched ones aside), ``jobs`` processes
+    at a time; returns those cells and the grid's ``skipped``, ``failed`` and ``stopped``."""
+    cells = [
+        (task, method)
+        for (task, method), plan in plans.items()
+        if not exp.method(method).stitch
+        and _cell_state(RunDir(os.path.join(root, task, method)), plan) in ("new", "resume")
+    ]
+    commands = [
+        (f"[{task}/{method}] ", [sys.executable, "-m", "jaxher.cli", "reproduce", exp.name,
+                                 "--tasks", task, "--methods", method, *options])
+        for task, method in cells
+    ]  # fmt: skip
+    say(f"== {exp.name}: {len(cells)} cell(s) to train, {jobs} at a time")
+    codes, stopped = run_processes(commands, jobs, env=env, log=say)
+    skipped, failed = [], []
+    for (task, method), code in zip(cells, codes, strict=True):
+        path = os.path.join(root, task, method)
+        if code in _CHILD_STOPPED:
+            stopped = stopped or _CHILD_STOPPED[code]
+        elif code == _CHILD_SKIPPED:
+            skipped.append(path)
+        elif code:  # None: never started, the grid was stopped first
+            failed.append(path)
+            say(f"jaxher: {task} / {method} failed (exit code {code})")
+    return set(cells), (skipped, failed, stopped)
 
 
 SMOKE_GRID = 4
@@ -616,7 +762,7 @@ def write_table(root: str) -> dict[str, Any]:
         ("table.json", json.dumps(table, indent=2)),  # the paper's order of tasks and methods
         ("table.md", _markdown(table, exp)),
     ):
-        tmp = os.path.join(root, name + ".tmp")
+        tmp = os.path.join(root, f".{name}.{os.getpid()}.tmp")  # one a process: see jobs
         with open(tmp, "w") as f:
             f.write(text)
         os.replace(tmp, os.path.join(root, name))
@@ -633,5 +779,7 @@ def write_table(root: str) -> dict[str, Any]:
             task: {m.label: exp.paper.get(task, {}).get(m.name) for m in exp.methods}
             for task in runs
         }
-        plot.plot_grid(runs, os.path.join(root, "table.png"), paper=paper, title=exp.name)
+        tmp = os.path.join(root, f".table.{os.getpid()}.png")
+        plot.plot_grid(runs, tmp, paper=paper, title=exp.name)
+        os.replace(tmp, os.path.join(root, "table.png"))
     return table

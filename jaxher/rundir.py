@@ -97,7 +97,7 @@ def versions() -> dict[str, str]:
 
 def write_json(path: str, record: Any) -> None:
     """Writes ``record`` to ``path`` as JSON through a temporary file (never half-written)."""
-    tmp = path + ".tmp"
+    tmp = f"{path}.{os.getpid()}.tmp"  # processes writing one file each replace it whole
     with open(tmp, "w") as f:
         json.dump(record, f, indent=2, sort_keys=True, default=str)
     os.replace(tmp, path)

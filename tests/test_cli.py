@@ -139,6 +139,7 @@ def test_train_and_eval_compile_with_the_cpu_options_when_xla_flags_leave_them(
         (["train", "--set", 'train.sampler_options={"replay_k": 2}'], "replay.replay_k"),
         (["train", "--set", "ddpg.hidden_sizes=(64,64)"], "is not valid JSON"),
         (["train", "--warp-deterministic", "on"], "invalid choice: 'on'"),
+        (["reproduce", "point-her", "--jobs", "0"], "--jobs: must be a positive int, got '0'"),
     ],
 )
 def test_bad_input_is_rejected_with_a_clear_message(tmp_path, argv, needle, capsys):

@@ -163,6 +163,8 @@ def test_a_tables_figure_names_dashed_lines_only_where_it_draws_them():
         ({"tasks": ["FetchSlide"]}, "unknown task 'FetchSlide' for experiment 'dtgsh-table1'"),
         ({"methods": ["sac"]}, "unknown method 'sac' for experiment 'dtgsh-table1'"),
         ({"preset": "turbo"}, "unknown preset 'turbo'"),
+        ({"jobs": 0}, r"jobs must be an int >= 1 \(cells trained at once\), got 0"),
+        ({"jobs": 1.5}, "jobs must be an int >= 1"),
     ],
 )
 def test_bad_names_are_refused_before_anything_is_built(tmp_path, kwargs, needle, monkeypatch):
@@ -494,3 +496,129 @@ def test_cells_whose_original_package_is_missing_train_unscored_and_say_so(monke
     assert said == [
         "jaxher: PandaPush's cells are not scored in panda-gym (No module named 'panda_gym')"
     ]
+
+
+def _sleeper(marks, i: int, seconds: float = 0.3, code: int = 0) -> list[str]:
+    """A process that says hello, marks its start and end (wall clock) and exits ``code``."""
+    script = (
+        "import sys, time; from pathlib import Path; d = Path(sys.argv[1]); i = sys.argv[2]; "
+        "(d / f'start-{i}').write_text(repr(time.time())); print('hello', i); "
+        f"time.sleep({seconds}); (d / f'end-{{i}}').write_text(repr(time.time())); "
+        f"sys.exit({code})"
+    )
+    return [sys.executable, "-c", script, str(marks), str(i)]
+
+
+def test_run_processes_runs_at_most_jobs_at_a_time_in_order_with_prefixed_output(tmp_path):
+    said = []
+    commands = [(f"[{i}] ", _sleeper(tmp_path, i, code=4 if i == 3 else 0)) for i in range(5)]
+    codes, stopped = reproduce.run_processes(commands, 2, log=said.append)
+    assert codes == [0, 0, 0, 4, 0] and stopped is None
+    assert sorted(said) == [f"[{i}] hello {i}" for i in range(5)]
+    spans = [
+        (float((tmp_path / f"start-{i}").read_text()), float((tmp_path / f"end-{i}").read_text()))
+        for i in range(5)
+    ]
+    most = max(sum(a <= t < b for a, b in spans) for t, _ in spans)
+    assert most == 2, spans  # two at once, never three
+    starts = [a for a, _ in spans]
+    assert max(starts[:2]) < min(starts[2:])  # the queue's head first
+
+
+def test_run_processes_passes_sigterm_on_and_starts_nothing_after_it(tmp_path):
+    """The running processes get the SIGTERM (each exits 143 as a jaxher run does); the
+    queued one never starts."""
+    handler = (
+        "import signal, sys, time\n"
+        "signal.signal(signal.SIGTERM, lambda *a: (print('saving'), sys.exit(143)))\n"
+        "print('ready', flush=True)\n"
+        "time.sleep(60)\n"
+    )
+    said, ready = [], []
+
+    def log(line):
+        said.append(line)
+        if line.endswith("ready"):
+            ready.append(line)
+            if len(ready) == 2:  # both handlers set: the grid gets a SIGTERM
+                os.kill(os.getpid(), signal.SIGTERM)
+
+    commands = [(f"[{i}] ", [sys.executable, "-c", handler]) for i in range(3)]
+    before = signal.getsignal(signal.SIGTERM)
+    t0 = time.time()
+    codes, stopped = reproduce.run_processes(commands, 2, log=log)
+    assert time.time() - t0 < 30  # not the sleepers' 60 s
+    assert codes == [143, 143, None] and stopped == "terminated"
+    assert sorted(s for s in said if s.endswith("saving")) == ["[0] saving", "[1] saving"]
+    assert signal.getsignal(signal.SIGTERM) is before  # the caller's handler back
+
+
+def test_a_childs_exit_codes_are_the_clis():
+    assert reproduce._CHILD_SKIPPED == cli.EXIT_CELLS_SKIPPED
+    assert reproduce._CHILD_STOPPED == {
+        cli.EXIT_INTERRUPTED: "interrupted",
+        cli.EXIT_TERMINATED: "terminated",
+    }
+
+
+def test_cells_trained_in_processes_of_their_own_train_as_in_one(tmp_path):
+    """`--jobs 2`: the two PointReach cells at once, a process each, give the runs of one
+    process training them one after the other (same seeds, same device)."""
+    env = {**_smoke_env(), "XLA_FLAGS": "--xla_cpu_use_fusion_emitters=false "
+           "--xla_backend_optimization_level=0"}  # fmt: skip
+    outs = {}
+    for jobs in (1, 2):
+        argv = [sys.executable, "-m", "jaxher.cli", "reproduce", "point-her", "--smoke",
+                "--seeds", "1", "--tasks", "PointReach", "--jobs", str(jobs),
+                "--root", str(tmp_path / f"j{jobs}")]  # fmt: skip
+        out = subprocess.run(argv, env=env, capture_output=True, text=True, timeout=900)
+        assert out.returncode == 0, out.stdout[-4000:] + out.stderr[-4000:]
+        outs[jobs] = out.stdout
+    assert "2 cell(s) to train, 2 at a time" in outs[2]
+    assert "[PointReach/her] == point-her: PointReach / DDPG+HER (new)" in outs[2]
+    for method in ("ddpg", "her"):
+        rows = [
+            [json.loads(line)["per_seed"] for line in
+             (tmp_path / f"j{jobs}" / "PointReach" / method / "metrics.jsonl").open()]
+            for jobs in (1, 2)
+        ]  # fmt: skip
+        assert rows[0] == rows[1] and len(rows[0]) == 1, method
+    tables = [json.loads((tmp_path / f"j{j}" / "table.json").read_text()) for j in (1, 2)]
+    for t in tables:
+        assert set(t["cells"]["PointReach"]) == {"ddpg", "her"}
+        assert all(c["done"] for c in t["cells"]["PointReach"].values())
+    assert not list((tmp_path / "j2").glob(".*.tmp")) and not list(
+        (tmp_path / "j2").glob(".table.*")
+    )
+    # a rerun finds both cells finished and starts no process
+    again = subprocess.run(argv, env=env, capture_output=True, text=True, timeout=600)
+    assert again.returncode == 0 and "0 cell(s) to train" in again.stdout, again.stdout[-2000:]
+
+
+def test_cells_in_processes_are_reported_by_their_exit_codes(tmp_path, monkeypatch):
+    exp = experiments.get("point-her")
+    plans = {(t, m.name): None for t in exp.tasks for m in exp.methods}  # all new: no dirs
+    seen = {}
+
+    def run(commands, jobs, env, log):
+        seen.update(commands=commands, jobs=jobs, env=env)
+        return [0, 4, 1, None], None
+
+    monkeypatch.setattr(reproduce, "run_processes", run)
+    cells, (skipped, failed, stopped) = reproduce._train_in_processes(
+        exp, plans, str(tmp_path), 2, {"A": "1"}, lambda _: None, ["--smoke"]
+    )
+    assert cells == set(plans) and seen["jobs"] == 2 and seen["env"] == {"A": "1"}
+    prefix, argv = seen["commands"][1]
+    assert prefix == "[PointReach/her] "
+    assert argv[1:] == ["-m", "jaxher.cli", "reproduce", "point-her", "--tasks", "PointReach",
+                        "--methods", "her", "--smoke"]  # fmt: skip
+    assert skipped == [str(tmp_path / "PointReach" / "her")]  # exit 4: left alone
+    assert failed == [str(tmp_path / "PointPush" / "ddpg")]  # exit 1
+    assert stopped is None  # PointPush/her never started: neither skipped nor failed
+
+    monkeypatch.setattr(reproduce, "run_processes", lambda *a, **k: ([143, 0, None, None], None))
+    _, (skipped, failed, stopped) = reproduce._train_in_processes(
+        exp, plans, str(tmp_path), 2, {}, lambda _: None, []
+    )
+    assert (skipped, failed, stopped) == ([], [], "terminated")
