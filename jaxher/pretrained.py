@@ -32,6 +32,7 @@ __all__ = [
     "available",
     "episode_program",
     "export",
+    "export_seeds",
     "from_run",
     "load",
     "policy_meta",
@@ -323,6 +324,44 @@ def export(
     policy = _seed_policy(run_dir, *runner.load(run_dir), index, rates)
     meta = {**policy.meta, **(extra or {})}
     return save(directory or run_dir / "policy", policy.actor, policy.stats, meta)
+
+
+SEEDS_DIR = "policies"
+"""Where :func:`export_seeds` writes a run's policies by default: ``<run_dir>/policies``."""
+
+
+def export_seeds(
+    run_dir: str | os.PathLike,
+    directory: str | os.PathLike | None = None,
+    *,
+    loaded: tuple[Any, Any, Any] | None = None,
+) -> tuple[Path, ...]:
+    """Writes every seed's policy of a run, ``<directory>/seed-<s>`` for seed ``s``, each as
+    :func:`export` writes one (``jaxher eval --pretrained DIR``, :func:`load`).
+
+    Args:
+      run_dir: a run directory.
+      directory: default ``<run_dir>/policies``.
+      loaded: the run's ``(plan, trainer, state)`` already in memory (those of
+        :func:`jaxher.runner.load`, or a ``RunResult``'s at the end of training), so that
+        the checkpoint is not read again; default its newest intact checkpoint.
+
+    Returns:
+      The directories written, in the run's seed order.
+
+    Raises:
+      FileNotFoundError: when the directory holds no run or no checkpoint.
+    """
+    from jaxher import runner
+
+    run_dir = Path(run_dir)
+    plan, trainer, state = runner.load(run_dir) if loaded is None else loaded
+    rates = _final_success(run_dir, len(plan.seeds))
+    out = Path(directory) if directory is not None else run_dir / SEEDS_DIR
+    return tuple(
+        save(out / f"seed-{s}", *_seed_policy(run_dir, plan, trainer, state, i, rates))
+        for i, s in enumerate(plan.seeds)
+    )
 
 
 def from_run(run_dir: str | os.PathLike) -> tuple[Policy, ...]:

@@ -221,6 +221,7 @@ def reproduce(
             state = _cell_state(run, plan)
             say(f"== {exp.name}: {task} / {method.label} ({state})")
             if state == "done":
+                _export_policies(run, None, say)  # a cell finished before policies were kept
                 if _map_cell(exp, run, smoke, say):
                     write_table(root)
                 continue
@@ -241,6 +242,8 @@ def reproduce(
                 result = runner.start(plan, run.path, **common)
             else:
                 result = runner.resume(run.path, epochs=plan.config.train.epochs, **common)
+            if result.status == "done" and result.state is not None:
+                _export_policies(run, result, say)
             _map_cell(exp, run, smoke, say)
             write_table(root)
             if result.status in ("interrupted", "terminated"):  # the whole grid stops
@@ -356,6 +359,31 @@ def _train_in_processes(exp, plans, root, jobs, env, say, options):
 
 SMOKE_GRID = 4
 """Grid points an axis of a cell's task-space map with ``smoke``."""
+
+
+def _export_policies(run: RunDir, result: runner.RunResult | None, say) -> None:
+    """Writes a finished cell's policies, every seed, to ``<cell>/policies/seed-<s>``
+    (:func:`jaxher.pretrained.export_seeds`): small files that score or replay the cell
+    elsewhere, e.g. ``jaxher eval --pretrained DIR --gymnasium`` on a machine without the
+    accelerator. Left as they are where they hold the cell's last epoch."""
+    from jaxher import pretrained
+
+    summary = run.read_summary() or {}
+    seeds = summary.get("seeds") or []
+    held = [read_json(os.path.join(run.path, pretrained.SEEDS_DIR, f"seed-{s}", "policy.json"))
+            for s in seeds]  # fmt: skip
+    if seeds and all(m and m.get("epochs") == summary.get("epochs_done") for m in held):
+        return
+    try:
+        if result is None:
+            written = pretrained.export_seeds(run.path)
+        else:
+            loaded = (runner.read_plan(run.path), result.trainer, result.state)
+            written = pretrained.export_seeds(run.path, loaded=loaded)
+    except FileNotFoundError as err:  # e.g. a finished cell whose checkpoints were removed
+        say(f"jaxher: {run.path}: policies not written ({err})")
+        return
+    say(f"policies: {os.path.join(os.path.dirname(written[0]), 'seed-*')}")
 
 
 def _map_cell(exp, run: RunDir, smoke: bool, say) -> bool:

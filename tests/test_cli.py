@@ -481,3 +481,39 @@ def test_plot_and_list(tmp_path, capsys):
     listed = capsys.readouterr().out
     for word in ("FetchPush", "dtgsh", "reference", "dtgsh-table1"):
         assert word in listed
+
+
+def _panda_reach_solver(directory) -> str:
+    """A policy file whose actor is panda-gym Reach's P-controller, tanh(10 (g - ee)), built
+    by hand: hidden units relu(g_i - ee_i) and relu(ee_i - g_i), unit normaliser stats."""
+    import jax
+    import numpy as np
+
+    from jaxher import pretrained
+
+    meta = {"env": "PandaReach", "obs_size": 6, "goal_size": 3, "action_size": 3,
+            "hidden_sizes": [6], "max_u": 1.0, "norm_eps": 0.01, "norm_clip": 5.0,
+            "clip_obs": 200.0}  # fmt: skip
+    template = pretrained._template(meta)
+    w1, w2 = np.zeros((9, 6), np.float32), np.zeros((6, 3), np.float32)
+    for i in range(3):  # x = [ee position (3), ee velocity (3), goal (3)]
+        w1[6 + i, i], w1[i, i] = 1.0, -1.0
+        w1[6 + i, 3 + i], w1[i, 3 + i] = -1.0, 1.0
+        w2[i, i], w2[3 + i, i] = 10.0, -10.0
+    layers = {"Dense_0": {"kernel": w1, "bias": np.zeros(6, np.float32)},
+              "Dense_1": {"kernel": w2, "bias": np.zeros(3, np.float32)}}  # fmt: skip
+    actor = {"params": {"_MLP_0": layers}}
+    unit = lambda s: s._replace(m2=np.ones_like(s.m2))  # count 1, mean 0: std 1
+    stats = jax.tree.map(np.asarray, template["stats"])
+    stats = stats._replace(obs=unit(stats.obs), goal=unit(stats.goal))
+    return str(pretrained.save(directory, actor, stats, meta))
+
+
+def test_eval_scores_a_panda_policy_in_panda_gym(tmp_path, capsys):
+    pytest.importorskip("panda_gym")
+    solver = _panda_reach_solver(tmp_path / "reach")
+    argv = ["eval", "--pretrained", solver, "--gymnasium", "--episodes", "3"]
+    assert cli.main(argv) == 0
+    out = capsys.readouterr().out
+    assert f"PandaReach-v3 (panda-gym, reference physics; policy {solver}): success rate " \
+        "1.000 over 3 episodes" in out  # fmt: skip

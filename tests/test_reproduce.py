@@ -6,6 +6,7 @@ import dataclasses
 import json
 import os
 import pathlib
+import shutil
 import signal
 import subprocess
 import sys
@@ -13,7 +14,7 @@ import time
 
 import pytest
 
-from jaxher import cli, experiments, presets, reproduce
+from jaxher import cli, experiments, presets, pretrained, reproduce
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 
@@ -590,9 +591,20 @@ def test_cells_trained_in_processes_of_their_own_train_as_in_one(tmp_path):
     assert not list((tmp_path / "j2").glob(".*.tmp")) and not list(
         (tmp_path / "j2").glob(".table.*")
     )
-    # a rerun finds both cells finished and starts no process
+    # every finished cell keeps its seeds' policies, the same bytes either way
+    policy = "PointReach/{}/policies/seed-0/policy.msgpack"
+    for method in ("ddpg", "her"):
+        kept = [(tmp_path / f"j{j}" / policy.format(method)).read_bytes() for j in (1, 2)]
+        assert kept[0] == kept[1], method
+        loaded = pretrained.load((tmp_path / "j2" / policy.format(method)).parent)
+        assert (loaded.meta["seed"], loaded.meta["epochs"]) == (0, 1)
+    # a rerun finds both cells finished and starts no process; policies removed from a
+    # finished cell are written again from its checkpoint
+    gone = tmp_path / "j2" / "PointReach" / "her" / "policies"
+    shutil.rmtree(gone)
     again = subprocess.run(argv, env=env, capture_output=True, text=True, timeout=600)
     assert again.returncode == 0 and "0 cell(s) to train" in again.stdout, again.stdout[-2000:]
+    assert (gone / "seed-0" / "policy.msgpack").read_bytes() == kept[1]
 
 
 def test_cells_in_processes_are_reported_by_their_exit_codes(tmp_path, monkeypatch):
