@@ -532,16 +532,8 @@ def _eval(args: argparse.Namespace) -> int:
     try:
         plan = runner.read_plan(args.run_dir)
         if args.gymnasium:
-            from envs import reference
-
-            physics, name = args.physics or "reference", plan.config.train.env
-            reference.check(name, physics)  # before anything is restored
-            try:
-                reference.require(name)
-            except ImportError as err:
-                raise ValueError(
-                    f"--gymnasium needs {reference.source(name)}'s envs ({err})"
-                ) from None
+            physics = args.physics or "reference"
+            _check_original(plan.config.train.env, physics)  # before anything is restored
         plan, trainer, state = runner.load(args.run_dir)
     except (ValueError, FileNotFoundError) as err:
         raise _fail(err) from None
@@ -787,6 +779,18 @@ def _score_policy(args, env, policy) -> int:
     return 0
 
 
+def _check_original(name: str, physics: str) -> None:
+    """``--gymnasium``'s check, before anything is built: ``name`` ports an env that
+    defines ``physics`` and whose package imports here (``ValueError`` otherwise)."""
+    from envs import reference
+
+    reference.check(name, physics)
+    try:
+        reference.require(name)
+    except ImportError as err:
+        raise ValueError(f"--gymnasium needs {reference.source(name)}'s envs ({err})") from None
+
+
 def _score_policy_gymnasium(args, name: str, policy) -> int:
     """Success rate of a packaged policy in the original env of its task."""
     import numpy as np
@@ -796,12 +800,7 @@ def _score_policy_gymnasium(args, name: str, policy) -> int:
 
     physics = args.physics or "reference"
     try:
-        reference.check(name, physics)
-        reference.require(name)
-    except ImportError as err:
-        raise SystemExit(
-            f"jaxher: --gymnasium needs {reference.source(name)}'s envs ({err})"
-        ) from None
+        _check_original(name, physics)
     except ValueError as err:
         raise _fail(err) from None
     act = pretrained.actor_fn(policy)

@@ -342,12 +342,32 @@ def export_seeds(
     Args:
       run_dir: a run directory.
       directory: default ``<run_dir>/policies``.
-      loaded: the run's ``(plan, trainer, state)`` already in memory (those of
-        :func:`jaxher.runner.load`, or a ``RunResult``'s at the end of training), so that
-        the checkpoint is not read again; default its newest intact checkpoint.
+      loaded: as for :func:`from_run`.
 
     Returns:
       The directories written, in the run's seed order.
+
+    Raises:
+      FileNotFoundError: when the directory holds no run or no checkpoint.
+    """
+    out = Path(directory) if directory is not None else Path(run_dir) / SEEDS_DIR
+    return tuple(
+        save(out / f"seed-{policy.meta['seed']}", *policy)
+        for policy in from_run(run_dir, loaded=loaded)
+    )
+
+
+def from_run(
+    run_dir: str | os.PathLike, *, loaded: tuple[Any, Any, Any] | None = None
+) -> tuple[Policy, ...]:
+    """The policies of every seed of a run's newest intact checkpoint, in the run's seed
+    order, each with the meta :func:`export` would write (the checkpoint is read once).
+
+    Args:
+      run_dir: a run directory.
+      loaded: the run's ``(plan, trainer, state)`` already in memory (those of
+        :func:`jaxher.runner.load`, or a ``RunResult``'s at the end of training), so that
+        the checkpoint is not read; default its newest intact checkpoint.
 
     Raises:
       FileNotFoundError: when the directory holds no run or no checkpoint.
@@ -356,25 +376,6 @@ def export_seeds(
 
     run_dir = Path(run_dir)
     plan, trainer, state = runner.load(run_dir) if loaded is None else loaded
-    rates = _final_success(run_dir, len(plan.seeds))
-    out = Path(directory) if directory is not None else run_dir / SEEDS_DIR
-    return tuple(
-        save(out / f"seed-{s}", *_seed_policy(run_dir, plan, trainer, state, i, rates))
-        for i, s in enumerate(plan.seeds)
-    )
-
-
-def from_run(run_dir: str | os.PathLike) -> tuple[Policy, ...]:
-    """The policies of every seed of a run's newest intact checkpoint, in the run's seed
-    order, each with the meta :func:`export` would write (the checkpoint is read once).
-
-    Raises:
-      FileNotFoundError: when the directory holds no run or no checkpoint.
-    """
-    from jaxher import runner
-
-    run_dir = Path(run_dir)
-    plan, trainer, state = runner.load(run_dir)
     rates = _final_success(run_dir, len(plan.seeds))
     return tuple(
         _seed_policy(run_dir, plan, trainer, state, i, rates) for i in range(len(plan.seeds))

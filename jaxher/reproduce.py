@@ -178,8 +178,9 @@ def reproduce(
         raise ValueError(f"jobs must be an int >= 1 (cells trained at once), got {jobs!r}")
     root = root or os.path.join("runs", "reproduce", name + ("-smoke" if smoke else ""))
     _check_root(root, exp, smoke)
-    child_env = dict(os.environ, PYTHONUNBUFFERED="1")
+    child_env = None
     if jobs > 1:
+        child_env = dict(os.environ, PYTHONUNBUFFERED="1")
         child_env.setdefault("XLA_PYTHON_CLIENT_MEM_FRACTION", f"{0.9 / jobs:.3f}")
         # this process only builds the cells' envs (and runs stitched cells): on a GPU it
         # holds no memory ahead of time, where the cells' processes take their shares
